@@ -1,0 +1,38 @@
+# sfrj-mc: two commands on a fresh machine with Python 3.11 and pip.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+TSTAMP := $(VENV)/.installed-test
+
+.PHONY: demo test install install-test lint bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -e .
+	touch $@
+
+$(TSTAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -e ".[test]"
+	touch $@ $(STAMP)
+
+install: $(STAMP)
+install-test: $(TSTAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m campaigns.demo
+
+lint: $(TSTAMP)
+	$(BIN)/ruff check sfrj surrogate campaigns tests benchmarks
+
+test: $(TSTAMP) lint
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/sfrj bench --json
+
+clean:
+	rm -rf $(VENV) results
