@@ -1,0 +1,34 @@
+"""Combustor, station 2 -> 4 (physics.md §5): fuel flow, phi_G, equilibrium, T_4, M_4, T_t4."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .gasdyn import choked_flow_coefficient, flow_function, subsonic_mach, total_to_static_T
+from .params import CD_THROAT, R_4, R_THROAT
+
+A_THROAT = jnp.pi * R_THROAT**2  # 7.980e-3 m^2
+A_4 = jnp.pi * R_4**2
+
+
+def T_4_from_eta(T_2, T_eq, eta_c):
+    """Static T_4 = T_2 + eta_c (T_eq - T_2) [K] (paper Eq. 6)."""
+    return T_2 + eta_c * (T_eq - T_2)
+
+
+def mach_4_choked(gamma_4, n_newton=8, M_init=None):
+    """Station-4 Mach from the choked area ratio A_4/(Cd A_t): a function of gamma_4 only
+    (M_4 = 0.338 at the cruise point, physics.md §5). Computing M_4 from continuity at fixed A_4
+    inside the p_4 loop would add a P4-M4 feedback that doubles the iteration count (§6.1)."""
+    g_target = flow_function(1.0, gamma_4) * CD_THROAT * A_THROAT / A_4
+    return subsonic_mach(g_target, gamma_4, n_newton, M_init)
+
+
+def p_t4_choked(mdot_4, R_4, T_t4, gamma_4):
+    """Chamber total pressure that passes mdot_4 through the choked throat [Pa] (§6.1)."""
+    return mdot_4 * jnp.sqrt(R_4 * T_t4) / (CD_THROAT * A_THROAT * choked_flow_coefficient(gamma_4))
+
+
+def static_from_total_p(p_t, M, gamma):
+    """p = p_t (1 + (g-1)/2 M^2)^(-g/(g-1)) [Pa]."""
+    return p_t * total_to_static_T(M, gamma) ** (-gamma / (gamma - 1.0))
