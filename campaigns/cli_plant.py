@@ -1,0 +1,120 @@
+"""``sfrj plant`` and ``sfrj envelope``: one operating point, and the reachable thrust range."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from sfrj import params as P
+
+from .cli import emit_json
+from .models import EQUILIBRIA, check_plant_inputs, equilibrium_model
+
+#: JSON keys of ``sfrj plant`` (product.md §2) -> PlantOutput field
+PLANT_KEYS = {
+    "thrust_N": "thrust", "mdot_air_kg_s": "mdot_air", "mdot_f_kg_s": "mdot_f", "phi_G": "phi_G",
+    "p_4_Pa": "p_4", "p_t4_Pa": "p_t4", "p_t2_Pa": "p_t2", "M_2": "M_2", "T_2_K": "T_2",
+    "T_t2_K": "T_t2", "T_t4_K": "T_t4", "T_4_K": "T_4", "T_eq_K": "T_eq", "M_4": "M_4",
+    "gamma_4": "gamma_4", "R_4": "R_4", "X_CO": "X_CO", "u_e_m_s": "u_e", "u_0_m_s": "u_0",
+    "p_0_Pa": "p_0", "T_0_K": "T_0", "rho_0_kg_m3": "rho_0", "p_t0_Pa": "p_t0", "T_t0_K": "T_t0",
+    "rdot_m_s": "rdot", "dp_t_friction_Pa": "dp_t_friction", "inlet_margin": "inlet_margin",
+    "residual": "residual", "table_clamped": "clamped",
+}
+
+
+def _num(s: str):
+    """Keep the raw text: validation (with the field name) happens in check_plant_inputs."""
+    return s
+
+
+def _plant_options(p: argparse.ArgumentParser, altitude_default=30.0):
+    p.add_argument("--altitude-km", type=_num, default=altitude_default,
+                   help="geometric altitude [km] (20-40; paper envelope 23-36)")
+    p.add_argument("--mach", type=_num, default=P.MACH_0, help="flight Mach (2.5-3.8)")
+    p.add_argument("--alpha", type=_num, default=P.ALPHA_NOMINAL,
+                   help="regression coefficient (physics.md §4)")
+    p.add_argument("--eta-c", type=_num, default=P.ETA_C_NOMINAL,
+                   help="combustion efficiency (0, 1]")
+    p.add_argument("--equilibrium", default="table", choices=EQUILIBRIA,
+                   help="tabulated surrogate (default) or direct Cantera")
+    p.add_argument("--closure", default="choked", choices=("choked", "paper"),
+                   help="pressure closure: choked throat (default) or the paper's feed-forward")
+    p.add_argument("--nozzle-eff", default="velocity", choices=("velocity", "KE"))
+    p.add_argument("--T-t0-K", type=_num, default=None,
+                   help="override the freestream total temperature (the paper's 748.6 K)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def register(sub):
+    p = sub.add_parser("plant", help="one quasi-static operating point")
+    _plant_options(p)
+    p.add_argument("--r0-mm", type=_num, default=P.R0_NOMINAL * 1e3,
+                   help="cowl radius [mm] (47.88-59.28)")
+    p.add_argument("--r3-mm", type=_num, default=P.R3_INITIAL * 1e3,
+                   help="fuel-port radius [mm] (59.2-68.6)")
+    p.set_defaults(func=cmd_plant)
+
+    e = sub.add_parser("envelope", help="reachable thrust range over the cowl travel and burn")
+    _plant_options(e, altitude_default=None)
+    e.set_defaults(func=cmd_envelope)
+
+
+def _setup(args, **extra):
+    v = check_plant_inputs(altitude_km=args.altitude_km if args.altitude_km is not None else 30.0,
+                           mach=args.mach, alpha=args.alpha, eta_c=args.eta_c, **extra)
+    T_t0 = np.nan
+    if args.T_t0_K is not None:
+        from .errors import check_range
+
+        T_t0 = check_range("--T-t0-K", args.T_t0_K, 300.0, 1500.0, "K")
+    from sfrj.params import PlantConfig, make_params
+
+    pr = make_params(altitude=v["altitude_km"] * 1e3, mach=v["mach"], alpha=v["alpha"],
+                     eta_c=v["eta_c"], T_t0_override=T_t0)
+    cfg = PlantConfig(closure=args.closure, nozzle_eff=args.nozzle_eff)
+    return v, pr, cfg, equilibrium_model(args.equilibrium)
+
+
+def cmd_plant(args) -> int:
+    v, pr, cfg, eq = _setup(args, r0_mm=args.r0_mm, r3_mm=args.r3_mm)
+    from sfrj import plant
+
+    out = plant.solve(pr, v["r0_mm"] * 1e-3, v["r3_mm"] * 1e-3, eq, cfg)
+    res = {"altitude_km": v["altitude_km"], "mach": v["mach"], "r0_mm": v["r0_mm"],
+           "r3_mm": v["r3_mm"], "alpha": v["alpha"], "eta_c": v["eta_c"],
+           "equilibrium": args.equilibrium, "closure": args.closure}
+    for key, name in PLANT_KEYS.items():
+        x = np.asarray(getattr(out, name))
+        res[key] = bool(x) if x.dtype == bool else float(x)
+    if args.json:
+        emit_json(res)
+    else:
+        for k, x in res.items():
+            print(f"{k:>18s}  {x:.6g}" if isinstance(x, float) else f"{k:>18s}  {x}")
+    return 0
+
+
+def cmd_envelope(args) -> int:
+    from sfrj import plant
+    from sfrj.params import make_params
+
+    altitudes = None if args.altitude_km is not None else np.arange(23.0, 36.5, 1.0)
+    v, pr, cfg, eq = _setup(args)
+    lo, hi = plant.envelope(pr, eq, cfg)
+    res = {"altitude_km": v["altitude_km"], "thrust_min_N": float(lo), "thrust_max_N": float(hi),
+           "equilibrium": args.equilibrium}
+    if altitudes is not None:
+        prs = make_params(altitude=altitudes * 1e3, mach=v["mach"], alpha=v["alpha"],
+                          eta_c=v["eta_c"], T_t0_override=pr.T_t0_override)
+        los, his = plant.envelope(prs, eq, cfg)
+        res["table"] = [{"altitude_km": float(h), "thrust_min_N": float(a), "thrust_max_N": float(b)}
+                        for h, a, b in zip(altitudes, np.asarray(los), np.asarray(his), strict=True)]
+    if args.json:
+        emit_json(res)
+    else:
+        rows = res.get("table", [res])
+        print(f"{'altitude_km':>12s} {'thrust_min_N':>13s} {'thrust_max_N':>13s}")
+        for r in rows:
+            print(f"{r['altitude_km']:12.1f} {r['thrust_min_N']:13.1f} {r['thrust_max_N']:13.1f}")
+    return 0
