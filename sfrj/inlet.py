@@ -9,8 +9,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .atmosphere import GAMMA_AIR, R_AIR
-from .gasdyn import flow_function, subsonic_mach, total_to_static_T
+from .gasdyn import subsonic_mach, total_to_static_T
 from .params import MACH_0, R0_NOMINAL
+
 
 #: MIL-E-5008B reference critical recovery, a diagnostic only (physics.md §3.3)
 def pi_crit(mach=MACH_0):

@@ -28,8 +28,17 @@ import numpy as np
 
 from . import control, plant
 from .params import (
-    R0_MAX, R0_MIN, R0_NOMINAL, R3_INITIAL, R3_MAX, U_MAX, U_MIN, U_SCALE, PlantConfig,
-    PlantParams, make_params,
+    R0_MAX,
+    R0_MIN,
+    R0_NOMINAL,
+    R3_INITIAL,
+    R3_MAX,
+    U_MAX,
+    U_MIN,
+    U_SCALE,
+    PlantConfig,
+    PlantParams,
+    make_params,
 )
 
 #: output map: y = C xi is the (normalized) thrust, the third measured state [paper]

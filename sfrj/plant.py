@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from . import atmosphere, combustor, grain, inlet, nozzle
 from .gasdyn import total_to_static_T
-from .params import R_2, R0_MAX, R0_MIN, R3_INITIAL, R3_MAX, PlantConfig, PlantParams
+from .params import R0_MAX, R0_MIN, R3_INITIAL, R3_MAX, R_2, PlantConfig, PlantParams
 
 A_2 = jnp.pi * R_2**2
 

@@ -36,7 +36,7 @@ O2_PER_FUEL_STOICH = 5.5
 OUTPUTS = ("T_eq", "gamma", "R", "X_CO")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _source_species() -> dict:
     return {s.name: s for s in ct.Species.list_from_file("nasa_gas.yaml")}
 
