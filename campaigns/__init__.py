@@ -1,3 +1,7 @@
 """campaigns: specs, sampling, runners, Parquet store, analysis, figures and the ``sfrj`` CLI."""
 
 import sfrj  # noqa: F401  (float64 JAX)
+
+from .api import load, run  # noqa: E402  (the notebook API, product.md §3)
+
+__all__ = ["load", "run"]

@@ -1,0 +1,157 @@
+"""``sfrj results summary | query | sql``: read a campaign's results (product.md §2, §5)."""
+
+from __future__ import annotations
+
+import sys
+
+
+def _fmt(x, spec=".3f"):
+    return "n/a" if x is None else format(x, spec)
+
+
+def print_summary(s: dict, out=None) -> None:
+    """Human-readable summary lines (stdout)."""
+    out = out or sys.stdout
+    ci = s["ci95"]
+    cif = s.get("ci95_feasible", [None, None])
+    print(f"campaign {s['campaign']}: {s['converged']}/{s['cases']} converged, rate "
+          f"{_fmt(s['rate'])} (95 % Wilson [{_fmt(ci[0])}, {_fmt(ci[1])}])", file=out)
+    print(f"  feasible cases {s['feasible_cases']}: rate {_fmt(s['rate_feasible'])} "
+          f"(95 % Wilson [{_fmt(cif[0])}, {_fmt(cif[1])}])", file=out)
+    st = ", ".join(f"{k} {v}" for k, v in s.get("statuses", {}).items())
+    print(f"  statuses: {st}; median settle step {_fmt(s['settle_step_median'], '.1f')}",
+          file=out)
+    if not s.get("complete", True):
+        print(f"  INCOMPLETE: {s['cases']} of {s.get('cases_planned')} cases present "
+              "(sfrj campaign resume DIR)", file=out)
+
+
+def check_min_rate(s: dict, min_rate) -> int:
+    """Exit code of the user's rate threshold: 1 if the rate is below ``min_rate``."""
+    if min_rate is None:
+        return 0
+    if s["rate"] is None or s["rate"] < min_rate:
+        sys.stderr.write(f"sfrj: check failed: rate {_fmt(s['rate'])} < --min-rate "
+                         f"{min_rate:g}\n")
+        return 1
+    return 0
+
+
+def _min_rate(text: str) -> float:
+    from .errors import check_range
+
+    return check_range("--min-rate", text, 0.0, 1.0)
+
+
+def _summary(args) -> int:
+    from .api import load
+    from .cli import emit_json
+
+    s = load(args.dir).summary()
+    if args.json:
+        emit_json(s)
+    else:
+        print_summary(s)
+    return check_min_rate(s, args.min_rate)
+
+
+def _emit_frame(df, fmt: str, as_json: bool) -> None:
+    import json
+
+    from .cli import emit_json
+
+    if as_json:
+        emit_json({"count": int(len(df)), "rows": json.loads(df.to_json(orient="records"))})
+    elif fmt == "csv":
+        sys.stdout.write(df.to_csv(index=False))
+    elif fmt == "json":
+        sys.stdout.write(df.to_json(orient="records") + "\n")
+    else:
+        import pandas as pd
+
+        with pd.option_context("display.max_rows", None, "display.max_columns", None,
+                               "display.width", 200):
+            print(df.to_string(index=False) if len(df) else "(no rows)")
+
+
+def _query(args) -> int:
+    import duckdb
+
+    from .api import load
+    from .errors import BadInput
+
+    c = load(args.dir)
+    con = c.connect()
+    try:
+        available = [r[0] for r in con.execute("DESCRIBE cases").fetchall()]
+    except duckdb.Error:
+        available = []
+    if args.columns:
+        cols = [x.strip() for x in args.columns.split(",") if x.strip()]
+        for col in cols:
+            if col not in available:
+                raise BadInput("--columns", col, "case columns: " + ", ".join(available))
+        select = ", ".join('"' + col + '"' for col in cols)
+    else:
+        select = "*"
+    q = f"SELECT {select} FROM cases"
+    if args.where:
+        q += f" WHERE {args.where}"
+    q += " ORDER BY case_id" if "case_id" in available else ""
+    try:
+        df = con.execute(q).df()
+    except duckdb.Error as exc:
+        msg = str(exc).splitlines()[0]
+        raise BadInput("--where", args.where,
+                       f"a SQL boolean expression over case columns ({msg})") from None
+    finally:
+        con.close()
+    _emit_frame(df, args.format, args.json)
+    return 0
+
+
+def _sql(args) -> int:
+    import duckdb
+
+    from .api import load
+    from .errors import BadInput
+
+    c = load(args.dir)
+    try:
+        df = c.sql(args.query)
+    except duckdb.Error as exc:
+        msg = str(exc).splitlines()[0]
+        raise BadInput("query", args.query,
+                       f"DuckDB SQL over tables cases and histories ({msg})") from None
+    _emit_frame(df, args.format, args.json)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("results", help="read a campaign's results")
+    rs = p.add_subparsers(dest="results_cmd", required=True)
+
+    s = rs.add_parser("summary", help="convergence rates with 95 %% Wilson intervals")
+    s.add_argument("dir", help="campaign results directory")
+    s.add_argument("--min-rate", type=_min_rate, default=None,
+                   help="exit 1 when the convergence rate is below this (0..1)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=_summary)
+
+    q = rs.add_parser("query", help="filter the case table")
+    q.add_argument("dir", help="campaign results directory")
+    q.add_argument("--where", default=None,
+                   help="SQL boolean expression over case columns, e.g. \"status = 'converged'\"")
+    q.add_argument("--columns", default=None, help="comma-separated columns")
+    q.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    q.add_argument("--json", action="store_true",
+                   help="print one JSON object {count, rows}")
+    q.set_defaults(func=_query)
+
+    sq = rs.add_parser("sql", help="DuckDB SQL over tables cases and histories")
+    sq.add_argument("dir", help="campaign results directory")
+    sq.add_argument("query", help='e.g. "SELECT status, count(*) FROM cases GROUP BY 1"')
+    sq.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    sq.add_argument("--json", action="store_true",
+                    help="print one JSON object {count, rows}")
+    sq.set_defaults(func=_sql)

@@ -1,0 +1,243 @@
+"""Run a campaign in chunks on a backend, into a results store; resume what is missing.
+
+Backends (the same results on each; a case depends on (seed, case id) only):
+
+``local``   in this process, one engine call per chunk;
+``joblib``  loky worker processes (fork + exec: JAX is multithreaded, so never a bare fork);
+``dask``    a ``dask.distributed`` client: ``--scheduler ADDR``, or a ``LocalCluster`` of worker
+            processes on loopback (127.0.0.1) when no address is given.
+
+Each chunk is padded to the spec's chunk size (repeating its last case under spare case ids beyond
+the campaign, then dropped) so the engine compiles one batch shape per campaign, whatever the last
+chunk's size. Only this process writes to the store, chunk by chunk as results arrive, so a kill
+loses at most the chunks in flight.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator
+
+import numpy as np
+
+from . import spec as specmod
+from .analysis import analyze_chunk
+from .errors import BadInput
+from .sampling import ENGINE_COLUMNS, check_draws, sample_cases
+from .store import Store, StoreError, now
+
+BACKENDS = ("local", "joblib", "dask")
+
+
+def _engine():
+    from . import engine  # the lead's physics engine: imported late (it brings JAX up)
+
+    return engine
+
+
+def table_hash(spec: dict) -> str | None:
+    """The equilibrium table's hash as the engine reports it (None if it does not)."""
+    return getattr(_engine(), "table_hash", lambda: None)()
+
+
+def compute_chunk(spec: dict, index: int, pad: bool = True):
+    """Sample, simulate and analyze chunk ``index``: ``(index, cases, histories | None)``.
+
+    A pure function of (spec, index): this is what runs on every backend.
+    """
+    engine = _engine()
+    ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
+    n = len(ids)
+    n_pad = spec["chunk"] - n if pad else 0
+
+    def reachable(alt, **kw):
+        alt = np.asarray(alt, float)
+        if _accepts(engine.reachable_range, "duration_s"):
+            kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
+        lo, hi = engine.reachable_range(np.pad(alt, (0, n_pad), mode="edge") if n_pad else alt,
+                                        **kw)
+        return np.asarray(lo)[:n], np.asarray(hi)[:n]
+
+    needs_reach = spec["commands"]["rule"] == "reachable-uniform"
+    inputs = sample_cases(spec, ids, reachable=reachable if needs_reach else None)
+    engine_in = inputs[list(ENGINE_COLUMNS)]
+    if n_pad:
+        filler = engine_in.iloc[[n - 1] * n_pad].copy()
+        # spare ids beyond the campaign: never a real case, so nothing is duplicated
+        filler["case_id"] = spec["cases"] + np.arange(n_pad, dtype=np.int64)
+        engine_in = _concat([engine_in, filler])
+    keep = spec["histories"] == "all"
+    res = engine.run_chunk(spec, engine_in.reset_index(drop=True), keep_histories=keep)
+    cases = res.cases.iloc[:n].reset_index(drop=True)
+    got = cases["case_id"].to_numpy()
+    if not np.array_equal(got, ids):
+        raise RuntimeError(f"engine returned case ids {got[:5]}... for chunk {index}, "
+                           f"expected {ids[:5]}...")
+    for col in inputs.columns:          # our own columns (sweep), which the engine never sees
+        if col not in cases.columns:
+            cases[col] = inputs[col].to_numpy()
+    c = spec["convergence"]
+    cases = analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
+                          tol=c["tol"], window=c["window"],
+                          stop_at_burnout=spec["stop_at_burnout"])
+    hist = None
+    if keep and res.histories is not None:
+        h = res.histories
+        hist = h[h["case_id"].isin(ids)].reset_index(drop=True)
+    return index, cases, hist
+
+
+def _accepts(fn, name: str) -> bool:
+    import inspect
+
+    try:
+        return name in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _concat(frames):
+    import pandas as pd
+
+    return pd.concat(frames, ignore_index=True)
+
+
+# ----------------------------------------------------------------------------- backends
+
+
+def _iter_local(spec, missing) -> Iterator:
+    for i in missing:
+        yield compute_chunk(spec, i)
+
+
+def _iter_joblib(spec, missing, jobs) -> Iterator:
+    from joblib import Parallel, delayed
+
+    n_jobs = jobs or min(len(missing), os.cpu_count() or 1)
+    par = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")
+    yield from par(delayed(compute_chunk)(spec, i) for i in missing)
+
+
+def _iter_dask(spec, missing, jobs, scheduler) -> Iterator:
+    import logging
+
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise BadInput("--scheduler", scheduler, f"a reachable dask scheduler ({exc})") from None
+    else:
+        cluster = LocalCluster(n_workers=jobs or min(len(missing), os.cpu_count() or 1),
+                               threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, silence_logs=logging.ERROR)
+        client = Client(cluster)
+    try:
+        futures = [client.submit(compute_chunk, spec, i, pure=False) for i in missing]
+        for fut in as_completed(futures):
+            yield fut.result()
+            fut.release()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _results(spec, missing, backend, jobs, scheduler) -> Iterator:
+    if backend == "local":
+        return _iter_local(spec, missing)
+    if backend == "joblib":
+        return _iter_joblib(spec, missing, jobs)
+    if backend == "dask":
+        return _iter_dask(spec, missing, jobs, scheduler)
+    raise BadInput("--backend", backend, "one of " + ", ".join(BACKENDS))
+
+
+# ----------------------------------------------------------------------------- campaign
+
+
+def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict, list[int]]:
+    """Open (or create) the store for ``spec``; return (store, manifest, missing chunk indices).
+
+    Refuses (StoreError, exit 2) a directory holding another spec or another table, and a
+    non-empty directory that is not a campaign.
+    """
+    store = Store(out)
+    th = table_hash(spec)
+    sh = specmod.spec_hash(spec)
+    if store.exists():
+        manifest = store.read_manifest()
+        if manifest.get("spec_hash") != sh:
+            raise StoreError(store.root, "holds a campaign with another spec "
+                             f"(stored {str(manifest.get('spec_hash'))[:12]}, "
+                             f"now {sh[:12]})", "use a new --out, or the same spec")
+        if manifest.get("table_hash") != th:
+            raise StoreError(store.root, "was run with another equilibrium table "
+                             f"(stored {manifest.get('table_hash')}, now {th})",
+                             "use a new --out to run with this table")
+    elif resume_only:
+        raise StoreError(store.root, "not a campaign results directory (no manifest.json)",
+                         "run `sfrj campaign run NAME --out DIR` first")
+    else:
+        manifest = store.create(spec, th, specmod.convergence_text(spec))
+    store.remove_temporaries()
+    done, bad = store.scan(spec)
+    for i, problem in bad.items():
+        sys.stderr.write(f"sfrj: chunk {i:05d} {problem}: rerunning it\n")
+        store.remove_chunk(i)
+    missing = [i for i in range(specmod.n_chunks(spec)) if i not in set(done)]
+    manifest["chunks_done"] = sorted(done)
+    manifest["complete"] = not missing
+    return store, manifest, missing
+
+
+def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None,
+             scheduler: str | None = None, progress: bool = True,
+             resume_only: bool = False) -> Store:
+    """Run (or continue) the resolved ``spec`` into ``out``; return the store.
+
+    Parameters
+    ----------
+    spec : dict
+        Resolved spec (:func:`campaigns.spec.resolve`).
+    out : path
+        Results directory: created, or continued when it holds the same spec and table.
+    backend : {"local", "joblib", "dask"}
+    jobs : int, optional
+        Worker processes (joblib, dask LocalCluster); default min(missing chunks, CPUs).
+    scheduler : str, optional
+        dask scheduler address; default a LocalCluster on 127.0.0.1.
+    progress : bool
+        tqdm bar with ETA on stderr.
+    """
+    if backend not in BACKENDS:
+        raise BadInput("--backend", backend, "one of " + ", ".join(BACKENDS))
+    if jobs is not None and jobs < 1:
+        raise BadInput("--jobs", jobs, "an integer >= 1")
+    check_draws(spec)                      # bad draws are bad input: before anything is written
+    store, manifest, missing = prepare(spec, out, resume_only=resume_only)
+    done = set(manifest["chunks_done"])
+    manifest.setdefault("runs", []).append({"started": now(), "backend": backend,
+                                            "chunks_missing": len(missing)})
+    store.write_manifest(manifest)
+    if not missing:
+        return store
+    from tqdm import tqdm
+
+    n_done_cases = sum(len(specmod.chunk_case_ids(spec, i)) for i in done)
+    bar = tqdm(total=spec["cases"], initial=n_done_cases, unit="case", file=sys.stderr,
+               disable=not progress, desc=spec["name"], dynamic_ncols=True)
+    try:
+        for index, cases, hist in _results(spec, missing, backend, jobs, scheduler):
+            store.write_chunk(index, cases, hist)
+            done.add(index)
+            manifest["chunks_done"] = sorted(done)
+            manifest["complete"] = len(done) == specmod.n_chunks(spec)
+            store.write_manifest(manifest)
+            bar.update(len(cases))
+    finally:
+        bar.close()
+    return store

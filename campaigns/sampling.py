@@ -1,0 +1,147 @@
+"""Per-case inputs of a campaign, each case's randomness from (campaign seed, case id) alone.
+
+Every sampled quantity of case ``i`` draws from its own generator
+``default_rng(SeedSequence([seed, i, stream]))``, where ``stream`` is a fixed number per quantity
+(:data:`STREAMS`). So a case's inputs depend neither on the chunk it falls in, nor on the backend,
+nor on where a resume happened, nor on which *other* parameters are random.
+(The engine derives the excitation-noise key from (seed, case id) itself.)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from .errors import BadInput
+from .spec import PARAMS, sweep_points
+
+#: fixed stream number of every random quantity (never renumber: it would change old campaigns)
+STREAMS = {"alpha": 1, "eta_c": 2, "altitude_m": 3, "lam": 4, "R_theta": 5, "R_1": 6, "R_2": 7,
+           "sigma_v": 8, "commands": 100}
+
+#: the columns the engine's ``run_chunk`` reads, in order
+ENGINE_COLUMNS = ("case_id", "seed", "alpha", "eta_c", "altitude_m", "commands_N",
+                  "segment_steps", "controller", "lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+
+def case_rng(seed: int, case_id: int, stream: int) -> np.random.Generator:
+    """The generator of one random quantity of one case (depends on its arguments only)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(case_id), int(stream)]))
+
+
+def frozen(dist: dict):
+    """The resolved distribution ``dist`` as a frozen ``scipy.stats`` law, or None if constant."""
+    kind = dist["dist"]
+    if kind == "fixed":
+        return None
+    if kind in ("normal", "truncnorm") and dist["std"] == 0:
+        return None
+    if kind == "normal":
+        return stats.norm(loc=dist["mean"], scale=dist["std"])
+    if kind == "truncnorm":
+        m, s = dist["mean"], dist["std"]
+        return stats.truncnorm((dist["lo"] - m) / s, (dist["hi"] - m) / s, loc=m, scale=s)
+    if kind == "uniform":
+        if dist["hi"] == dist["lo"]:
+            return None
+        return stats.uniform(loc=dist["lo"], scale=dist["hi"] - dist["lo"])
+    raise ValueError(kind)
+
+
+def _constant(dist: dict) -> float:
+    return dist.get("value", dist.get("mean", dist.get("lo")))
+
+
+def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
+    """Draws of parameter ``name`` for ``case_ids`` [its unit]; raises BadInput when a normal draw
+    falls outside the parameter's physical range (use truncnorm then)."""
+    case_ids = np.asarray(list(case_ids), dtype=np.int64)
+    dist = spec["params"][name]
+    law = frozen(dist)
+    if law is None:
+        return np.full(case_ids.shape, float(_constant(dist)))
+    out = np.array([law.rvs(random_state=case_rng(spec["seed"], c, STREAMS[name]))
+                    for c in case_ids], dtype=float)
+    _, lo, hi, lo_open, unit = PARAMS[name]
+    bad = np.zeros(out.shape, bool)
+    if lo is not None:
+        bad |= (out <= lo) if lo_open else (out < lo)
+    if hi is not None:
+        bad |= out > hi
+    if bad.any():
+        i = int(np.argmax(bad))
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise BadInput(f"params.{name}", f"draw {out[i]:.6g} for case {case_ids[i]}",
+                       f"draws inside {'(' if lo_open else '['}{lo_s}, {hi_s}]"
+                       f"{' ' + unit if unit else ''} (bound the law with dist = \"truncnorm\")")
+    return out
+
+
+def check_draws(spec: dict) -> None:
+    """Up-front check that every draw of every unbounded (normal) law stays in range."""
+    for name, dist in spec["params"].items():
+        if dist["dist"] == "normal" and dist["std"] > 0:
+            draw_param(spec, name, range(spec["cases"]))
+
+
+def reachable_commands(spec: dict, case_ids, altitude_m: np.ndarray,
+                       reachable: Callable) -> list[list[float]]:
+    """The ``reachable-uniform`` rule: ``n_commands`` uniform draws per case in the reachable
+    range at its altitude, less ``margin`` of the width at each end [N].
+
+    ``reachable(altitude_m, mach=..., equilibrium=...) -> (thrust_min_N, thrust_max_N)``.
+    """
+    cmd = spec["commands"]
+    lo, hi = reachable(np.asarray(altitude_m, float), mach=spec["mach"],
+                       equilibrium=spec["equilibrium"])
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    m = cmd["margin"]
+    out = []
+    for c, a, b in zip(case_ids, lo, hi, strict=True):
+        u = case_rng(spec["seed"], c, STREAMS["commands"]).uniform(size=cmd["n_commands"])
+        out.append([float(a + (b - a) * (m + (1.0 - 2.0 * m) * x)) for x in u])
+    return out
+
+
+def sample_cases(spec: dict, case_ids: Iterable[int], reachable: Callable | None = None
+                 ) -> pd.DataFrame:
+    """The input rows of ``case_ids``: :data:`ENGINE_COLUMNS`, plus ``varied`` and
+    ``varied_value`` for a sweep.
+
+    Parameters
+    ----------
+    spec : dict
+        A resolved spec (:func:`campaigns.spec.resolve`).
+    case_ids : iterable of int
+        Case ids (0 <= id < spec["cases"]).
+    reachable : callable, optional
+        ``engine.reachable_range``; needed by the ``reachable-uniform`` command rule only.
+    """
+    ids = np.asarray(list(case_ids), dtype=np.int64)
+    cols: dict = {"case_id": ids, "seed": np.full(ids.shape, spec["seed"], dtype=np.int64)}
+    for name in PARAMS:
+        cols[name] = draw_param(spec, name, ids)
+    points = sweep_points(spec)
+    if points:
+        which = [points[int(c) % len(points)] for c in ids]
+        cols["varied"] = [p for p, _ in which]
+        cols["varied_value"] = np.array([v for _, v in which], float)
+        for j, (p, v) in enumerate(which):
+            cols[p][j] = v
+    cmd = spec["commands"]
+    if cmd["rule"] == "fixed":
+        commands = [list(cmd["values_N"]) for _ in ids]
+    else:
+        if reachable is None:
+            raise ValueError("the reachable-uniform rule needs engine.reachable_range")
+        commands = reachable_commands(spec, ids, cols["altitude_m"], reachable)
+    cols["commands_N"] = commands
+    cols["segment_steps"] = [list(cmd["segment_steps"]) for _ in ids]
+    cols["controller"] = [spec["controller"]] * len(ids)
+    df = pd.DataFrame(cols)
+    order = list(ENGINE_COLUMNS) + [c for c in df.columns if c not in ENGINE_COLUMNS]
+    return df[order]

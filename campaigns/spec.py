@@ -1,0 +1,449 @@
+"""Campaign specs: TOML in, one fully resolved and validated plain ``dict`` out.
+
+A spec is read with :mod:`tomllib`, merged with ``--set key=value`` overrides (dotted keys, values
+parsed as TOML literals), then validated *before anything runs*: unknown keys, wrong types and out
+of range values raise :class:`~campaigns.errors.BadInput` naming the field by its dotted path and
+the allowed range (the CLI turns that into exit 2). The result of :func:`resolve` is a plain,
+JSON-serializable ``dict`` with every default filled in; it is what the engine receives, what is
+hashed (:func:`spec_hash`) and what is stored in ``manifest.json``.
+
+Schema (every key optional unless noted; defaults in brackets)::
+
+    name = "step"                  # [file stem] campaign name
+    description = "..."            # [""] one line
+    cases = 1                      # [1] number of cases (>= 1); a sweep defaults it to its points
+    seed = 0                       # [0] campaign seed (>= 0); case streams derive from (seed, case_id)
+    steps = 1000                   # [1000] controller steps per case (>= 1)
+    dt_s = 0.05                    # [0.05] controller sample time [s]
+    mach = 3.25                    # [3.25] flight Mach number
+    controller = "dmac"            # ["dmac"] dmac | dmac-paper | pi
+    equilibrium = "table"          # ["table"] table | cantera
+    histories = "all"              # ["all"] all | none: keep the per-step history
+    chunk = 50                     # [50] cases per chunk (the unit of work and of storage)
+    stop_at_burnout = false        # [false] true: the run ends at burnout (full burn); burnout is
+                                   #   then the end of the last segment, not a failure
+
+    [convergence]                  # product.md §4
+    tol = 0.01                     # [0.01] relative band, |thrust - command| <= tol * command
+    window = 50                    # [50] last steps of every segment that must lie in the band
+
+    [params]                       # per-case scalars: a number (fixed) or a distribution table
+    alpha = 4.44e-7                # [4.44e-7] regression-law coefficient alpha
+    eta_c = 0.75                   # [0.75] combustion efficiency
+    altitude_m = 30000.0           # [30000] geometric altitude [m]
+    lam = 0.999                    # [0.999] RLS forgetting factor lambda      (DMAC)
+    R_theta = 100.0                # [1e2] RLS initial information R_Theta      (DMAC)
+    R_1 = 1.0                      # [1] LQI state weight R_1 (times I)         (DMAC)
+    R_2 = 1.0                      # [1] LQI input weight R_2                   (DMAC)
+    sigma_v = 1e-3                 # [1e-3] excitation standard deviation on u  (DMAC)
+    # a distribution: {dist = "normal", mean, std} | {dist = "truncnorm", mean, std, lo, hi}
+    #                 | {dist = "uniform", lo, hi} | {dist = "fixed", value}
+
+    [commands]                     # the command profile
+    rule = "fixed"                 # ["fixed"] fixed | reachable-uniform
+    values_N = [100.0]             # fixed: one command per segment [N] (non-empty, > 0)
+    segment_steps = [1000]         # steps per segment, summing to `steps`
+                                   #   [fixed: [steps] for one command, else an equal split;
+                                   #    reachable-uniform: n_commands equal segments]
+    n_commands = 5                 # reachable-uniform: commands per case
+    margin = 0.05                  # reachable-uniform: fraction cut from each end of the range
+
+    [sweep]                        # one-at-a-time sweep (sensitivity): param -> list of values;
+    R_theta = [1.0, 10.0]          #   case i runs point i mod n_points of the concatenated lists,
+    lam = [0.99, 1.0]              #   all other params as in [params]
+
+``reachable-uniform`` draws each case's commands uniformly inside the reachable thrust range at that
+case's altitude (``engine.reachable_range``) less ``margin`` of its width at each end (the
+``mc-altitude-thrust`` campaign of product.md §4).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from .errors import BadInput
+
+#: per-case scalar parameters: nominal value, (lo, hi), whether lo is open, unit, doc
+PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
+    "alpha": (4.44e-7, 0.0, None, True, ""),
+    "eta_c": (0.75, 0.0, 1.0, True, ""),
+    # US76 as implemented covers 0-47 km geometric (physics.md §2); the plant's calibrated
+    # envelope is 23-36 km, but the atmosphere is valid over the whole layer set.
+    "altitude_m": (30000.0, 0.0, 47000.0, False, "m"),
+    "lam": (0.999, 0.0, 1.0, True, ""),
+    "R_theta": (1e2, 0.0, None, True, ""),
+    "R_1": (1.0, 0.0, None, True, ""),
+    "R_2": (1.0, 0.0, None, True, ""),
+    "sigma_v": (1e-3, 0.0, None, False, ""),
+}
+#: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
+SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+CONTROLLERS = ("dmac", "dmac-paper", "pi")
+EQUILIBRIA = ("table", "cantera")
+HISTORIES = ("all", "none")
+DISTS = ("normal", "truncnorm", "uniform", "fixed")
+RULES = ("fixed", "reachable-uniform")
+
+_TOP = {
+    "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
+    "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
+    "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
+}
+_DIST_KEYS = {
+    "normal": ("mean", "std"),
+    "truncnorm": ("mean", "std", "lo", "hi"),
+    "uniform": ("lo", "hi"),
+    "fixed": ("value",),
+}
+_COMMAND_KEYS = {
+    "fixed": {"rule": str, "values_N": list, "segment_steps": list},
+    "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "segment_steps": list},
+}
+
+DEFAULTS = {
+    "description": "",
+    "cases": 1,
+    "seed": 0,
+    "steps": 1000,
+    "dt_s": 0.05,
+    "mach": 3.25,
+    "controller": "dmac",
+    "equilibrium": "table",
+    "histories": "all",
+    "chunk": 50,
+    "stop_at_burnout": False,
+}
+
+SPEC_FORMAT = 1
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in campaigns (the TOML files shipped in ``campaigns/builtin``)."""
+    files = resources.files("campaigns.builtin").iterdir()
+    return sorted(f.name[:-5] for f in files if f.name.endswith(".toml"))
+
+
+def _parse_toml(text: str, where: str) -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise BadInput(where, "<file>", f"valid TOML ({exc})") from None
+
+
+def load_raw(name_or_path: str | Path) -> dict:
+    """Read a spec as a raw dict: a built-in name or a path to a ``.toml`` file."""
+    s = str(name_or_path)
+    if s in builtin_names():
+        text = resources.files("campaigns.builtin").joinpath(f"{s}.toml").read_text()
+        raw = _parse_toml(text, f"builtin {s}")
+        raw.setdefault("name", s)
+        return raw
+    p = Path(s)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
+                           + ") or an existing .toml file")
+        raw = _parse_toml(p.read_text(), str(p))
+        raw.setdefault("name", p.stem)
+        return raw
+    raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
+                   + ") or an existing .toml file")
+
+
+def parse_set(item: str) -> tuple[str, object]:
+    """Parse one ``--set key=value``: a dotted key and a TOML literal (bare words are strings)."""
+    if "=" not in item:
+        raise BadInput("--set", item, "key=value with a dotted key and a TOML value")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise BadInput("--set", item, "key=value with a dotted key and a TOML value")
+    text = text.strip()
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text  # a bare word such as `controller=pi`
+    return key, value
+
+
+def apply_overrides(raw: dict, overrides: dict | None) -> dict:
+    """Return a copy of ``raw`` with ``{"a.b": value}`` overrides applied (dotted paths)."""
+    out = copy.deepcopy(raw)
+    for key, value in (overrides or {}).items():
+        parts = key.split(".")
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.get(part)
+            if nxt is None:
+                nxt = node[part] = {}
+            elif not isinstance(nxt, dict):
+                # `params.alpha = 1e-7` then `--set params.alpha.std=...`: promote to a table
+                if ".".join(parts[: i + 1]).startswith("params.") and i == 1:
+                    nxt = node[part] = {"dist": "fixed", "value": nxt}
+                else:
+                    raise BadInput(".".join(parts[: i + 1]), nxt, "a table (for dotted --set)")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _type_name(t) -> str:
+    return {str: "a string", int: "an integer", float: "a number", bool: "a boolean",
+            dict: "a table", list: "a list"}[t]
+
+
+def _check_type(field: str, value, t):
+    """Return ``value`` coerced to type ``t`` (ints accepted for floats), else raise BadInput."""
+    if t is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise BadInput(field, value, _type_name(t))
+        value = float(value)
+        if not math.isfinite(value):
+            raise BadInput(field, value, "a finite number")
+        return value
+    if t is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise BadInput(field, value, _type_name(t))
+    if not isinstance(value, t):
+        raise BadInput(field, value, _type_name(t))
+    return value
+
+
+def _unknown(field_prefix: str, table: dict, allowed) -> None:
+    for key in table:
+        if key not in allowed:
+            name = f"{field_prefix}{key}"
+            raise BadInput(name, table[key], "one of the keys " + ", ".join(sorted(allowed)))
+
+
+def _interval(lo, hi, lo_open, unit="") -> str:
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"{'(' if lo_open else '['}{lo_s}, {hi_s}]" + (f" {unit}" if unit else "")
+
+
+def _in_range(x: float, lo, hi, lo_open) -> bool:
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        return False
+    return not (hi is not None and x > hi)
+
+
+def _check_value(field: str, x: float, name: str) -> float:
+    _, lo, hi, lo_open, unit = PARAMS[name]
+    if not _in_range(x, lo, hi, lo_open):
+        raise BadInput(field, x, _interval(lo, hi, lo_open, unit))
+    return x
+
+
+def _int_at_least(field: str, value, lo: int) -> int:
+    value = _check_type(field, value, int)
+    if value < lo:
+        raise BadInput(field, value, f"an integer >= {lo}")
+    return value
+
+
+def _resolve_param(name: str, value) -> dict:
+    field = f"params.{name}"
+    if not isinstance(value, dict):
+        x = _check_value(field, _check_type(field, value, float), name)
+        return {"dist": "fixed", "value": x}
+    dist = value.get("dist", "fixed" if "value" in value else None)
+    if dist is None:
+        raise BadInput(f"{field}.dist", None, "one of " + ", ".join(DISTS))
+    dist = _check_type(f"{field}.dist", dist, str)
+    if dist not in DISTS:
+        raise BadInput(f"{field}.dist", dist, "one of " + ", ".join(DISTS))
+    keys = _DIST_KEYS[dist]
+    _unknown(f"{field}.", value, ("dist", *keys))
+    out: dict = {"dist": dist}
+    for k in keys:
+        if k not in value:
+            raise BadInput(f"{field}.{k}", None, f"a number (required by dist={dist!r})")
+        out[k] = _check_type(f"{field}.{k}", value[k], float)
+    if "std" in out and out["std"] < 0:
+        raise BadInput(f"{field}.std", out["std"], "[0, inf)")
+    # the support must lie inside the parameter's range: bounds are checked here, and normal
+    # draws (unbounded support) are checked again when sampled (sampling.py)
+    for k in ("value", "mean", "lo", "hi"):
+        if k in out:
+            _check_value(f"{field}.{k}", out[k], name)
+    if "lo" in out and out["lo"] > out["hi"]:
+        raise BadInput(f"{field}.lo", out["lo"], f"<= {field}.hi = {out['hi']:g}")
+    if dist == "truncnorm" and not out["lo"] <= out["mean"] <= out["hi"]:
+        # scipy's truncnorm is fine with the mean outside, but it is almost always a typo
+        raise BadInput(f"{field}.mean", out["mean"], f"[{out['lo']:g}, {out['hi']:g}] (lo..hi)")
+    return out
+
+
+def _resolve_segments(field: str, seg, n: int, steps: int) -> list[int]:
+    if seg is None:
+        if steps % n:
+            raise BadInput(field, None, f"a list of {n} segment lengths summing to steps={steps}"
+                           f" (steps is not divisible by {n})")
+        return [steps // n] * n
+    seg = _check_type(field, seg, list)
+    if len(seg) != n:
+        raise BadInput(field, seg, f"a list of {n} integers >= 1 (one per command)")
+    seg = [_int_at_least(f"{field}[{i}]", s, 1) for i, s in enumerate(seg)]
+    if sum(seg) != steps:
+        raise BadInput(field, seg, f"integers >= 1 summing to steps={steps}")
+    return seg
+
+
+def _resolve_commands(raw, steps: int) -> dict:
+    raw = {"rule": "fixed", "values_N": [100.0]} if raw is None else raw
+    raw = _check_type("commands", raw, dict)
+    rule = _check_type("commands.rule", raw.get("rule", "fixed"), str)
+    if rule not in RULES:
+        raise BadInput("commands.rule", rule, "one of " + ", ".join(RULES))
+    _unknown("commands.", raw, _COMMAND_KEYS[rule])
+    if rule == "fixed":
+        if "values_N" not in raw:
+            raise BadInput("commands.values_N", None, "a non-empty list of commands > 0 [N]")
+        vals = _check_type("commands.values_N", raw["values_N"], list)
+        if not vals:
+            raise BadInput("commands.values_N", vals, "a non-empty list of commands > 0 [N]")
+        vals = [_check_type(f"commands.values_N[{i}]", v, float) for i, v in enumerate(vals)]
+        for i, v in enumerate(vals):
+            if v <= 0:
+                raise BadInput(f"commands.values_N[{i}]", v, "(0, inf) N")
+        seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), len(vals),
+                                steps)
+        return {"rule": rule, "values_N": vals, "segment_steps": seg}
+    n = _int_at_least("commands.n_commands", raw.get("n_commands", 5), 1)
+    margin = _check_type("commands.margin", raw.get("margin", 0.05), float)
+    if not 0 <= margin < 0.5:
+        raise BadInput("commands.margin", margin, "[0, 0.5)")
+    seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), n, steps)
+    return {"rule": rule, "n_commands": n, "margin": margin, "segment_steps": seg}
+
+
+def _resolve_sweep(raw) -> dict:
+    raw = _check_type("sweep", raw, dict)
+    out = {}
+    for name, vals in raw.items():
+        field = f"sweep.{name}"
+        if name not in SWEEPABLE:
+            raise BadInput(field, vals, "a sweep over one of " + ", ".join(SWEEPABLE))
+        vals = _check_type(field, vals, list)
+        if not vals:
+            raise BadInput(field, vals, "a non-empty list of values")
+        out[name] = [_check_value(f"{field}[{i}]", _check_type(f"{field}[{i}]", v, float), name)
+                     for i, v in enumerate(vals)]
+    if not out:
+        raise BadInput("sweep", raw, "a table param -> non-empty list of values")
+    return out
+
+
+def sweep_points(spec: dict) -> list[tuple[str, float]]:
+    """The sweep's points in order: ``[(param, value), ...]`` (empty without a sweep)."""
+    return [(k, v) for k, vals in (spec.get("sweep") or {}).items() for v in vals]
+
+
+def resolve(raw: dict, overrides: dict | None = None) -> dict:
+    """Validate a raw spec (plus dotted overrides) and return the fully resolved spec.
+
+    Raises
+    ------
+    BadInput
+        naming the offending field by its dotted path and the allowed values.
+    """
+    raw = apply_overrides(raw, overrides)
+    _unknown("", raw, _TOP)
+    for key, t in _TOP.items():
+        if key in raw:
+            raw[key] = _check_type(key, raw[key], t)
+    if raw.get("format", SPEC_FORMAT) != SPEC_FORMAT:
+        raise BadInput("format", raw["format"], f"{SPEC_FORMAT} (the spec format this code reads)")
+    spec: dict = {"format": SPEC_FORMAT}
+    spec["name"] = raw.get("name", "campaign")
+    if not spec["name"] or "/" in spec["name"]:
+        raise BadInput("name", spec["name"], "a non-empty name without '/'")
+    for key, default in DEFAULTS.items():
+        spec[key] = raw.get(key, default)
+    spec["seed"] = _int_at_least("seed", spec["seed"], 0)
+    spec["steps"] = _int_at_least("steps", spec["steps"], 1)
+    spec["chunk"] = _int_at_least("chunk", spec["chunk"], 1)
+    if not 0 < spec["dt_s"] <= 10.0:
+        raise BadInput("dt_s", spec["dt_s"], "(0, 10] s")
+    # the inlet is a fixed-geometry M 3.25 conical-shock design (physics.md §3): keep Mach near it
+    if not 2.0 <= spec["mach"] <= 4.5:
+        raise BadInput("mach", spec["mach"], "[2, 4.5]")
+    for key, allowed in (("controller", CONTROLLERS), ("equilibrium", EQUILIBRIA),
+                         ("histories", HISTORIES)):
+        if spec[key] not in allowed:
+            raise BadInput(key, spec[key], "one of " + ", ".join(allowed))
+
+    conv = _check_type("convergence", raw.get("convergence", {}), dict)
+    _unknown("convergence.", conv, ("tol", "window"))
+    tol = _check_type("convergence.tol", conv.get("tol", 0.01), float)
+    if not tol > 0:
+        raise BadInput("convergence.tol", tol, "(0, inf) (relative)")
+    window = _int_at_least("convergence.window", conv.get("window", 50), 1)
+    spec["convergence"] = {"tol": tol, "window": window}
+
+    params = _check_type("params", raw.get("params", {}), dict)
+    _unknown("params.", params, PARAMS)
+    spec["params"] = {name: _resolve_param(name, params.get(name, PARAMS[name][0]))
+                      for name in PARAMS}
+
+    spec["commands"] = _resolve_commands(raw.get("commands"), spec["steps"])
+    shortest = min(spec["commands"]["segment_steps"])
+    if window > shortest:
+        raise BadInput("convergence.window", window,
+                       f"[1, {shortest}] (the shortest command segment)")
+
+    if "sweep" in raw:
+        spec["sweep"] = _resolve_sweep(raw["sweep"])
+        n_points = len(sweep_points(spec))
+        spec["cases"] = raw.get("cases", n_points)
+    spec["cases"] = _int_at_least("cases", spec["cases"], 1)
+    return spec
+
+
+def load(name_or_path, overrides: dict | None = None) -> dict:
+    """Read (built-in name or TOML path), override and validate: the resolved spec."""
+    if isinstance(name_or_path, dict):
+        return resolve(name_or_path, overrides)
+    return resolve(load_raw(name_or_path), overrides)
+
+
+def canonical_json(spec: dict) -> str:
+    """The spec as canonical JSON (sorted keys, no spaces): what :func:`spec_hash` hashes."""
+    return json.dumps(spec, sort_keys=True, separators=(",", ":"))
+
+
+def spec_hash(spec: dict) -> str:
+    """sha256 (hex) of the canonical JSON of a resolved spec."""
+    return hashlib.sha256(canonical_json(spec).encode()).hexdigest()
+
+
+def n_chunks(spec: dict) -> int:
+    """Number of chunks of ``spec['chunk']`` cases."""
+    return -(-spec["cases"] // spec["chunk"])
+
+
+def chunk_case_ids(spec: dict, index: int) -> range:
+    """Case ids of chunk ``index``."""
+    lo = index * spec["chunk"]
+    return range(lo, min(lo + spec["chunk"], spec["cases"]))
+
+
+def convergence_text(spec: dict) -> str:
+    """The convergence definition in words (recorded with every result)."""
+    c = spec["convergence"]
+    return (f"converged iff thrust is finite throughout and, for every command segment, "
+            f"|thrust - command| <= {c['tol']:g} * command over the last {c['window']} steps of "
+            f"the segment" + ("; the run ends at burnout" if spec["stop_at_burnout"] else ""))
