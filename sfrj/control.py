@@ -249,9 +249,7 @@ def dare_residual(A, B, Q, R, X):
     AtXA = A.T @ X @ A
     corr = BtXA.T @ jnp.linalg.solve(S, BtXA)
     res = AtXA - X - corr + Q
-    scale = (
-        jnp.linalg.norm(AtXA) + jnp.linalg.norm(X) + jnp.linalg.norm(corr) + jnp.linalg.norm(Q)
-    )
+    scale = jnp.linalg.norm(AtXA) + jnp.linalg.norm(X) + jnp.linalg.norm(corr) + jnp.linalg.norm(Q)
     return jnp.linalg.norm(res) / jnp.maximum(scale, jnp.finfo(jnp.float64).tiny)
 
 
