@@ -1,0 +1,384 @@
+"""Tabulated HP equilibrium: the grid, the JAX lookup and the self-describing table file.
+
+Grid design
+-----------
+The table is uniform in a transformed coordinate on every axis, so the cell of a query is found
+by arithmetic (``floor``), never by ``searchsorted``:
+
+- ``phi_G``: uniform in ``s = asinh((phi_G - phi_center) / phi_width)``, a smooth stretching
+  that puts nodes closer together near ``phi_center`` (the stoichiometric bend) and further
+  apart on the rich side; ``phi_width = inf`` gives uniform spacing in ``phi_G``;
+- ``T_2``: uniform in ``T_2``;
+- ``p_4``: uniform in ``log p_4`` (equilibrium depends on pressure through ``log p``).
+
+Stored outputs are ``T_eq [K], gamma [-], R [J/(kg K)]`` and ``log X_CO`` (X_CO spans seven
+orders of magnitude over the domain; its logarithm is smooth, and ``exp`` keeps it positive).
+
+Interpolation
+-------------
+Tensor product, one order per axis: linear (2 nodes) or Catmull-Rom cubic (4 nodes, C1, on the
+uniform transformed grid). An axis interpolated by Catmull-Rom carries one ghost node beyond
+each end of the domain, tabulated like the others, so the stencil never leaves the table. The
+shipped table uses ``method="cubic-phi"``: cubic in ``phi_G`` (the axis where the outputs bend),
+linear in ``T_2`` and ``log p_4`` (where they are nearly linear); ``benchmarks/bench_lookup.py``
+measures it against plain multilinear.
+
+Queries outside the domain are clamped onto it and flagged (``clamped=True``); they never give
+NaN. A NaN query gives NaN outputs (so a non-finite plant state stays visible).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import io
+import itertools
+import json
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sfrj.equilibrium import EquilibriumState
+
+#: Version of the file layout; a file with another version is refused.
+SCHEMA_VERSION = 1
+#: Stored output channels, in this order along the last axis of ``values``.
+CHANNELS = ("T_eq", "gamma", "R", "log_X_CO")
+#: Interpolation orders (nodes per axis: 2 linear, 4 Catmull-Rom) for (phi_G, T_2, log p_4).
+METHODS = {
+    "linear": (2, 2, 2),
+    "cubic-phi": (4, 2, 2),
+    "cubic-phi-T": (4, 4, 2),
+    "cubic-phi-p": (4, 2, 4),
+    "cubic": (4, 4, 4),
+}
+DEFAULT_TABLE = "default_table.npz"
+
+
+class TableError(ValueError):
+    """A table file that cannot be used: unreadable, corrupted, wrong schema or inconsistent."""
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """The table grid [SI units]. ``n_*`` count the nodes inside the domain, ends included.
+
+    Attributes
+    ----------
+    phi_min, phi_max : domain of the gas-phase equivalence ratio phi_G [-]
+    n_phi : nodes in phi_G
+    phi_center, phi_width : stretching ``s = asinh((phi_G - phi_center)/phi_width)`` [-];
+        ``phi_width = inf`` is uniform in phi_G
+    T2_min, T2_max, n_T2 : combustor-entrance temperature T_2 [K], uniform
+    p4_min, p4_max, n_p4 : station-4 pressure p_4 [Pa], uniform in log p_4
+    method : interpolation, a key of :data:`METHODS`
+    """
+
+    phi_min: float = 0.3
+    phi_max: float = 2.0
+    n_phi: int = 61
+    phi_center: float = 1.0
+    phi_width: float = 0.5
+    T2_min: float = 500.0
+    T2_max: float = 1000.0
+    n_T2: int = 41
+    p4_min: float = 3.0e3
+    p4_max: float = 150.0e3
+    n_p4: int = 33
+    method: str = "cubic-phi"
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method={self.method!r}: allowed {sorted(METHODS)}")
+        for lo, hi, n, name in self._ranges():
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"{name}: need finite min < max, got [{lo}, {hi}]")
+            if int(n) != n or n < 2:
+                raise ValueError(f"n_{name}: need an integer >= 2, got {n}")
+        if self.phi_min <= 0 or self.T2_min <= 0 or self.p4_min <= 0:
+            raise ValueError("phi_min, T2_min and p4_min must be positive")
+        if not self.phi_width > 0:
+            raise ValueError(f"phi_width must be > 0 (inf for uniform), got {self.phi_width}")
+        phi, T, _ = self.nodes()
+        if phi[0] <= 0.0 or T[0] <= 0.0:  # a cubic axis's ghost node must still be physical
+            raise ValueError(
+                f"the ghost node below the domain is unphysical (phi_G={phi[0]:.3g}, "
+                f"T_2={T[0]:.3g} K): use more nodes, a narrower range or method='linear'"
+            )
+
+    def _ranges(self):
+        return ((self.phi_min, self.phi_max, self.n_phi, "phi"),
+                (self.T2_min, self.T2_max, self.n_T2, "T2"),
+                (self.p4_min, self.p4_max, self.n_p4, "p4"))
+
+    @property
+    def orders(self) -> tuple[int, int, int]:
+        return METHODS[self.method]
+
+    @property
+    def ghosts(self) -> tuple[int, int, int]:
+        """Ghost nodes beyond each end, per axis (1 for a cubic axis)."""
+        return tuple(o // 2 - 1 for o in self.orders)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Stored nodes per axis, ghosts included."""
+        n = (self.n_phi, self.n_T2, self.n_p4)
+        return tuple(int(k) + 2 * g for k, g in zip(n, self.ghosts, strict=True))
+
+    # --- transformed coordinates (work on NumPy and JAX arrays alike) -------------------------
+    def s_phi(self, phi_G, xp=np):
+        if math.isinf(self.phi_width):
+            return phi_G
+        return xp.arcsinh((phi_G - self.phi_center) / self.phi_width)
+
+    def phi_of_s(self, s):
+        if math.isinf(self.phi_width):
+            return s
+        return self.phi_center + self.phi_width * np.sinh(s)
+
+    def transformed_bounds(self):
+        """(lo, hi) of each axis in its uniform coordinate (s, T_2, log p_4)."""
+        return ((float(self.s_phi(self.phi_min)), float(self.s_phi(self.phi_max))),
+                (self.T2_min, self.T2_max),
+                (math.log(self.p4_min), math.log(self.p4_max)))
+
+    def nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Node coordinates in physical units (phi_G [-], T_2 [K], p_4 [Pa]), ghosts included."""
+        out = []
+        n = (self.n_phi, self.n_T2, self.n_p4)
+        for (lo, hi), k, g in zip(self.transformed_bounds(), n, self.ghosts, strict=True):
+            h = (hi - lo) / (k - 1)
+            out.append(lo + h * np.arange(-g, k + g))
+        return self.phi_of_s(out[0]), out[1], np.exp(out[2])
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["phi_width"] = "inf" if math.isinf(self.phi_width) else self.phi_width
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> GridSpec:
+        d = dict(d)
+        d["phi_width"] = float(d["phi_width"])
+        return cls(**d)
+
+
+def _weights(t, order):
+    """Interpolation weights of the ``order`` stencil nodes for local coordinate t in [0, 1]."""
+    if order == 2:
+        return jnp.stack([1.0 - t, t], axis=-1)
+    t2 = t * t
+    t3 = t2 * t
+    # Catmull-Rom (cubic Hermite with centred-difference slopes): C1, exact for quadratics.
+    return 0.5 * jnp.stack(
+        [-t3 + 2.0 * t2 - t, 3.0 * t3 - 5.0 * t2 + 2.0, -3.0 * t3 + 4.0 * t2 + t, t3 - t2],
+        axis=-1,
+    )
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Table:
+    """Tabulated HP equilibrium behind the equilibrium protocol (pure JAX, float64).
+
+    A JAX pytree: ``values`` (stored nodes x 4 channels, flattened to rows) is the only leaf;
+    the grid, ``f_stoich`` and the provenance (a JSON string) are static.
+
+    Attributes
+    ----------
+    values : (N, 4) array, rows in C order of the grid ``spec.shape``, channels :data:`CHANNELS`
+    spec : the grid
+    f_stoich : stoichiometric fuel/air mass ratio of the tabulated air and fuel [-]
+    provenance_json : build provenance and error certificate, as JSON
+    """
+
+    values: jax.Array
+    spec: GridSpec = field(metadata=dict(static=True))
+    f_stoich: float = field(metadata=dict(static=True))
+    provenance_json: str = field(default="{}", metadata=dict(static=True))
+
+    @property
+    def provenance(self) -> dict:
+        return json.loads(self.provenance_json)
+
+    @property
+    def certificate(self) -> dict | None:
+        return self.provenance.get("certificate")
+
+    def grid_values(self) -> np.ndarray:
+        """The stored values as a NumPy array of shape ``spec.shape + (4,)``."""
+        return np.asarray(self.values).reshape(self.spec.shape + (len(CHANNELS),))
+
+    def lookup(self, phi_G, T_2, p_4) -> EquilibriumState:
+        """HP equilibrium at (phi_G [-], T_2 [K], p_4 [Pa]), interpolated; broadcasts.
+
+        Returns an :class:`~sfrj.equilibrium.EquilibriumState` (T_eq [K], gamma [-],
+        R [J/(kg K)], X_CO [-], clamped). Queries outside the grid are clamped onto it and
+        flagged with ``clamped=True``. jit-, vmap- and grad-able.
+        """
+        return _lookup(self, phi_G, T_2, p_4)
+
+    def save(self, path) -> Path:
+        return save_table(self, path)
+
+
+@jax.jit
+def _lookup(table: Table, phi_G, T_2, p_4) -> EquilibriumState:
+    spec = table.spec
+    phi_G, T_2, p_4 = jnp.broadcast_arrays(
+        jnp.asarray(phi_G, jnp.float64), jnp.asarray(T_2, jnp.float64),
+        jnp.asarray(p_4, jnp.float64),
+    )
+    clamped = ((phi_G < spec.phi_min) | (phi_G > spec.phi_max) | (T_2 < spec.T2_min)
+               | (T_2 > spec.T2_max) | (p_4 < spec.p4_min) | (p_4 > spec.p4_max))
+    coords = (
+        spec.s_phi(jnp.clip(phi_G, spec.phi_min, spec.phi_max), xp=jnp),
+        jnp.clip(T_2, spec.T2_min, spec.T2_max),
+        jnp.log(jnp.clip(p_4, spec.p4_min, spec.p4_max)),
+    )
+    shape = spec.shape
+    strides = (shape[1] * shape[2], shape[2], 1)
+    n_dom = (spec.n_phi, spec.n_T2, spec.n_p4)
+    base = 0
+    ts = []
+    for x, (lo, hi), n, stride in zip(
+        coords, spec.transformed_bounds(), n_dom, strides, strict=True
+    ):
+        h = (hi - lo) / (n - 1)
+        u = (x - lo) * (1.0 / h)  # index coordinate inside the domain, [0, n-1]
+        # cell; the last cell takes u = n-1 with t = 1. A NaN query gets cell 0 (the gather
+        # index must stay in bounds) and NaN weights, so its outputs are NaN.
+        i = jnp.clip(jnp.nan_to_num(jnp.floor(u)), 0, n - 2)
+        # Stored index = domain index + ghosts; a cubic stencil starts one node before the cell,
+        # so for both orders the stencil starts at stored index i.
+        base = base + i.astype(jnp.int32) * stride
+        ts.append(u - i)
+    axis_weights = [_weights(t, order) for t, order in zip(ts, spec.orders, strict=True)]
+    # One gather of a 4-channel row per stencil corner, accumulated in an unrolled sum: on the
+    # XLA CPU backend this is ~2x faster than one (..., K, 4) gather contracted by einsum.
+    out = 0.0
+    for corner in itertools.product(*(range(o) for o in spec.orders)):
+        off = sum(c * st for c, st in zip(corner, strides, strict=True))
+        w = axis_weights[0][..., corner[0]] * axis_weights[1][..., corner[1]]
+        w = w * axis_weights[2][..., corner[2]]
+        row = table.values.at[base + off].get(mode="promise_in_bounds")  # (..., 4)
+        out = out + w[..., None] * row
+    return EquilibriumState(out[..., 0], out[..., 1], out[..., 2], jnp.exp(out[..., 3]), clamped)
+
+
+# --- the file ---------------------------------------------------------------------------------
+_ARRAYS = ("values", "retried_coords", "retried_solver", "filled_coords")
+
+
+def _digest(arrays: dict[str, np.ndarray], meta_json: str) -> str:
+    """SHA-256 over every data array (name, dtype, shape, bytes) and the metadata JSON."""
+    h = hashlib.sha256()
+    for name in _ARRAYS:
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    h.update(meta_json.encode())
+    return h.hexdigest()
+
+
+def _records(table: Table) -> dict[str, np.ndarray]:
+    prov = table.provenance
+    rec = prov.get("failures", {})
+    retried = rec.get("retried", [])
+    filled = rec.get("filled", [])
+    return {
+        "retried_coords": np.array([r[:3] for r in retried], float).reshape(-1, 3),
+        "retried_solver": np.array([str(r[3]) for r in retried], dtype="U16").reshape(-1),
+        "filled_coords": np.array(filled, float).reshape(-1, 3),
+    }
+
+
+def save_table(table: Table, path) -> Path:
+    """Write ``table`` to one self-describing ``.npz`` file (written atomically)."""
+    path = Path(path)
+    meta = {
+        "schema_version": SCHEMA_VERSION,
+        "grid": table.spec.to_dict(),
+        "channels": list(CHANNELS),
+        "f_stoich": table.f_stoich,
+        "provenance": table.provenance,
+    }
+    meta_json = json.dumps(meta, sort_keys=True)
+    arrays = {"values": np.asarray(table.values, np.float64).reshape(table.spec.shape + (4,))}
+    arrays.update(_records(table))
+    digest = _digest(arrays, meta_json)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, meta=np.array(meta_json), sha256=np.array(digest), **arrays)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buf.getvalue())
+    tmp.replace(path)
+    return path
+
+
+def load_table(path) -> Table:
+    """Read and verify a table file; raises :class:`TableError` naming the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise TableError(f"table file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except Exception as exc:  # zip/CRC/format errors from a damaged file
+        raise TableError(f"table file {path} is unreadable or corrupted: {exc}") from None
+    missing = [k for k in ("meta", "sha256", *_ARRAYS) if k not in data]
+    if missing:
+        raise TableError(f"table file {path} lacks {missing}: not an sfrj table")
+    meta_json = str(data["meta"])
+    try:
+        meta = json.loads(meta_json)
+    except json.JSONDecodeError as exc:
+        raise TableError(f"table file {path}: metadata is not valid JSON ({exc})") from None
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise TableError(
+            f"table file {path} has schema version {version!r}, this code reads version "
+            f"{SCHEMA_VERSION}; rebuild it with `sfrj table build`"
+        )
+    digest = _digest(data, meta_json)
+    if digest != str(data["sha256"]):
+        raise TableError(
+            f"table file {path} fails its SHA-256 checksum (stored {str(data['sha256'])[:12]}..., "
+            f"computed {digest[:12]}...): the data were modified or corrupted"
+        )
+    try:
+        spec = GridSpec.from_dict(meta["grid"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise TableError(f"table file {path}: bad grid spec ({exc})") from None
+    values = data["values"]
+    if values.shape != spec.shape + (len(CHANNELS),) or values.dtype != np.float64:
+        raise TableError(
+            f"table file {path}: values have shape {values.shape} {values.dtype}, the grid "
+            f"needs {spec.shape + (len(CHANNELS),)} float64"
+        )
+    if not np.all(np.isfinite(values)):
+        raise TableError(f"table file {path}: values contain non-finite entries")
+    return Table(
+        values=jnp.asarray(values.reshape(-1, len(CHANNELS))),
+        spec=spec,
+        f_stoich=float(meta["f_stoich"]),
+        provenance_json=json.dumps(meta["provenance"], sort_keys=True),
+    )
+
+
+def default_table_path() -> Path:
+    """Where the shipped table lives (package data)."""
+    return Path(str(resources.files("surrogate") / "data" / DEFAULT_TABLE))
+
+
+@functools.lru_cache(maxsize=1)
+def default_table() -> Table:
+    """The shipped default table (loaded once, verified, cached)."""
+    return load_table(default_table_path())
