@@ -421,3 +421,201 @@ def dmac_gain(Theta, C, Q, R, K_prev, *, n_xi: int = 3, sign_guard=False, iters:
     K_prev = jnp.asarray(K_prev, dtype=jnp.float64).reshape(K_cand.shape)
     K = jnp.where(accepted, K_cand, K_prev)
     return GainResult(K, accepted, g, x_norm, residual, cert)
+
+
+# --------------------------------------------------------------------------------------------
+# 7. Fast path: warm-started Hewer (Newton–Kleinman) with a Lyapunov certificate (dmac.md §11)
+# --------------------------------------------------------------------------------------------
+
+
+def _stein(F, M):
+    """X with X - F^T X F = M (Kronecker form, row-major vec: vec(F^T X F) = (F^T (x) F^T) vec X)."""
+    n = F.shape[0]
+    L = jnp.eye(n * n, dtype=jnp.float64) - jnp.kron(F.T, F.T)
+    return _sym(jnp.linalg.solve(L, M.reshape(-1)).reshape(n, n))
+
+
+def _hewer_steps(Aa, Ba, Q, R, K, steps):
+    """``steps`` >= 1 Hewer steps from K (LQR sign).
+
+    Returns (X of the first K, X of the last K, last K, new K).
+    """
+    Xs = []
+    K_old = K
+    for _ in range(steps):  # static and small: unrolled
+        K_old = K
+        X = _stein(Aa - Ba @ K, Q + K.T @ R @ K)
+        Xs.append(X)
+        K = lqr_gain_from_X(Aa, Ba, R, X)
+    return Xs[0], Xs[-1], K_old, K
+
+
+def _lyapunov_ok(X, F):
+    """X > 0 and X - F^T X F > 0 (numerically): then rho(F) < 1 whatever produced X."""
+    finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(F))
+    Xs = jnp.where(finite, X, jnp.eye(X.shape[0]))
+    Fs = jnp.where(finite, F, 0.0)
+    pos = jnp.linalg.eigvalsh(Xs)[0] > 0.0
+    dec = jnp.linalg.eigvalsh(_sym(Xs - Fs.T @ Xs @ Fs))[0] > 0.0
+    return finite & pos & dec
+
+
+class _HewerCase(NamedTuple):
+    K_lqr: jax.Array  # (1, n + 1) LQR sign
+    X: jax.Array
+    certified: jax.Array
+    start_stable: jax.Array
+    residual: jax.Array
+
+
+def _hewer_case(Aa, Ba, Q, R, K_start, steps, step_tol, res_tol):
+    X0, X, K_old, K_new = _hewer_steps(Aa, Ba, Q, R, K_start, steps)
+    step = jnp.linalg.norm(K_new - K_old) / jnp.maximum(jnp.linalg.norm(K_new), 1e-300)
+    residual = dare_residual(Aa, Ba, Q, R, X)
+    certified = (
+        _lyapunov_ok(X, Aa - Ba @ K_new)
+        & (step < step_tol)
+        & (residual < res_tol)
+        & jnp.all(jnp.isfinite(K_new))
+    )
+    # Hewer from a stabilizing gain converges monotonically: such a case is worth more steps.
+    start_stable = _lyapunov_ok(X0, Aa - Ba @ K_start)
+    return _HewerCase(K_new, X, certified, start_stable, residual)
+
+
+def _compact_map(mask, fn, size, args, out):
+    """Apply batched ``fn`` to the cases where ``mask`` holds, ``size`` at a time.
+
+    A ``lax.while_loop`` over fixed-size compacted chunks (``jnp.nonzero(size=...)``): the work
+    is proportional to the number of masked cases, not the batch, and shapes stay static, so it
+    runs inside ``lax.scan``. ``out`` (a pytree with the batch leading) holds the defaults.
+    """
+    N = mask.shape[0]
+
+    def cond(state):
+        return jnp.any(state[0])
+
+    def body(state):
+        remaining, out = state
+        idx = jnp.nonzero(remaining, size=size, fill_value=N)[0]
+        valid = idx < N
+        sub = jax.tree_util.tree_map(lambda a: a[jnp.where(valid, idx, 0)], args)
+        res = fn(*sub)
+        dst = jnp.where(valid, idx, N)  # out of range: dropped
+        out = jax.tree_util.tree_map(lambda o, r: o.at[dst].set(r, mode="drop"), out, res)
+        remaining = remaining.at[dst].set(False, mode="drop")
+        return remaining, out
+
+    return lax.while_loop(cond, body, (mask, out))[1]
+
+
+def hewer_gain(
+    Theta,
+    C,
+    Q,
+    R,
+    K_prev,
+    g_prev,
+    *,
+    n_xi: int = 3,
+    sign_guard=False,
+    steps: int = 2,
+    extra_steps: int = 3,
+    extra_size: int = 32,
+    fallback_size: int = 8,
+    iters: int = 30,
+    step_tol: float = 1e-6,
+    res_tol: float = 1e-10,
+):
+    """Batched fast DMAC gain: warm Hewer steps, Lyapunov certificate, SDA fallback (dmac.md §11).
+
+    Works on a whole BATCH (leading axis) and is meant to be called once per step inside
+    ``lax.scan`` (not under ``vmap``: the fallbacks are compacted across the batch, which needs
+    to see the batch). Per case:
+
+    1. DC gain g and the sign guard;
+    2. warm start from the carried gain; negate its K_q if sign(g) changed since that gain was
+       certified (the old gain then cannot stabilize, the negated one is the natural guess);
+    3. ``steps`` Hewer (Newton–Kleinman) steps: Stein X - F^T X F = Q + K^T R K with
+       F = Aa - Ba K, then K = (R + Ba^T X Ba)^-1 Ba^T X Aa;
+    4. certified iff X > 0 and X - F^T X F > 0 for the new gain (Lyapunov), the last relative
+       gain step < ``step_tol`` and the relative residual < ``res_tol``;
+    5. uncertified cases that started from a stabilizing gain: ``extra_steps`` more steps on
+       compacted chunks of ``extra_size``;
+    6. accept if certified, the guard passes, ||X||_F < 1e8 and max|K| < 1e6;
+    7. cases still uncertified (guard passing) go to :func:`dmac_gain` (SDA-30 with the
+       acceptance test of dmac.md §5) on compacted chunks of ``fallback_size``.
+
+    Parameters
+    ----------
+    Theta : array, shape (N, n_xi, n_reg)
+        RLS estimates.
+    C, Q, R : arrays
+        As in :func:`dmac_gain` (shared by the batch).
+    K_prev : array, shape (N, 1, n_xi + 1)
+        Last accepted gains, DMAC sign (zeros before the first acceptance).
+    g_prev : array, shape (N,)
+        DC gain at which ``K_prev`` was accepted (NaN before the first acceptance).
+    n_xi, iters : int, static
+        As in :func:`dmac_gain`.
+    sign_guard : bool
+        Known-sign guard (a Python bool or a traced bool / per-case bool array).
+    steps, extra_steps, extra_size, fallback_size : int, static
+        Hewer steps for the whole batch, more steps for the converging cases, and the chunk
+        sizes of the two compacted stages.
+    step_tol, res_tol : float
+        Certification thresholds of step 4.
+
+    Returns
+    -------
+    result : GainResult
+        Batched; ``certificate`` is 0 where the Lyapunov certificate held, else SDA's ||A_k||_F.
+    g_ref : jax.Array, shape (N,)
+        DC gain belonging to the returned gain (g where accepted, else ``g_prev``): carry it.
+    """
+    Theta = jnp.asarray(Theta, dtype=jnp.float64)
+    Q = jnp.asarray(Q, dtype=jnp.float64)
+    R = _as2d(R)
+    K_prev = jnp.asarray(K_prev, dtype=jnp.float64)
+    g_prev = jnp.asarray(g_prev, dtype=jnp.float64)
+    N = Theta.shape[0]
+    guard_flag = jnp.broadcast_to(jnp.asarray(sign_guard), (N,))
+
+    def prep(Th, Kp, gp):
+        A, B = Th[:, :n_xi], Th[:, n_xi : n_xi + 1]
+        Aa, Ba = lqi_augment(A, B, C)
+        g = dc_gain(A, B, C)
+        flip = jnp.isfinite(gp) & jnp.isfinite(g) & (jnp.sign(g) * jnp.sign(gp) < 0)
+        K0 = -Kp.reshape(1, n_xi + 1)
+        K0 = K0.at[:, n_xi:].multiply(jnp.where(flip, -1.0, 1.0))
+        return Aa, Ba, g, K0
+
+    Aa, Ba, g, K0 = jax.vmap(prep)(Theta, K_prev, g_prev)
+    guard_ok = jnp.logical_or(~guard_flag, jnp.isfinite(g) & (g < 0.0))
+
+    def hewer(steps_):
+        return jax.vmap(lambda a, b, k: _hewer_case(a, b, Q, R, k, steps_, step_tol, res_tol))
+
+    hc = hewer(steps)(Aa, Ba, K0)
+    # 5. more Hewer steps where the start gain was stabilizing but not yet certified.
+    more = guard_ok & ~hc.certified & hc.start_stable
+    hc = _compact_map(more, hewer(extra_steps), extra_size, (Aa, Ba, hc.K_lqr), hc)
+
+    K_new = -hc.K_lqr
+    x_norm = jnp.linalg.norm(hc.X, axis=(1, 2))
+    caps = (x_norm < X_NORM_CAP) & (jnp.max(jnp.abs(K_new), axis=(1, 2)) < K_MAX_CAP)
+    accepted = hc.certified & guard_ok & caps
+    K = jnp.where(accepted[:, None, None], K_new, K_prev)
+    result = GainResult(K, accepted, g, x_norm, hc.residual, jnp.zeros(N))
+
+    # 7. SDA-30 with the full acceptance test where no certificate was obtained.
+    fallback = guard_ok & ~hc.certified
+
+    def sda(Th, Kp, gf):
+        return jax.vmap(
+            lambda t, k, s: dmac_gain(t, C, Q, R, k, n_xi=n_xi, sign_guard=s, iters=iters)
+        )(Th, Kp, gf)
+
+    result = _compact_map(fallback, sda, fallback_size, (Theta, K_prev, guard_flag), result)
+    g_ref = jnp.where(result.accepted, result.dc_gain, g_prev)
+    return result, g_ref

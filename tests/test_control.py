@@ -22,6 +22,7 @@ from sfrj.control import (
     dare_residual,
     dc_gain,
     dmac_gain,
+    hewer_gain,
     lqi_augment,
     lqi_gain,
     lqr_gain_from_X,
@@ -117,6 +118,8 @@ def _rel(a, b):
 
 
 _lqi_batch = jax.jit(jax.vmap(lambda A, B: lqi_gain(A, B, C, Q4, R1)))
+# Single-system dmac_gain, compiled (eager lax.scan calls are slow).
+_gain1 = jax.jit(dmac_gain, static_argnames=("n_xi", "sign_guard", "iters"))
 _dmac_batch = jax.jit(jax.vmap(lambda Th, Kp: dmac_gain(Th, C, Q4, R1, Kp)))
 
 
@@ -335,8 +338,8 @@ def test_sign_guard():
         B = (np.eye(3) - A) @ np.array([[0.3], [-0.2], [g]])
         Theta = np.concatenate([A, B], axis=1)
         K_prev = np.full((1, 4), 7.0)
-        plain = dmac_gain(Theta, C, Q4, R1, K_prev)
-        guarded = dmac_gain(Theta, C, Q4, R1, K_prev, sign_guard=True)
+        plain = _gain1(Theta, C, Q4, R1, K_prev)
+        guarded = _gain1(Theta, C, Q4, R1, K_prev, sign_guard=True)
         assert abs(float(plain.dc_gain) - g) < 1e-12  # B built so that g is exact
         assert bool(plain.accepted)  # stabilizable either sign
         assert bool(guarded.accepted) == (g < 0)  # guard: dT/du < 0 is known
@@ -363,8 +366,8 @@ def test_affine_column_ignored():
     A, B = fam_generic(rng, 1)[0]
     Th4 = np.concatenate([A, B], axis=1)
     Th5 = np.concatenate([Th4, rng.standard_normal((3, 1))], axis=1)
-    r4 = dmac_gain(Th4, C, Q4, R1, np.zeros((1, 4)))
-    r5 = dmac_gain(Th5, C, Q4, R1, np.zeros((1, 4)))
+    r4 = _gain1(Th4, C, Q4, R1, np.zeros((1, 4)))
+    r5 = _gain1(Th5, C, Q4, R1, np.zeros((1, 4)))
     np.testing.assert_array_equal(np.asarray(r5.K), np.asarray(r4.K))  # same arithmetic
 
 
@@ -378,15 +381,15 @@ def test_dc_gain_and_degenerate_inputs():
     B = np.array([[1.0], [2.0], [3.0]])
     assert np.isnan(float(dc_gain(np.eye(3), B, C)))
     K_prev = np.ones((1, 4))
-    r = dmac_gain(np.concatenate([np.eye(3), B], axis=1), C, Q4, R1, K_prev)
+    r = _gain1(np.concatenate([np.eye(3), B], axis=1), C, Q4, R1, K_prev)
     assert not bool(r.accepted)  # A = I with one input: eigenvalue 1 uncontrollable
     np.testing.assert_array_equal(np.asarray(r.K), K_prev)
     # Non-finite Theta: rejected, K_prev kept.
-    r = dmac_gain(np.full((3, 4), np.nan), C, Q4, R1, K_prev)
+    r = _gain1(np.full((3, 4), np.nan), C, Q4, R1, K_prev)
     assert not bool(r.accepted)
     np.testing.assert_array_equal(np.asarray(r.K), K_prev)
     # Theta = 0 (k = 0): B = 0, unstabilizable, rejected.
-    r = dmac_gain(np.zeros((3, 4)), C, Q4, R1, np.zeros((1, 4)))
+    r = _gain1(np.zeros((3, 4)), C, Q4, R1, np.zeros((1, 4)))
     assert not bool(r.accepted)
 
 
@@ -479,3 +482,93 @@ def test_vmap_equals_loop():
         Ti, Pi = rls_update(Theta[i], P[i], phis[i], xis[i], 0.999)
         np.testing.assert_allclose(np.asarray(Tb[i]), np.asarray(Ti), rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(np.asarray(Pb[i]), np.asarray(Pi), rtol=1e-12, atol=1e-15)
+
+
+# ------------------------------------------------------------------------------------------
+# Fast path: warm Hewer + Lyapunov certificate + compacted SDA fallback vs SDA-30 everywhere
+# ------------------------------------------------------------------------------------------
+
+
+def _rls_sequences(seed, N, T, lam, noise, u_std):
+    """Theta_k of open-loop RLS runs on random plants (static, stable, marginal, weak input)."""
+    rng = np.random.default_rng(seed)
+    A = np.zeros((N, 3, 3))
+    for c in range(N):
+        if c % 4:
+            M = rng.standard_normal((3, 3))
+            A[c] = M * rng.uniform(0.2, 1.05) / np.max(np.abs(np.linalg.eigvals(M)))
+    B = rng.standard_normal((N, 3, 1)) * np.where(np.arange(N) % 4 == 3, 0.05, 1.0)[:, None, None]
+    Th, P = jax.vmap(lambda _: rls_init())(jnp.arange(N))
+    xi = rng.uniform(-0.5, 0.5, (N, 3))
+    upd = jax.jit(jax.vmap(rls_update, in_axes=(0, 0, 0, 0, None)))
+    out = []
+    for _ in range(T):
+        u = rng.standard_normal(N) * u_std
+        xi_new = np.clip(
+            np.einsum("nij,nj->ni", A, xi)
+            + B[:, :, 0] * u[:, None]
+            + noise * rng.standard_normal((N, 3)),
+            -5,
+            5,
+        )
+        Th, P = upd(Th, P, np.concatenate([xi, u[:, None]], axis=1), xi_new, lam)
+        out.append(Th)
+        xi = xi_new
+    return jnp.stack(out)
+
+
+@pytest.mark.parametrize("sign_guard", [False, True])
+def test_hewer_matches_sda30_on_rls_sequences(sign_guard):
+    Ths = jnp.concatenate(
+        [
+            _rls_sequences(1, 16, 100, 0.995, 1e-3, 1e-3),  # tiny excitation, near-marginal
+            _rls_sequences(2, 16, 100, 0.999, 1e-1, 0.3),  # well excited
+        ],
+        axis=1,
+    )
+    N = Ths.shape[1]
+    sda = jax.vmap(lambda t, k: dmac_gain(t, C, Q4, R1, k, sign_guard=sign_guard))
+
+    def step_sda(K, th):
+        r = sda(th, K)
+        return r.K, r
+
+    def step_hewer(carry, th):
+        r, g = hewer_gain(th, C, Q4, R1, *carry, sign_guard=sign_guard)
+        return (r.K, g), r
+
+    ref = jax.jit(lambda T: jax.lax.scan(step_sda, jnp.zeros((N, 1, 4)), T)[1])(Ths)
+    init = (jnp.zeros((N, 1, 4)), jnp.full(N, jnp.nan))
+    fast = jax.jit(lambda T: jax.lax.scan(step_hewer, init, T)[1])(Ths)
+    acc_ref, acc_fast = np.asarray(ref.accepted), np.asarray(fast.accepted)
+    assert acc_ref.any() and (sign_guard is False or not acc_ref.all())  # both outcomes occur
+    np.testing.assert_array_equal(acc_fast, acc_ref)  # identical accept/reject at every step
+    # Accepted (and hence carried) gains: Newton converged to step < 1e-6 (error ~ step^2) vs
+    # SDA-30 at round-off; dmac.md §11 asks for 1e-6 relative (observed 2e-9).
+    K_ref, K_fast = np.asarray(ref.K), np.asarray(fast.K)
+    rel = np.linalg.norm(K_fast - K_ref, axis=(2, 3)) / np.maximum(
+        np.linalg.norm(K_ref, axis=(2, 3)), 1e-300
+    )
+    assert np.all(rel[np.linalg.norm(K_ref, axis=(2, 3)) > 0] < 1e-6), rel.max()
+
+
+def test_hewer_cold_start_and_unstabilizable():
+    rng = np.random.default_rng(21)
+    systems = fam_generic(rng, 12) + _unstab_B_zero(rng, 6) + _unstab_eig_12(rng, 6)
+    As, Bs = _stack(systems)
+    Theta = np.concatenate([As, Bs], axis=2)
+    K_prev = rng.standard_normal((len(systems), 1, 4))
+    ref = _dmac_batch(Theta, K_prev)
+    # Cold start: random (non-stabilizing) K_prev, no DC gain history: all go to SDA-30.
+    cold = jax.jit(lambda t, k, g: hewer_gain(t, C, Q4, R1, k, g))
+    fast, g_ref = cold(Theta, K_prev, jnp.full(24, jnp.nan))
+    np.testing.assert_array_equal(np.asarray(fast.accepted), np.asarray(ref.accepted))
+    assert np.all(np.asarray(fast.accepted[:12])) and not np.any(np.asarray(fast.accepted[12:]))
+    np.testing.assert_array_equal(np.asarray(fast.K[12:]), K_prev[12:])  # rejected: K_prev kept
+    # Accepted gains: either SDA itself or a certified Hewer limit, 1e-8 relative.
+    np.testing.assert_allclose(np.asarray(fast.K), np.asarray(ref.K), rtol=1e-8, atol=0)
+    np.testing.assert_array_equal(np.isnan(np.asarray(g_ref[12:])), True)  # nothing accepted
+    # Warm start from the accepted gains (the common case inside the loop): accepted, same K.
+    warm, _ = cold(Theta, fast.K, g_ref)  # same shapes: no recompilation
+    np.testing.assert_array_equal(np.asarray(warm.accepted), np.asarray(ref.accepted))
+    np.testing.assert_allclose(np.asarray(warm.K), np.asarray(fast.K), rtol=1e-8, atol=0)
