@@ -2,8 +2,12 @@
 
 For a batch of DMAC-shaped systems (A 3x3, B 3x1, C = [0 0 1], Q = I_4, R = 1), times after
 compilation: SDA-30 via ``vmap``, the full ``dmac_gain`` (augment + SDA-30 + gain + checks),
-``scipy.linalg.solve_discrete_are`` looped, ``control.dlqr`` looped. Median of 5 runs.
-Prints a table and one JSON line.
+``scipy.linalg.solve_discrete_are`` looped, ``control.dlqr`` looped, and the warm-started
+``hewer_gain`` fast path. Median of 5 runs. Prints a table and one JSON line.
+
+The host loops are sensitive to BLAS threading: on a loaded 2-core VM, multithreaded OpenBLAS
+made each 4x4 scipy DARE ~7x slower than ``OPENBLAS_NUM_THREADS=1``; the JSON records the
+setting.
 
 Usage: ``python benchmarks/bench_dare.py [--batch 200] [--runs 5] [--seed 0]``
 """
@@ -24,7 +28,7 @@ import numpy as np
 import scipy.linalg as sla
 
 import sfrj  # noqa: F401  (float64)
-from sfrj.control import dmac_gain, lqi_augment, sda_dare
+from sfrj.control import dmac_gain, hewer_gain, lqi_augment, sda_dare
 
 C = np.array([[0.0, 0.0, 1.0]])
 Q4 = np.eye(4)
@@ -76,6 +80,14 @@ def main(argv=None) -> dict:
     jax.block_until_ready(gain(Theta, K_prev))
     compile_gain = time.perf_counter() - t0
 
+    # Fast path (dmac.md §11), warm-started from the SDA gains as inside the loop: the
+    # certified Hewer path, no fallback.
+    ref = gain(Theta, K_prev)
+    hewer = jax.jit(lambda th, kp, gp: hewer_gain(th, C, Q4, R1, kp, gp)[0])
+    warm = hewer(Theta, ref.K, ref.dc_gain)
+    jax.block_until_ready(warm)
+    assert np.array_equal(np.asarray(warm.accepted), np.asarray(ref.accepted))
+
     def run_scipy():
         for a, b in zip(Aa_np, Ba_np, strict=True):
             X = sla.solve_discrete_are(a, b, Q4, R1)
@@ -89,6 +101,9 @@ def main(argv=None) -> dict:
         "sda30_vmap": _median_time(lambda: jax.block_until_ready(sda(Aa, Ba)), args.runs),
         "dmac_gain_vmap": _median_time(
             lambda: jax.block_until_ready(gain(Theta, K_prev)), args.runs
+        ),
+        "hewer_gain_warm": _median_time(
+            lambda: jax.block_until_ready(hewer(Theta, ref.K, ref.dc_gain)), args.runs
         ),
         "scipy_solve_discrete_are_loop": _median_time(run_scipy, args.runs),
         "control_dlqr_loop": _median_time(run_dlqr, args.runs),
@@ -112,6 +127,7 @@ def main(argv=None) -> dict:
         "backend": jax.default_backend(),
         "cpu_count": os.cpu_count(),
         "machine": platform.machine(),
+        "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
     }
     print(json.dumps(result))
     return result
