@@ -30,7 +30,7 @@ Schema (every key optional unless noted; defaults in brackets)::
     [params]                       # per-case scalars: a number (fixed) or a distribution table
     alpha = 4.44e-7                # [4.44e-7] regression-law coefficient alpha
     eta_c = 0.75                   # [0.75] combustion efficiency
-    altitude_m = 30000.0           # [30000] geometric altitude [m]
+    altitude_m = 30000.0           # [30000] geometric altitude [m], 20-40 km (the model's range)
     lam = 0.999                    # [0.999] RLS forgetting factor lambda      (DMAC)
     R_theta = 100.0                # [1e2] RLS initial information R_Theta      (DMAC)
     R_1 = 1.0                      # [1] LQI state weight R_1 (times I)         (DMAC)
@@ -67,15 +67,16 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
+from . import models
 from .errors import BadInput
 
-#: per-case scalar parameters: nominal value, (lo, hi), whether lo is open, unit, doc
+#: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
+#: ranges are the model's validated ones (campaigns.models, product.md §7): the plant and the
+#: shipped table hold over 20-40 km at Mach 2.5-3.8 (the paper's envelope is 23-36 km).
 PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
-    "alpha": (4.44e-7, 0.0, None, True, ""),
-    "eta_c": (0.75, 0.0, 1.0, True, ""),
-    # US76 as implemented covers 0-47 km geometric (physics.md §2); the plant's calibrated
-    # envelope is 23-36 km, but the atmosphere is valid over the whole layer set.
-    "altitude_m": (30000.0, 0.0, 47000.0, False, "m"),
+    "alpha": (4.44e-7, models.ALPHA[0], models.ALPHA[1], True, ""),
+    "eta_c": (0.75, models.ETA_C[0], models.ETA_C[1], True, ""),
+    "altitude_m": (30000.0, models.ALTITUDE_KM[0] * 1e3, models.ALTITUDE_KM[1] * 1e3, False, "m"),
     "lam": (0.999, 0.0, 1.0, True, ""),
     "R_theta": (1e2, 0.0, None, True, ""),
     "R_1": (1.0, 0.0, None, True, ""),
@@ -378,9 +379,8 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     spec["chunk"] = _int_at_least("chunk", spec["chunk"], 1)
     if not 0 < spec["dt_s"] <= 10.0:
         raise BadInput("dt_s", spec["dt_s"], "(0, 10] s")
-    # the inlet is a fixed-geometry M 3.25 conical-shock design (physics.md §3): keep Mach near it
-    if not 2.0 <= spec["mach"] <= 4.5:
-        raise BadInput("mach", spec["mach"], "[2, 4.5]")
+    if not models.MACH[0] <= spec["mach"] <= models.MACH[1]:
+        raise BadInput("mach", spec["mach"], f"[{models.MACH[0]:g}, {models.MACH[1]:g}]")
     for key, allowed in (("controller", CONTROLLERS), ("equilibrium", EQUILIBRIA),
                          ("histories", HISTORIES)):
         if spec[key] not in allowed:

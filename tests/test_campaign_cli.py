@@ -1,0 +1,71 @@
+"""CLI bad input: exit 2, one line naming the field, and no results directory left behind."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from campaigns.cli import main
+
+BAD = [
+    (["--set", "bogus=1"], "bogus"),
+    (["--set", "steps=many"], "steps"),
+    (["--set", "params.eta_c={dist='normal', mean=0.75, std=-0.05}"], "params.eta_c.std"),
+    (["--set", "params.altitude_m=80000"], "params.altitude_m"),
+    (["--set", "commands.values_N=[]"], "commands.values_N"),
+    (["--cases", "0"], "cases"),
+    (["--set", "convergence.window=5000"], "convergence.window"),
+    (["--set", "convergence.tol=-1"], "convergence.tol"),
+    (["--jobs", "0"], "--jobs"),
+    (["--min-rate", "2"], "--min-rate"),
+    (["--backend", "local", "--scheduler", "tcp://127.0.0.1:1"], "--scheduler"),
+]
+
+
+@pytest.mark.parametrize("extra, field", BAD)
+def test_bad_spec_exit_2_names_field_and_writes_nothing(tmp_path, capsys, extra, field):
+    out = tmp_path / "out"
+    rc = _main(["campaign", "run", "step", "--out", str(out), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert field in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
+
+
+def _main(argv):
+    """``main``, with argparse's own usage errors (SystemExit) turned into their exit code."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def test_bad_spec_file_and_unknown_name(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text('steps = 60\n[params.altitude_m]\ndist = "uniform"\nlo = 23e3\nhi = 8e4\n')
+    assert main(["campaign", "run", str(spec), "--out", str(tmp_path / "o")]) == 2
+    assert "params.altitude_m.hi" in capsys.readouterr().err
+    assert main(["campaign", "run", "nope", "--out", str(tmp_path / "o")]) == 2
+    assert "spec" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_real_exit_code_without_traceback(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "campaigns.cli", "campaign", "run", "step",
+                        "--out", str(tmp_path / "o"), "--set", "sigma=1"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip().startswith("sfrj: error: invalid sigma=")
+    assert not (tmp_path / "o").exists()
+
+
+def test_campaign_list(capsys):
+    assert main(["campaign", "list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["campaigns"]
+    assert [r["name"] for r in rows] == sorted(["step", "double-step", "sensitivity",
+                                                "mc-alpha-eta", "mc-altitude-thrust",
+                                                "full-burn"])
+    assert main(["campaign", "list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 6 and all(line.split()[0] for line in lines)
