@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 
@@ -23,13 +24,19 @@ def subsonic_mach(g_target, gamma, n_iter: int = 8, M_init=None):
     clipped to [0, 1) to stay on the subsonic branch; a target above the choking value g(1)
     returns M -> 1 (flagged by the caller's residual, not NaN).
     """
-    M = jnp.zeros_like(g_target) if M_init is None else M_init
+    shape = jnp.broadcast_shapes(jnp.shape(g_target), jnp.shape(gamma))
+    g_target = jnp.broadcast_to(g_target, shape)
+    M = jnp.zeros(shape) if M_init is None else jnp.broadcast_to(M_init, shape)
     e = (gamma + 1.0) / (2.0 * (gamma - 1.0))
-    for _ in range(n_iter):
+
+    def newton(_, M):
         s = 1.0 + 0.5 * (gamma - 1.0) * M**2
         g = M * s ** (-e)
         dg = s ** (-e - 1.0) * (s - (gamma + 1.0) * 0.5 * M**2)  # dg/dM, > 0 for M < 1
-        M = jnp.clip(M + (g_target - g) / dg, 0.0, 1.0 - 1e-9)
+        return jnp.clip(M + (g_target - g) / dg, 0.0, 1.0 - 1e-9)
+
+    # a rolled loop (not unrolled Python): keeps the compiled graph, and compile time, small
+    M = jax.lax.fori_loop(0, n_iter, newton, M)
     return M
 
 

@@ -102,6 +102,9 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
     mdot_a = inlet.mdot_air(fs.rho_0, fs.u_0, r_0)
     G_a = mdot_a / (jnp.pi * r_3**2)
     g = cold_guess(params, fs) if guess is None else guess
+    shape = jnp.broadcast_shapes(jnp.shape(mdot_a), jnp.shape(G_a), jnp.shape(params.alpha),
+                                 jnp.shape(params.eta_c), *(jnp.shape(x) for x in g))
+    g = PlantGuess(*(jnp.broadcast_to(x, shape) for x in g))
     paper = config.closure == "paper"
     if paper:
         # feed-forward: the inlet fixes p_t2, M_2, T_2 and, through Eq. 2, p_t4
@@ -142,8 +145,8 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
         new = PlantGuess(p_4_new, T_2_new, p_t2_new, M_4)
         return new, (rdot, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp)
 
-    for _ in range(n_iter - 1):
-        g, _ = evaluate(g)
+    # rolled fixed-point loop (fori_loop, not Python unrolling): small graph, fast compile
+    g = jax.lax.fori_loop(0, n_iter - 1, lambda _, g: evaluate(g)[0], g)
     new, (rdot, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp) = evaluate(g)
     residual = jnp.abs(new.p_4 - g.p_4) / g.p_4
     u_e = nozzle.exit_velocity(st.gamma, st.R, T_t4, p_t4, fs.p_0, config.nozzle_eff)
