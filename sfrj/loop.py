@@ -141,10 +141,10 @@ def make_cases(*, command, altitude=30e3, mach=3.25, alpha=4.44e-7, eta_c=0.75, 
     command = np.atleast_2d(np.asarray(command, float))
     scal = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, float)) for x in
                                  (altitude, mach, alpha, eta_c, lam, R_theta, R_1, R_2, sigma_v)))
-    n = max(command.shape[0], scal[0].shape[0])
+    n = max(command.shape[0], scal[0].shape[0], 0 if case_id is None else np.size(case_id))
     scal = [np.broadcast_to(x, (n,)) for x in scal]
     command = np.broadcast_to(command, (n, command.shape[1]))
-    case_id = np.arange(n) if case_id is None else np.asarray(case_id)
+    case_id = np.arange(n) if case_id is None else np.broadcast_to(np.asarray(case_id), (n,))
     seed = np.broadcast_to(np.asarray(seed), (n,))
     altitude, mach, alpha, eta_c, lam, R_theta, R_1, R_2, sigma_v = (jnp.asarray(x) for x in scal)
     return CaseInputs(make_params(altitude, mach, alpha, eta_c), jnp.asarray(command), lam,
