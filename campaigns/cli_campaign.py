@@ -129,7 +129,8 @@ def register(sub) -> None:
                    help="keep per-step histories (all) or not (none)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field: dotted key, TOML value "
-                        "(e.g. --set steps=60 --set params.eta_c.std=0.02)")
+                        "(e.g. --set steps=60 --set params.altitude_m=25000 "
+                        "--set convergence.window=20)")
     _exec_options(r)
     r.set_defaults(func=_run)
 

@@ -21,7 +21,7 @@ from .errors import BadInput
 KINDS = ("history", "sensitivity", "scatter", "histories")
 
 #: at most this many cases are drawn in the ``histories`` figure
-MAX_TRACES = 60
+MAX_TRACES = 200
 
 
 def _plt():
@@ -164,10 +164,10 @@ def scatter_figure(c):
         feas = cases["feasible"].to_numpy(bool)
         x, y = cases[xs[0]].to_numpy(float), cases[xs[1]].to_numpy(float)
         ax.scatter(x[ok], y[ok], s=16, c="C2", label=f"converged ({ok.sum()})")
-        ax.scatter(x[~ok & feas], y[~ok & feas], s=26, c="C3", marker="x",
-                   label=f"not converged, feasible ({(~ok & feas).sum()})")
-        ax.scatter(x[~ok & ~feas], y[~ok & ~feas], s=26, c="C1", marker="^",
-                   label=f"not converged, infeasible ({(~ok & ~feas).sum()})")
+        ax.scatter(x[~ok], y[~ok], s=26, c="C3", marker="x",
+                   label=f"not converged ({(~ok).sum()})")
+        ax.scatter(x[~feas], y[~feas], s=90, facecolors="none", edgecolors="k", lw=1.0,
+                   label=f"command outside the reachable range ({(~feas).sum()})")
         ax.set_xlabel(xs[0])
         ax.set_ylabel(xs[1])
         ax.set_title(f"{c.name}: {ok.sum()}/{ok.size} converged")

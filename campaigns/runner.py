@@ -171,9 +171,11 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
     if store.exists():
         manifest = store.read_manifest()
         if manifest.get("spec_hash") != sh:
-            raise StoreError(store.root, "holds a campaign with another spec "
-                             f"(stored {str(manifest.get('spec_hash'))[:12]}, "
-                             f"now {sh[:12]})", "use a new --out, or the same spec")
+            stored = manifest.get("spec") if isinstance(manifest.get("spec"), dict) else {}
+            diff = specmod.spec_diff(stored, spec)
+            what = ", ".join(diff[:5]) + (", ..." if len(diff) > 5 else "") if diff else "hash"
+            raise StoreError(store.root, f"holds a campaign with another spec (differs in: "
+                             f"{what})", "use a new --out, or the same spec")
         if manifest.get("table_hash") != th:
             raise StoreError(store.root, "was run with another equilibrium table "
                              f"(stored {manifest.get('table_hash')}, now {th})",
@@ -218,6 +220,15 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
     if jobs is not None and jobs < 1:
         raise BadInput("--jobs", jobs, "an integer >= 1")
     check_draws(spec)                      # bad draws are bad input: before anything is written
+    if resume_only and not Store(out).exists():
+        raise StoreError(out, "not a campaign results directory (no manifest.json)",
+                         "run `sfrj campaign run NAME --out DIR` first")
+    with Store(out).lock():
+        return _run_locked(spec, out, backend=backend, jobs=jobs, scheduler=scheduler,
+                           progress=progress, resume_only=resume_only)
+
+
+def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only) -> Store:
     store, manifest, missing = prepare(spec, out, resume_only=resume_only)
     done = set(manifest["chunks_done"])
     manifest.setdefault("runs", []).append({"started": now(), "backend": backend,

@@ -17,6 +17,7 @@ the files are the truth.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -29,6 +30,7 @@ from .errors import BadInput
 from .spec import chunk_case_ids, n_chunks, spec_hash
 
 MANIFEST = "manifest.json"
+LOCK = ".lock"
 MANIFEST_FORMAT = 1
 _TMP_PREFIX = ".tmp-"
 
@@ -178,7 +180,8 @@ class Store:
         """Create the directory layout and the initial manifest; return the manifest."""
         if self.root.exists() and not self.root.is_dir():
             raise StoreError(self.root, "exists and is not a directory")
-        if self.root.is_dir() and not self.exists() and any(self.root.iterdir()):
+        if self.root.is_dir() and not self.exists() and any(
+                p.name != LOCK for p in self.root.iterdir()):
             raise StoreError(self.root, "exists, is not empty and is not a campaign directory",
                              "choose a new or empty --out")
         self.cases_dir.mkdir(parents=True, exist_ok=True)
@@ -187,6 +190,26 @@ class Store:
         manifest = self.new_manifest(spec, table_hash, convergence)
         self.write_manifest(manifest)
         return manifest
+
+    @contextlib.contextmanager
+    def lock(self):
+        """Hold an exclusive advisory lock on the directory while writing (one writer at a
+        time; the kernel drops it when the holder dies, even by SIGKILL)."""
+        import fcntl
+
+        if self.root.exists() and not self.root.is_dir():
+            raise StoreError(self.root, "exists and is not a directory")
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise StoreError(self.root, "another run is writing to this directory",
+                                 "wait for it to finish") from None
+            yield self
+        finally:
+            os.close(fd)
 
     # -- chunks
     def chunk_path(self, kind: str, index: int) -> Path:

@@ -141,7 +141,8 @@ def test_run_into_existing_dir_continues_or_refuses(ref, env, tmp_path, capsys):
     # another spec into the same dir: refused, exit 2, one line
     rc = main(["campaign", "run", *BASE, "--chunk", "7", "--out", str(ref), "--seed", "1"])
     err = capsys.readouterr().err
-    assert rc == 2 and "another spec" in err and len(err.strip().splitlines()) == 1
+    assert rc == 2 and "another spec" in err and "seed" in err
+    assert len(err.strip().splitlines()) == 1
 
 
 def test_resume_refuses_changed_spec_or_table(ref, tmp_path, capsys):

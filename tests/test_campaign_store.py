@@ -116,3 +116,19 @@ def test_create_refuses_a_foreign_directory(tmp_path):
         Store(tmp_path / "x").create(_spec(), None, "")
     with pytest.raises(StoreError):
         load(tmp_path / "x")
+
+
+def test_one_writer_at_a_time(tmp_path):
+    st = Store(tmp_path / "locked")
+    with st.lock():
+        with pytest.raises(StoreError) as exc:
+            with Store(tmp_path / "locked").lock():
+                pass
+        assert "another run" in str(exc.value)
+        st.create(_spec(), None, "")          # the lock file does not make the dir foreign
+    with st.lock():                           # released
+        pass
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(StoreError):
+        with Store(tmp_path / "file").lock():
+            pass
