@@ -49,6 +49,14 @@ def _segment_bounds(segment_steps) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(np.asarray(segment_steps, dtype=np.int64))])
 
 
+def _settle(band: np.ndarray) -> int:
+    """First index from which ``band`` holds to its end, -1 if its last value is out."""
+    if band.size == 0 or not band[-1]:
+        return -1
+    out_idx = np.flatnonzero(~band)
+    return int(out_idx[-1] + 1) if out_idx.size else 0
+
+
 def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol: float,
                  window: int, burnout_step: int = -1, nonfinite: bool = False,
                  stop_at_burnout: bool = False) -> dict:
@@ -71,8 +79,9 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
 
     Returns
     -------
-    dict with ``status, converged, segment_converged (list), settle_step, final_abs_error_N,
-    max_abs_error_late_N, n_steps_valid``.
+    dict with ``status, converged, segment_converged (list), settle_step,
+    segment_settle_steps (list: steps from each segment's start until it stays in the band to the
+    segment's end, -1 if it does not), final_abs_error_N, max_abs_error_late_N, n_steps_valid``.
     """
     y = np.asarray(thrust, float)
     r = np.asarray(command, float)
@@ -86,22 +95,20 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
     band = err <= tol * np.abs(r[:end])          # False where y is NaN
     finite = bool(np.all(np.isfinite(y[:end]))) and bool(np.all(np.isfinite(r[:end])))
     bounds = _segment_bounds(segment_steps)
-    seg_ok, late = [], []
+    seg_ok, seg_settle, late = [], [], []
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        b = min(int(b), end)
+        a, b = int(a), min(int(b), end)
         if b <= a:
             if stop_at_burnout:
                 continue       # a segment entirely after burnout is not run
             seg_ok.append(False)
+            seg_settle.append(-1)
             continue
-        w = min(window, b - int(a))
+        w = min(window, b - a)
         seg_ok.append(bool(np.all(band[b - w:b])))
         late.append(err[b - w:b])
-    if end > 0 and band[end - 1]:
-        out_idx = np.flatnonzero(~band)
-        settle = int(out_idx[-1] + 1) if out_idx.size else 0
-    else:
-        settle = -1
+        seg_settle.append(_settle(band[a:b]))
+    settle = _settle(band)
     late_all = np.concatenate(late) if late else np.array([])
     if late_all.size and np.all(np.isfinite(late_all)):
         max_late = float(np.max(late_all))
@@ -120,6 +127,7 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
         "converged": status == "converged",
         "segment_converged": seg_ok,
         "settle_step": settle,
+        "segment_settle_steps": seg_settle,
         "final_abs_error_N": float(err[end - 1]) if end > 0 else math.nan,
         "max_abs_error_late_N": max_late,
         "n_steps_valid": int(end),
@@ -142,7 +150,7 @@ def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, 
     out = cases.reset_index(drop=True).copy()
     metrics = pd.DataFrame(rows)
     for col in metrics.columns:
-        out[col] = metrics[col].to_numpy() if col != "segment_converged" else metrics[col]
+        out[col] = metrics[col].to_numpy() if not col.startswith("segment_") else metrics[col]
     out["converged"] = out["converged"].astype(bool)
     out["settle_step"] = out["settle_step"].astype(np.int64)
     out["n_steps_valid"] = out["n_steps_valid"].astype(np.int64)
@@ -158,7 +166,11 @@ def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, 
 
 def summarize(cases: pd.DataFrame, campaign: str) -> dict:
     """The ``results summary`` dict: ``campaign, cases, converged, rate, ci95, feasible_cases,
-    rate_feasible, ci95_feasible, settle_step_median, statuses``."""
+    rate_feasible, ci95_feasible, settle_step_median, segment_settle_step_median, statuses``.
+
+    ``settle_step_median`` is over converged cases (step from which a case stays in the band to
+    the end); ``segment_settle_step_median`` over their segments, counted from each segment's
+    start (what a multi-command campaign wants)."""
     n = int(len(cases))
     conv = cases["converged"].to_numpy(bool) if n else np.zeros(0, bool)
     feas = cases["feasible"].to_numpy(bool) if n else np.zeros(0, bool)
@@ -171,6 +183,10 @@ def summarize(cases: pd.DataFrame, campaign: str) -> dict:
 
     settle = cases.loc[conv, "settle_step"].to_numpy() if n else np.zeros(0)
     statuses = {s: int((cases["status"] == s).sum()) if n else 0 for s in STATUSES}
+    seg = []
+    if n and "segment_settle_steps" in cases:
+        for v in cases.loc[conv, "segment_settle_steps"]:
+            seg.extend(int(x) for x in v)
     return {
         "campaign": campaign,
         "cases": n,
@@ -182,5 +198,6 @@ def summarize(cases: pd.DataFrame, campaign: str) -> dict:
         "rate_feasible": _nan_none(kf / nf if nf else None),
         "ci95_feasible": [_nan_none(x) for x in wilson(kf, nf)],
         "settle_step_median": float(np.median(settle)) if settle.size else None,
+        "segment_settle_step_median": float(np.median(seg)) if seg else None,
         "statuses": statuses,
     }

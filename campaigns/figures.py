@@ -180,7 +180,8 @@ def histories_figure(c):
     _need_histories(c, "histories")
     plt = _plt()
     cases = c.cases
-    ids = cases.loc[cases["converged"].to_numpy(bool), "case_id"].to_numpy()[:MAX_TRACES]
+    all_ids = cases.loc[cases["converged"].to_numpy(bool), "case_id"].to_numpy()
+    ids = all_ids[:MAX_TRACES]
     normalized = c.spec["commands"]["rule"] != "fixed"
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
     if len(ids):
@@ -202,7 +203,8 @@ def histories_figure(c):
             ax.legend(loc="best")
     ax.set_xlabel("t [s]")
     ax.set_title(f"{c.name}: {len(ids)} converged cases"
-                 + (f" (first {MAX_TRACES})" if len(ids) == MAX_TRACES else ""))
+                 + (f" (first {MAX_TRACES} of {len(all_ids)})" if len(all_ids) > MAX_TRACES
+                    else ""))
     return fig
 
 

@@ -49,7 +49,9 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
     engine = _engine()
     ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
     n = len(ids)
-    n_pad = spec["chunk"] - n if pad else 0
+    # one batch shape per campaign: every chunk padded to the full chunk size (or to the whole
+    # campaign when it is smaller than one chunk)
+    n_pad = min(spec["chunk"], spec["cases"]) - n if pad else 0
 
     def reachable(alt, **kw):
         alt = np.asarray(alt, float)

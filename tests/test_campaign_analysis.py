@@ -50,6 +50,7 @@ def test_converged_case_and_settle_step():
     assert m["status"] == "converged" and m["converged"]
     assert m["segment_converged"] == [True, True]
     assert m["settle_step"] == 47
+    assert m["segment_settle_steps"] == [10, 7]
     assert m["final_abs_error_N"] == 0.0 and m["max_abs_error_late_N"] == 0.0
 
 

@@ -138,3 +138,19 @@ def test_spec_file_roundtrip(tmp_path):
     assert s["params"]["eta_c"]["dist"] == "truncnorm"
     assert S.chunk_case_ids({**s, "chunk": 2}, 1) == range(2, 3)
     assert S.n_chunks({**s, "chunk": 2}) == 2
+
+
+def test_api_keyword_overrides():
+    from campaigns.api import resolve
+
+    s = resolve("mc-alpha-eta", {"steps": 60, "convergence": {"window": 10},
+                                 "params": {"altitude_m": 25e3,
+                                            "eta_c": {"dist": "uniform", "lo": 0.7, "hi": 0.8}},
+                                 "params.alpha.std": 0.0})
+    assert s["steps"] == 60 and s["convergence"] == {"tol": 0.01, "window": 10}
+    assert s["params"]["altitude_m"] == {"dist": "fixed", "value": 25e3}
+    assert s["params"]["eta_c"] == {"dist": "uniform", "lo": 0.7, "hi": 0.8}   # replaced whole
+    assert s["params"]["alpha"]["std"] == 0.0
+    assert resolve(s) == s                                                      # a spec dict
+    with pytest.raises(BadInput):
+        resolve("step", {"params": {"altitude_m": 15e3}})                       # below 20 km
