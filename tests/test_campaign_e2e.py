@@ -96,15 +96,30 @@ def test_single_chunk_gives_the_same_cases(ref, env, tmp_path):
     assert_same_results(ref, out)
 
 
-@pytest.mark.parametrize("backend", ["joblib", "dask"])
-def test_backends_give_the_same_cases(ref, env, tmp_path, backend):
-    out = tmp_path / backend
-    sfrj(env, "campaign", "run", *BASE, "--chunk", "7", "--backend", backend, "--jobs", "2",
+def test_dask_local_cluster_gives_the_same_cases(ref, env, tmp_path):
+    out = tmp_path / "dask"
+    sfrj(env, "campaign", "run", *BASE, "--chunk", "7", "--backend", "dask", "--jobs", "2",
          "--out", str(out))
     assert_same_results(ref, out)
 
 
-def test_sigkill_then_resume_holds_every_case_once(ref, env, tmp_path):
+def test_dask_scheduler_address(ref, env, tmp_path):
+    from distributed import LocalCluster
+
+    jax_env = {k: v for k, v in env.items() if k.startswith("JAX_")}
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, env=jax_env) as cluster:
+        out = tmp_path / "sched"
+        sfrj(env, "campaign", "run", *BASE, "--chunk", "7", "--scheduler",
+             cluster.scheduler_address, "--out", str(out))
+    assert json.loads((out / "manifest.json").read_text())["runs"][-1]["backend"] == "dask"
+    assert_same_results(ref, out)
+
+
+def test_sigkill_then_resume_on_joblib_holds_every_case_once(ref, env, tmp_path):
+    """Killed (local backend) after its first chunk, that chunk then torn: the resume on the
+    joblib backend (2 loky processes) recomputes every chunk, so this is also the joblib run
+    compared with the reference."""
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "campaigns.cli", "campaign", "run", *BASE,
                              "--chunk", "7", "--out", str(out)], env=env,
@@ -121,7 +136,7 @@ def test_sigkill_then_resume_holds_every_case_once(ref, env, tmp_path):
     interrupted = done < 4
     # a torn chunk file (as after a crash of a non-atomic writer) is detected and rerun
     first.write_bytes(first.read_bytes()[:100])
-    p = sfrj(env, "campaign", "resume", str(out), "--json")
+    p = sfrj(env, "campaign", "resume", str(out), "--backend", "joblib", "--jobs", "2", "--json")
     assert "chunk 00000" in p.stderr and "rerunning" in p.stderr
     s = json.loads(p.stdout.strip().splitlines()[-1])
     assert s["cases"] == N and s["complete"] is True
@@ -130,7 +145,11 @@ def test_sigkill_then_resume_holds_every_case_once(ref, env, tmp_path):
     h = c.histories(columns=["case_id", "k"])
     assert not h.duplicated().any() and len(h) == N * 60
     assert_same_results(ref, out)
-    assert interrupted or done == 4  # (if the run outpaced the kill, resume had one chunk to do)
+    runs = json.loads((out / "manifest.json").read_text())["runs"]
+    assert [r["backend"] for r in runs] == ["local", "joblib"]
+    # the kill lands within ~1 ms of the first chunk, long before the next one (~0.1 s); if a
+    # loaded machine let the run outpace it, the resume still had the torn chunk to redo
+    assert interrupted or done == 4
 
 
 def test_run_into_existing_dir_continues_or_refuses(ref, env, tmp_path, capsys):
