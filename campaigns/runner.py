@@ -37,8 +37,19 @@ def _engine():
 
 
 def table_hash(spec: dict) -> str | None:
-    """The equilibrium table's hash as the engine reports it (None if it does not)."""
-    return getattr(_engine(), "table_hash", lambda: None)()
+    """The equilibrium table's hash: as the engine reports it, else the SHA-256 of the shipped
+    table file (so that resume always notices a changed table); None without a table."""
+    h = getattr(_engine(), "table_hash", lambda: None)()
+    if h:
+        return str(h)
+    try:
+        import hashlib
+
+        from surrogate.table import default_table_path
+
+        return "file-sha256:" + hashlib.sha256(default_table_path().read_bytes()).hexdigest()
+    except (ImportError, OSError):
+        return None
 
 
 def compute_chunk(spec: dict, index: int, pad: bool = True):
@@ -253,4 +264,6 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only) -
             bar.update(len(cases))
     finally:
         bar.close()
+    manifest["runs"][-1]["finished"] = now()
+    store.write_manifest(manifest)
     return store

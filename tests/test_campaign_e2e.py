@@ -63,6 +63,7 @@ def test_reference_layout_and_manifest(ref):
     assert m["chunks_done"] == [0, 1, 2, 3] and m["n_chunks"] == 4
     assert m["spec"]["steps"] == 60 and m["spec"]["cases"] == N and len(m["spec_hash"]) == 64
     assert m["versions"]["jax"] and "convergence" in m and m["created"] and m["updated"]
+    assert m["table_hash"] and m["runs"][0]["backend"] == "local" and m["runs"][0]["finished"]
     assert sorted(p.name for p in (ref / "cases").iterdir()) == [
         f"chunk-{i:05d}.parquet" for i in range(4)]
     assert len(list((ref / "histories").iterdir())) == 4
