@@ -244,6 +244,8 @@ class Store:
                     return f"{kind} file holds other case ids"
             elif not np.array_equal(np.unique(got), ids):
                 return f"{kind} file holds other case ids"
+            elif len(got) != len(ids) * spec["steps"]:
+                return f"{kind} file holds {len(got)} rows, not {len(ids)} x {spec['steps']}"
         return None
 
     def scan(self, spec: dict) -> tuple[list[int], dict[int, str]]:

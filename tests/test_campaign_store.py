@@ -38,7 +38,8 @@ def _spec(**over):
     return S.load("mc-alpha-eta", {"cases": 5, "chunk": 2, "steps": 60, **over})
 
 
-def _chunk_frames(spec, i, steps=3):
+def _chunk_frames(spec, i):
+    steps = spec["steps"]
     ids = list(S.chunk_case_ids(spec, i))
     cases = pd.DataFrame({"case_id": np.array(ids, np.int64), "converged": [True] * len(ids),
                           "status": ["converged"] * len(ids), "feasible": [True] * len(ids),
@@ -78,12 +79,14 @@ def test_chunk_integrity_and_scan(tmp_path):
     assert "chunk-00001" in str(exc.value) and "resume" in str(exc.value)
 
 
-def test_missing_histories_make_a_chunk_bad(tmp_path):
+def test_missing_or_short_histories_make_a_chunk_bad(tmp_path):
     spec = _spec()
-    st = _make(tmp_path, spec, [0])
+    st = _make(tmp_path, spec, [0, 1])
     st.chunk_path("histories", 0).unlink()
+    _, hist = _chunk_frames(spec, 1)
+    hist.iloc[:-1].to_parquet(st.chunk_path("histories", 1))
     done, bad = st.scan(spec)
-    assert done == [] and bad == {0: "missing"}
+    assert done == [] and bad[0] == "missing" and "rows" in bad[1]
 
 
 def test_load_cases_histories_sql(tmp_path):
@@ -92,8 +95,8 @@ def test_load_cases_histories_sql(tmp_path):
     c = load(st.root)
     assert c.complete and c.cases["case_id"].tolist() == [0, 1, 2, 3, 4]
     h = c.histories([1, 4])
-    assert sorted(set(h["case_id"])) == [1, 4] and len(h) == 6
-    assert len(c.histories()) == 15
+    assert sorted(set(h["case_id"])) == [1, 4] and len(h) == 2 * 60
+    assert len(c.histories()) == 5 * 60
     df = c.sql("SELECT count(*) AS n FROM cases WHERE converged")
     assert df["n"].iloc[0] == 5
     df = c.sql("SELECT case_id, max(thrust_N) AS m FROM histories GROUP BY 1 ORDER BY 1")
