@@ -19,8 +19,9 @@ def print_summary(s: dict, out=None) -> None:
     print(f"  feasible cases {s['feasible_cases']}: rate {_fmt(s['rate_feasible'])} "
           f"(95 % Wilson [{_fmt(cif[0])}, {_fmt(cif[1])}])", file=out)
     st = ", ".join(f"{k} {v}" for k, v in s.get("statuses", {}).items())
-    print(f"  statuses: {st}; median settle step {_fmt(s['settle_step_median'], '.1f')}",
-          file=out)
+    seg = s.get("segment_settle_step_median")
+    print(f"  statuses: {st}; median settle step {_fmt(s['settle_step_median'], '.1f')}"
+          + (f" (per segment {_fmt(seg, '.1f')})" if seg is not None else ""), file=out)
     if not s.get("complete", True):
         print(f"  INCOMPLETE: {s['cases']} of {s.get('cases_planned')} cases present "
               "(sfrj campaign resume DIR)", file=out)

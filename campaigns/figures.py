@@ -76,8 +76,10 @@ def history_figure(c, case_id: int | None = None):
         ax[2].semilogy(t, np.where(z > 0, z, np.nan), "C2", lw=1.0)
     ax[2].set_ylabel("|z|")
     theta = sorted(col for col in h.columns if col.startswith("Theta_"))
-    for col in theta:
-        ax[3].plot(t, h[col], lw=0.8, label=col.replace("Theta_", ""))
+    colors = plt.get_cmap("tab20").colors
+    for i, col in enumerate(theta):
+        ax[3].plot(t, h[col], lw=0.8, color=colors[i % len(colors)],
+                   label=col.replace("Theta_", ""))
     ax[3].set_ylabel(r"$\Theta$ entries")
     if 0 < len(theta) <= 20:
         ax[3].legend(ncol=5, fontsize=6, loc="best")
