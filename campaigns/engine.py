@@ -28,15 +28,14 @@ class ChunkResult(NamedTuple):
     histories: pd.DataFrame | None
 
 
-def table_hash() -> str | None:
-    """Checksum of the shipped default table (recorded in the manifest; resume refuses a
-    change)."""
-    try:
-        from surrogate import default_table
-    except ImportError:  # pragma: no cover - the table module is part of the package
-        return None
-    t = default_table()
-    return getattr(t, "checksum", None)
+def table_hash() -> str:
+    """SHA-256 of the shipped default table file (recorded in the manifest; ``resume`` refuses a
+    campaign whose table changed)."""
+    import hashlib
+
+    from surrogate.table import default_table_path
+
+    return "file-sha256:" + hashlib.sha256(default_table_path().read_bytes()).hexdigest()
 
 
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
