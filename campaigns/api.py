@@ -143,7 +143,7 @@ class Campaign:
         import pandas as pd
 
         if self._cases is None:
-            frames = [pd.read_parquet(self.store.chunk_path("cases", i)) for i in self.chunks]
+            frames = [self._read("cases", i).to_pandas() for i in self.chunks]
             if frames:
                 df = pd.concat(frames, ignore_index=True)
             else:
@@ -160,7 +160,6 @@ class Campaign:
             if the campaign kept no histories.
         """
         import pandas as pd
-        import pyarrow.parquet as pq
 
         from .store import StoreError
 
@@ -174,15 +173,26 @@ class Campaign:
             if ids is not None and not any(i * chunk <= c < (i + 1) * chunk for c in ids):
                 continue
             filters = None if ids is None else [("case_id", "in", sorted(ids))]
-            t = pq.read_table(self.store.chunk_path("histories", i), columns=columns,
-                              filters=filters)
-            frames.append(t.to_pandas())
+            frames.append(self._read("histories", i, columns=columns,
+                                     filters=filters).to_pandas())
         if not frames:
             return pd.DataFrame(columns=columns or ["case_id", "k"])
         df = pd.concat(frames, ignore_index=True)
         if "case_id" in df and "k" in df:
             df = df.sort_values(["case_id", "k"], kind="stable").reset_index(drop=True)
         return df
+
+    def _read(self, kind: str, index: int, **kw):
+        """One chunk file as a pyarrow Table, page checksums verified; a damaged file is a
+        StoreError naming it (resume reruns it)."""
+        from .store import StoreError, read_parquet_verified
+
+        path = self.store.chunk_path(kind, index)
+        try:
+            return read_parquet_verified(path, **kw)
+        except Exception as exc:  # noqa: BLE001 - any failure to read means a damaged chunk
+            raise StoreError(path, f"unreadable {kind} file ({type(exc).__name__}: {exc})",
+                             "run `sfrj campaign resume DIR` to rerun it") from None
 
     def summary(self) -> dict:
         """``campaign, cases, converged, rate, ci95, feasible_cases, rate_feasible,

@@ -2,7 +2,8 @@
 
 Contract (product.md §2): ``--json`` prints one JSON object as the last line of stdout; exit 0 on
 success, 1 when a check fails, 2 on bad input with one line naming the field and its allowed
-range (no traceback).
+range (no traceback). A damaged table file is bad input (2); a failed write (disk full, unwritable
+file) or a run whose workers kept dying is one line and exit 1.
 """
 
 from __future__ import annotations
@@ -61,9 +62,27 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except BadInput as exc:
-        sys.stderr.write(f"sfrj: error: {exc}\n")
+    except Exception as exc:
+        rc = _exit_code(exc)
+        if rc is None:
+            raise
+        sys.stderr.write(f"sfrj: error: {' '.join(str(exc).split())}\n")
+        return rc
+
+
+def _exit_code(exc: BaseException) -> int | None:
+    """2 for bad input (a damaged table file included); 1 for a failed write (disk full,
+    unwritable file) or a run that lost its workers; None for a bug (the traceback shows)."""
+    if isinstance(exc, BadInput):
         return 2
+    # these modules are imported only by the commands that can raise their errors
+    table = sys.modules.get("surrogate.table")
+    if table is not None and isinstance(exc, table.TableError):
+        return 2
+    runner = sys.modules.get("campaigns.runner")
+    if isinstance(exc, OSError) or (runner is not None and isinstance(exc, runner.RunError)):
+        return 1
+    return None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -124,6 +124,7 @@ def _build(args) -> int:
         raise BadInput("--certify-points", args.certify_points, "an integer >= 0")
     spec = _grid_spec(args)
     out = default_table_path() if args.out is None else args.out
+    _check_writable(out)     # before a build of minutes, not after it
     try:
         table = build_table(spec, jobs=args.jobs, on_failure=args.on_failure,
                             progress=not args.no_progress, certify_points=args.certify_points,
@@ -154,6 +155,22 @@ def _build(args) -> int:
     if args.json:
         emit_json(summary)
     return 0
+
+
+def _check_writable(out: Path) -> None:
+    """Refuse (exit 2) an ``--out`` that is a directory or lies where no file can be made."""
+    import tempfile
+
+    out = Path(out)
+    if out.is_dir():
+        raise BadInput("--out", str(out), "a file path (this is a directory)")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out.parent):
+            pass
+    except OSError as exc:
+        raise BadInput("--out", str(out), f"a writable file path ({exc.strerror or exc})"
+                       ) from None
 
 
 def _print_certificate(cert: dict, tol: dict) -> None:

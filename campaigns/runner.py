@@ -7,6 +7,18 @@ Backends (the same results on each; a case depends on (seed, case id) only):
 ``dask``    a ``dask.distributed`` client: ``--scheduler ADDR``, or a ``LocalCluster`` of worker
             processes on loopback (127.0.0.1) when no address is given.
 
+A worker process that dies (killed, out of memory) loses only the chunks it held: the joblib
+backend raises ``TerminatedWorkerError`` and the runner reruns every chunk not yet written on a
+fresh pool (at most :data:`WORKER_RETRIES` times); dask reschedules the task on another worker by
+itself (and the runner retries after ``KilledWorker``). Chunks already written are never rerun, so
+nothing is duplicated.
+
+Fault injection (tests, documented): ``SFRJ_FAULT_KILL_CHUNK=INDEX:MARKER`` makes the process
+that computes chunk ``INDEX`` SIGKILL itself at the start of the chunk, once: it first creates the
+file ``MARKER`` (exclusively), and a process that finds it there runs the chunk normally; without
+``:MARKER`` it kills every process that tries the chunk. Unset, it costs one ``os.environ`` lookup
+per chunk.
+
 Each chunk is padded to the spec's chunk size (repeating its last case under spare case ids beyond
 the campaign, then dropped) so the engine compiles one batch shape per campaign, whatever the last
 chunk's size. Only this process writes to the store, chunk by chunk as results arrive, so a kill
@@ -28,6 +40,36 @@ from .sampling import ENGINE_COLUMNS, check_draws, sample_cases
 from .store import Store, StoreError, now
 
 BACKENDS = ("local", "joblib", "dask")
+#: times the runner reruns the unwritten chunks after a worker process died
+WORKER_RETRIES = 2
+FAULT_KILL_CHUNK = "SFRJ_FAULT_KILL_CHUNK"
+
+
+class RunError(RuntimeError):
+    """A run that could not finish (the CLI exits 1 with this one-line message)."""
+
+
+def _fault_kill(index: int) -> None:
+    """The ``SFRJ_FAULT_KILL_CHUNK=INDEX:MARKER`` hook (module docstring)."""
+    hook = os.environ.get(FAULT_KILL_CHUNK)
+    if not hook:
+        return
+    which, _, marker = hook.partition(":")
+    if int(which) != index:
+        return
+    if not marker:                                  # no marker: every time (a doomed chunk)
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
+    try:
+        fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return                                      # killed once already: run normally
+    os.write(fd, f"{os.getpid()}\n".encode())
+    os.close(fd)
+    import signal
+
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
 def _engine():
@@ -57,6 +99,7 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
 
     A pure function of (spec, index): this is what runs on every backend.
     """
+    _fault_kill(index)
     engine = _engine()
     ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
     n = len(ids)
@@ -159,6 +202,20 @@ def _iter_dask(spec, missing, jobs, scheduler) -> Iterator:
             cluster.close()
 
 
+def _worker_lost(backend: str) -> tuple[type[BaseException], ...]:
+    """The exceptions by which a backend reports a dead worker process."""
+    out: list = []
+    if backend == "joblib":
+        from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+        out.append(TerminatedWorkerError)
+    elif backend == "dask":
+        from distributed import KilledWorker
+
+        out.append(KilledWorker)
+    return tuple(out)
+
+
 def _results(spec, missing, backend, jobs, scheduler) -> Iterator:
     if backend == "local":
         return _iter_local(spec, missing)
@@ -199,7 +256,7 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
     else:
         manifest = store.create(spec, th, specmod.convergence_text(spec))
     store.remove_temporaries()
-    done, bad = store.scan(spec)
+    done, bad = store.scan(spec, verify=True)
     for i, problem in bad.items():
         sys.stderr.write(f"sfrj: chunk {i:05d} {problem}: rerunning it\n")
         store.remove_chunk(i)
@@ -233,12 +290,27 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
     if jobs is not None and jobs < 1:
         raise BadInput("--jobs", jobs, "an integer >= 1")
     check_draws(spec)                      # bad draws are bad input: before anything is written
+    _check_table(spec)                     # a damaged table file too
     if resume_only and not Store(out).exists():
         raise StoreError(out, "not a campaign results directory (no manifest.json)",
                          "run `sfrj campaign run NAME --out DIR` first")
     with Store(out).lock():
         return _run_locked(spec, out, backend=backend, jobs=jobs, scheduler=scheduler,
                            progress=progress, resume_only=resume_only)
+
+
+def _check_table(spec: dict) -> None:
+    """Refuse (BadInput, exit 2) a shipped table file that fails its checks, before the store
+    is touched."""
+    if spec["equilibrium"] != "table":
+        return
+    from surrogate.table import TableError, default_table, default_table_path
+
+    try:
+        default_table()
+    except TableError as exc:
+        raise BadInput("table", str(default_table_path()), f"a valid table file ({exc}); "
+                       "rebuild it with `sfrj table build`") from None
 
 
 def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only) -> Store:
@@ -254,16 +326,35 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only) -
     n_done_cases = sum(len(specmod.chunk_case_ids(spec, i)) for i in done)
     bar = tqdm(total=spec["cases"], initial=n_done_cases, unit="case", file=sys.stderr,
                disable=not progress, desc=spec["name"], dynamic_ncols=True)
+    lost = _worker_lost(backend)
+    pending = list(missing)
     try:
-        for index, cases, hist in _results(spec, missing, backend, jobs, scheduler):
-            store.write_chunk(index, cases, hist)
-            done.add(index)
-            manifest["chunks_done"] = sorted(done)
-            manifest["complete"] = len(done) == specmod.n_chunks(spec)
-            store.write_manifest(manifest)
-            bar.update(len(cases))
+        for attempt in range(WORKER_RETRIES + 1):
+            try:
+                # a copy: the backend iterates over it while written chunks leave `pending`
+                for index, cases, hist in _results(spec, list(pending), backend, jobs,
+                                                   scheduler):
+                    store.write_chunk(index, cases, hist)
+                    done.add(index)
+                    pending = [i for i in pending if i != index]
+                    manifest["chunks_done"] = sorted(done)
+                    manifest["complete"] = len(done) == specmod.n_chunks(spec)
+                    store.write_manifest(manifest)
+                    bar.update(len(cases))
+                break
+            except lost as exc:
+                what = " ".join(str(exc).split())[:200]
+                if attempt == WORKER_RETRIES:
+                    raise RunError(f"a worker process died {attempt + 1} times ({what}); "
+                                   f"{len(pending)} chunks not written: run `sfrj campaign "
+                                   f"resume {store.root}` to finish") from None
+                sys.stderr.write(f"sfrj: a worker process died ({type(exc).__name__}); "
+                                 f"rerunning the {len(pending)} unwritten chunks\n")
     finally:
         bar.close()
+    if pending:  # a backend that ended without an error but without every chunk
+        raise RunError(f"the {backend} backend returned without chunks {pending[:10]}; run "
+                       f"`sfrj campaign resume {store.root}` to finish")
     manifest["runs"][-1]["finished"] = now()
     store.write_manifest(manifest)
     return store

@@ -11,7 +11,10 @@ Every file is written under a temporary name in its own directory, flushed, then
 file is written before its case file, and the case file is what marks the chunk done: a chunk is
 present iff its case file (and history file, when kept) is a readable Parquet file holding exactly
 that chunk's case ids. Anything else (a torn or foreign file, a stray temporary) is detected, and
-rerun by ``resume`` or refused by ``load``. The manifest's ``chunks_done`` is a record of progress;
+rerun by ``resume`` or refused by ``load``. Parquet files carry page CRCs, verified by ``run`` and
+``resume`` over the whole file and by every read of ``load``: a flipped bit is a damaged chunk,
+never silently wrong numbers. A failed write (disk full, file too large, unwritable directory)
+raises an OSError naming the file and leaves neither a temporary nor a partial file. The manifest's ``chunks_done`` is a record of progress;
 the files are the truth.
 """
 
@@ -51,20 +54,48 @@ def now() -> str:
 # ----------------------------------------------------------------------------- atomic files
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()  # read once: os.umask sets it process-wide while it reads it
+
+
+def _naming(exc: OSError, path) -> OSError:
+    """``exc`` as an OSError whose message names ``path`` (pyarrow's carry no errno)."""
+    if exc.errno is not None:
+        return OSError(exc.errno, exc.strerror or str(exc), str(path))
+    return OSError(f"cannot write {path}: {exc}")
+
+
 def _atomic(path: Path, write) -> None:
+    """Write ``path`` atomically: a temporary in the same directory, fsync, rename.
+
+    An OSError (disk full, file too large, read-only or unwritable directory) leaves no
+    temporary and the old file (if any) intact; it is re-raised naming ``path``.
+    """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX + path.name + ".", dir=path.parent)
     try:
+        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX + path.name + ".", dir=path.parent)
+    except OSError as exc:
+        raise _naming(exc, path) from exc
+    try:
+        # mkstemp creates 0600; results are ordinary files, readable as the umask allows
+        os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(exc, OSError):
+            raise _naming(exc, path) from exc
         raise
     try:  # make the rename itself durable
         dfd = os.open(path.parent, os.O_RDONLY)
@@ -92,7 +123,18 @@ def atomic_write_parquet(path: Path, df) -> None:
     import pyarrow.parquet as pq
 
     table = pa.Table.from_pandas(df, preserve_index=False)
-    _atomic(path, lambda fh: pq.write_table(table, fh, compression="zstd"))
+    # page CRCs: a flipped bit in a data page is detected on read (check_chunk(verify=True)),
+    # not silently decoded into wrong numbers
+    _atomic(path, lambda fh: pq.write_table(table, fh, compression="zstd",
+                                            write_page_checksum=True))
+
+
+def read_parquet_verified(path, columns=None, filters=None):
+    """Read a chunk file as a pyarrow Table, verifying its page checksums."""
+    import pyarrow.parquet as pq
+
+    return pq.read_table(path, columns=columns, filters=filters,
+                         page_checksum_verification=True)
 
 
 # ----------------------------------------------------------------------------- provenance
@@ -199,8 +241,12 @@ class Store:
 
         if self.root.exists() and not self.root.is_dir():
             raise StoreError(self.root, "exists and is not a directory")
-        self.root.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:   # a parent that is a file, a read-only or unwritable place
+            raise StoreError(self.root, f"cannot create or write the results directory "
+                             f"({exc.strerror or exc})", "choose a writable --out") from None
         try:
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -223,8 +269,12 @@ class Store:
             atomic_write_parquet(self.chunk_path("histories", index), histories)
         atomic_write_parquet(self.chunk_path("cases", index), cases)
 
-    def check_chunk(self, spec: dict, index: int) -> str | None:
-        """None if chunk ``index`` is wholly present and sound, else what is wrong with it."""
+    def check_chunk(self, spec: dict, index: int, verify: bool = False) -> str | None:
+        """None if chunk ``index`` is wholly present and sound, else what is wrong with it.
+
+        ``verify``: read every column and check the page checksums (a flipped bit anywhere),
+        as ``run`` and ``resume`` do; else only the footer and the ``case_id`` column.
+        """
         import numpy as np
         import pyarrow.parquet as pq
 
@@ -235,8 +285,12 @@ class Store:
             if not path.exists():
                 return "missing"
             try:
-                pf = pq.ParquetFile(path)
-                got = pf.read(columns=["case_id"]).column("case_id").to_numpy()
+                if verify:
+                    t = read_parquet_verified(path)
+                    t.to_pandas()        # the pandas metadata too
+                else:
+                    t = pq.ParquetFile(path).read(columns=["case_id"])
+                got = t.column("case_id").to_numpy()
             except Exception as exc:  # noqa: BLE001 - any failure to read means a bad chunk
                 return f"unreadable {kind} file ({type(exc).__name__}: {exc})"
             if kind == "cases":
@@ -248,11 +302,11 @@ class Store:
                 return f"{kind} file holds {len(got)} rows, not {len(ids)} x {spec['steps']}"
         return None
 
-    def scan(self, spec: dict) -> tuple[list[int], dict[int, str]]:
+    def scan(self, spec: dict, verify: bool = False) -> tuple[list[int], dict[int, str]]:
         """(indices of sound chunks, {index: problem} of chunks that are present but bad)."""
         done, bad = [], {}
         for i in range(n_chunks(spec)):
-            problem = self.check_chunk(spec, i)
+            problem = self.check_chunk(spec, i, verify=verify)
             if problem is None:
                 done.append(i)
             elif problem != "missing" or self.chunk_path("cases", i).exists():

@@ -17,6 +17,12 @@ is validated (finite, element balance) by :func:`surrogate.chemistry.equilibrate
   transformed grid, repeated until every node is filled (a discrete harmonic fill); the filled
   coordinates are recorded in the file (``filled_coords``) and the certificate measures the
   result like any other node.
+
+Fault injection (tests, documented): ``SFRJ_FAULT_EQUILIBRIUM="SOLVERS@i,j,k;i,j,k..."`` makes
+the given solvers (comma-separated names, or ``all``) raise at the grid nodes of stored index
+(i, j, k) (ghost nodes included) when no ``point_fn`` is passed: ``auto@0,0,0`` exercises the
+retry with the next solver, ``all@2,1,1`` a node where every solver fails. Cantera runs normally
+everywhere else. Unset, the build is untouched.
 """
 
 from __future__ import annotations
@@ -32,6 +38,43 @@ from . import chemistry
 #: Point function: ``point_fn(gas, phi_G, T_2, p_4, solvers=(solver,))`` returns
 #: ``(T_eq, gamma, R, X_CO, solver)`` or raises. Injectable so tests can make chosen nodes fail.
 DEFAULT_POINT_FN = chemistry.equilibrate_point
+
+
+FAULT_EQUILIBRIUM = "SFRJ_FAULT_EQUILIBRIUM"
+
+
+class InjectedFailure:
+    """Point function raising for ``solvers`` at ``nodes`` [(phi_G, T_2, p_4)], else Cantera
+    (the ``SFRJ_FAULT_EQUILIBRIUM`` hook; picklable for the loky workers)."""
+
+    def __init__(self, nodes, solvers):
+        self.nodes = [tuple(map(float, n)) for n in nodes]
+        self.solvers = None if solvers == "all" else set(solvers)
+
+    def __call__(self, gas, phi_G, T_2, p_4, solvers):
+        hit = any(np.allclose((phi_G, T_2, p_4), n, rtol=1e-12, atol=0.0) for n in self.nodes)
+        if hit and (self.solvers is None or solvers[0] in self.solvers):
+            raise chemistry.EquilibriumError(f"injected failure ({solvers[0]}, "
+                                             f"{FAULT_EQUILIBRIUM})")
+        return DEFAULT_POINT_FN(gas, phi_G, T_2, p_4, solvers=solvers)
+
+
+def _fault_point_fn(spec):
+    """The point function of the ``SFRJ_FAULT_EQUILIBRIUM`` hook, or None when it is unset."""
+    import os
+
+    hook = os.environ.get(FAULT_EQUILIBRIUM, "").strip()
+    if not hook:
+        return None
+    try:
+        names, _, where = hook.partition("@")
+        idx = [tuple(int(x) for x in node.split(",")) for node in where.split(";") if node]
+        phi, T, p = spec.nodes()
+        nodes = [(phi[i], T[j], p[k]) for i, j, k in idx]
+    except (ValueError, IndexError) as exc:
+        raise ValueError(f"{FAULT_EQUILIBRIUM}={hook!r}: need SOLVERS@i,j,k;... with stored "
+                         f"node indices inside {spec.shape} ({exc})") from None
+    return InjectedFailure(nodes, "all" if names == "all" else names.split(","))
 
 
 class TableBuildError(RuntimeError):
@@ -69,7 +112,8 @@ def _slice(point_fn, solvers, phi_G, T_nodes, p_nodes):
                     if not np.all(np.isfinite(y)):
                         raise chemistry.EquilibriumError(f"non-finite output {y}")
                 except Exception as exc:  # noqa: BLE001 - any failure moves to the next solver
-                    errors.append(f"{solver}: {exc}")
+                    # Cantera's messages span lines (banners): keep one line per solver
+                    errors.append(f"{solver}: {' '.join(str(exc).split())[:300]}")
                     continue
                 out[a, b] = y
                 if k > 0:
@@ -134,7 +178,8 @@ def build_table(grid_spec=None, jobs: int = 2, point_fn=None, solvers=chemistry.
         raise ValueError(f"jobs={jobs!r}: need an integer >= 1")
     if on_failure not in ("raise", "fill"):
         raise ValueError(f"on_failure={on_failure!r}: allowed 'raise', 'fill'")
-    point_fn = DEFAULT_POINT_FN if point_fn is None else point_fn
+    if point_fn is None:
+        point_fn = _fault_point_fn(spec) or DEFAULT_POINT_FN
     phi_nodes, T_nodes, p_nodes = spec.nodes()
     t0 = time.perf_counter()
     started = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")

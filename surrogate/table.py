@@ -317,9 +317,22 @@ def save_table(table: Table, path) -> Path:
     buf = io.BytesIO()
     np.savez_compressed(buf, meta=np.array(meta_json), sha256=np.array(digest), **arrays)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(buf.getvalue())
-    tmp.replace(path)
+    # a unique temporary beside the target, removed on any failure (a full disk leaves neither
+    # a partial table nor a stray temporary; the old table, if any, stays intact)
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(buf.getvalue())
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 

@@ -1,0 +1,222 @@
+"""Reliability of the table path: injected Cantera failures through ``sfrj table build``, a table
+file that cannot be written, and damaged table files met by every command that reads one.
+
+tests/test_surrogate.py covers ``build_table`` with an injected point function (retry recorded,
+raise, fill) and ``load_table`` refusing a flipped, re-digested or wrong-schema file. Here the same
+faults go through the command line: the documented hook ``SFRJ_FAULT_EQUILIBRIUM`` (surrogate/
+build.py) makes Cantera's solvers fail at chosen nodes inside the real build (Cantera runs
+everywhere else, in loky workers when ``--jobs 2``). A full disk is a real one where this machine
+allows it: a tiny tmpfs (root with mount rights), else the test is skipped; a read-only place is
+a path below a regular file, which stops root too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import surrogate
+from campaigns.cli import main
+from surrogate.table import default_table, load_table
+
+TINY = ["--phi-min", "0.8", "--phi-max", "1.2", "--n-phi", "3", "--n-t2", "2", "--n-p4", "2",
+        "--certify-points", "8", "--no-progress", "--json"]
+HOOK = "SFRJ_FAULT_EQUILIBRIUM"
+
+
+def _rc(argv) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:  # argparse's own usage errors
+        return int(exc.code)
+
+
+def _last_json(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    """The tiny grid built without faults (one process)."""
+    path = tmp_path_factory.mktemp("clean") / "clean.npz"
+    assert main(["table", "build", "--out", str(path), "--jobs", "1", *TINY]) == 0
+    return load_table(path)
+
+
+def test_cli_build_retries_injected_failures_and_records_them(tmp_path, clean, monkeypatch,
+                                                              capsys):
+    """'auto' fails at two nodes: 'gibbs' takes over, the build completes, the file records
+    both nodes and their solver, and the values are Cantera's. (One process: the loky path of
+    the same retry is tests/test_surrogate.py's.)"""
+    capsys.readouterr()
+    monkeypatch.setenv(HOOK, "auto@0,0,0;2,1,1")
+    out = tmp_path / "retried.npz"
+    assert main(["table", "build", "--out", str(out), "--jobs", "1", *TINY]) == 0
+    s = _last_json(capsys.readouterr().out)
+    assert s["retried"] == 2 and s["failed"] == 0 and s["certificate_passes"] in (True, False)
+    t = load_table(out)
+    f = t.provenance["failures"]
+    phi, T, p = t.spec.nodes()
+    assert sorted(tuple(r[:3]) for r in f["retried"]) == sorted(
+        [(phi[0], T[0], p[0]), (phi[2], T[1], p[1])])
+    assert {r[3] for r in f["retried"]} == {"gibbs"}
+    np.testing.assert_allclose(np.asarray(t.values), np.asarray(clean.values), rtol=1e-7)
+    with np.load(out) as z:
+        assert z["retried_coords"].shape == (2, 3)
+
+
+def test_cli_build_every_solver_failing_stops_cleanly_or_fills(tmp_path, clean, monkeypatch,
+                                                               capsys):
+    capsys.readouterr()
+    monkeypatch.setenv(HOOK, "all@2,1,1")
+    out = tmp_path / "failed.npz"
+    assert main(["table", "build", "--out", str(out), "--jobs", "1", *TINY]) == 1
+    io = capsys.readouterr()
+    line = _one_line(io.err)
+    assert line.startswith("sfrj: table build failed:") and "every solver" in line
+    assert "1 of 20 nodes" in line and "--on-failure fill" in line
+    assert not out.exists() and os.listdir(tmp_path) == []       # nothing, not even a temporary
+    # the same with the fill rule: built, the node recorded as filled
+    assert main(["table", "build", "--out", str(out), "--jobs", "1", "--on-failure", "fill",
+                 *TINY]) == 0
+    s = _last_json(capsys.readouterr().out)
+    assert s["failed"] == 1 and s["retried"] == 0
+    t = load_table(out)
+    assert len(t.provenance["failures"]["filled"]) == 1
+    v, r = t.grid_values(), clean.grid_values()
+    assert np.all(np.isfinite(v)) and abs(v[2, 1, 1, 0] / r[2, 1, 1, 0] - 1) < 0.05
+
+
+def test_cli_build_bad_hook_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(HOOK, "auto@99,0,0")
+    with pytest.raises(ValueError, match=HOOK):
+        main(["table", "build", "--out", str(tmp_path / "x.npz"), "--jobs", "1", *TINY])
+
+
+def test_cli_build_unwritable_out_is_refused_before_building(tmp_path, capsys):
+    (tmp_path / "file").write_text("not a directory")
+    for out, why in ((tmp_path / "file" / "t.npz", "writable"), (tmp_path, "directory")):
+        assert main(["table", "build", "--out", str(out), "--jobs", "1", *TINY]) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert "--out" in line and why in line
+    assert sorted(os.listdir(tmp_path)) == ["file"]
+
+
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """A mounted 256 KiB tmpfs (a disk that fills up for root too), or skip."""
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a tmpfs needs root")
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)],
+                       capture_output=True, text=True)
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {p.stderr.strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], check=False)
+
+
+def _fill(mnt, leave: int = 0) -> None:
+    """Fill the tmpfs up to ENOSPC, then give back ``leave`` bytes (rounded to pages)."""
+    fill_disk(mnt, leave)
+
+
+def fill_disk(mnt, leave: int = 0) -> None:
+    path = os.path.join(mnt, "filler")
+    block = b"\0" * 4096
+    with open(path, "ab", buffering=0) as fh:
+        try:
+            while True:
+                fh.write(block)
+        except OSError as exc:
+            assert exc.errno == 28, exc
+    if leave:
+        os.truncate(path, max(os.path.getsize(path) - leave, 0))
+
+
+def test_table_save_on_a_full_disk_leaves_no_file(tmp_path, clean, tiny_fs, capsys):
+    """The table file on a full disk: ENOSPC; through the CLI exit 1, one line naming it, no
+    partial table and no temporary; an older table at that path stays intact."""
+    _fill(tiny_fs)
+    with pytest.raises(OSError) as exc:
+        clean.save(tiny_fs / "t.npz")
+    assert exc.value.errno == 28
+    assert sorted(os.listdir(tiny_fs)) == ["filler"]
+    # through the CLI, over an existing good table
+    (tiny_fs / "filler").unlink()
+    good = clean.save(tiny_fs / "t.npz").read_bytes()
+    _fill(tiny_fs)
+    capsys.readouterr()
+    assert main(["table", "build", "--out", str(tiny_fs / "t.npz"), "--jobs", "1", *TINY]) == 1
+    line = _one_line(capsys.readouterr().err)
+    assert "No space left on device" in line
+    assert sorted(os.listdir(tiny_fs)) == ["filler", "t.npz"]
+    assert (tiny_fs / "t.npz").read_bytes() == good
+
+
+# --- damaged table files, met by the commands that read them ----------------------------------
+def _damaged(tmp_path) -> dict:
+    src = surrogate.table.default_table_path().read_bytes()
+    flipped = bytearray(src)
+    flipped[len(src) // 2] ^= 0x40
+    files = {"truncated": src[: len(src) // 3], "flipped": bytes(flipped), "empty": b"",
+             "not-npz": b"PK\x03\x04 hello"}
+    out = {}
+    for name, data in files.items():
+        out[name] = tmp_path / f"{name}.npz"
+        out[name].write_bytes(data)
+    return out
+
+
+def test_table_commands_refuse_a_damaged_file(tmp_path, capsys):
+    for name, path in _damaged(tmp_path).items():
+        for cmd in ("info", "check"):
+            assert _rc(["table", cmd, "--table", str(path), "--points", "5"] if cmd == "check"
+                       else ["table", cmd, "--table", str(path)]) == 2, (name, cmd)
+            line = _one_line(capsys.readouterr().err)
+            assert "invalid table=" in line and ("corrupted" in line or "checksum" in line
+                                                 or "lacks" in line), (name, line)
+
+
+@pytest.fixture
+def damaged_shipped_table(tmp_path, monkeypatch):
+    """The shipped table path pointed at a bit-flipped copy (the cached table dropped), for the
+    commands that load it implicitly; restored afterwards."""
+    bad = _damaged(tmp_path)["flipped"]
+    monkeypatch.setattr(surrogate.table, "default_table_path", lambda: bad)
+    default_table.cache_clear()
+    yield bad
+    monkeypatch.undo()
+    default_table.cache_clear()
+
+
+def test_plant_and_campaign_refuse_a_damaged_shipped_table(tmp_path, damaged_shipped_table,
+                                                           capsys):
+    assert main(["plant", "--json"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "corrupted" in line or "checksum" in line
+    out = tmp_path / "camp"
+    assert main(["campaign", "run", "step", "--set", "steps=20", "--set", "convergence.window=5",
+                 "--out", str(out), "--no-progress"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "invalid table=" in line and "sfrj table build" in line
+    assert not out.exists()                  # refused before the store was touched
+    # the cantera equilibrium needs no table: not refused for the table's sake
+    from campaigns import spec as S
+    from campaigns.runner import _check_table
+
+    _check_table(S.load("step", {"equilibrium": "cantera"}))
