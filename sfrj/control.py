@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 # Acceptance thresholds of dmac.md §5 (the "recommended acceptance test").
@@ -428,59 +429,165 @@ def dmac_gain(Theta, C, Q, R, K_prev, *, n_xi: int = 3, sign_guard=False, iters:
 # --------------------------------------------------------------------------------------------
 
 
-def _stein(F, M):
-    """X with X - F^T X F = M (Kronecker form, row-major vec: vec(F^T X F) = (F^T (x) F^T) vec X)."""
-    n = F.shape[0]
-    L = jnp.eye(n * n, dtype=jnp.float64) - jnp.kron(F.T, F.T)
-    return _sym(jnp.linalg.solve(L, M.reshape(-1)).reshape(n, n))
+# Batch-last kernels. Every array has the batch on its LAST axis: a matrix is (n, n, N), a vector
+# (n, N), a scalar (N,). Matrix products are unrolled sums in a fixed order and there is no
+# LAPACK call, so XLA fuses each stage into a few elementwise loops over the batch (dmac.md §11:
+# one array per matrix, batch-last), and every case's arithmetic is the same scalar sequence
+# whatever the batch size or the case's position in it (a case's result never depends on its
+# peers). m = 1 (one input) throughout: R and B^T X B are scalars.
 
 
-def _hewer_steps(Aa, Ba, Q, R, K, steps):
-    """``steps`` >= 1 Hewer steps from K (LQR sign).
+def _bl_sum(terms):
+    out = terms[0]
+    for t in terms[1:]:
+        out = out + t
+    return out
 
-    Returns (X of the first K, X of the last K, last K, new K).
+
+def _bl_mm(A, B):
+    """(i, j, N) @ (j, k, N) -> (i, k, N)."""
+    return _bl_sum([A[:, j][:, None] * B[j][None] for j in range(A.shape[1])])
+
+
+def _bl_vm(v, A):
+    """Row vector times matrix: (i, N), (i, j, N) -> (j, N)."""
+    return _bl_sum([v[i][None] * A[i] for i in range(A.shape[0])])
+
+
+def _bl_T(A):
+    return jnp.swapaxes(A, 0, 1)
+
+
+def _bl_sym(A):
+    return 0.5 * (A + _bl_T(A))
+
+
+def _bl_sumsq(A):
+    """Sum of squares over all but the last axis, (..., N) -> (N,)."""
+    flat = A.reshape(-1, A.shape[-1])
+    return _bl_sum([flat[i] * flat[i] for i in range(flat.shape[0])])
+
+
+def _bl_fro(A):
+    return jnp.sqrt(_bl_sumsq(A))
+
+
+def _bl_all_finite(A):
+    flat = A.reshape(-1, A.shape[-1])
+    return jnp.all(jnp.isfinite(flat), axis=0)
+
+
+def _bl_det3(M):
+    """det of (3, 3, N) by cofactors along the first row."""
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+def _bl_dc_gain(A, B, C):
+    """g = C (I - A)^-1 B for A (3, 3, N), B (3, N), C (1, 3) shared: Cramer's rule.
+
+    NaN where det(I - A) is exactly 0 (as :func:`dc_gain`); otherwise equal to it to round-off.
     """
-    Xs = []
-    K_old = K
-    for _ in range(steps):  # static and small: unrolled
-        K_old = K
-        X = _stein(Aa - Ba @ K, Q + K.T @ R @ K)
-        Xs.append(X)
-        K = lqr_gain_from_X(Aa, Ba, R, X)
-    return Xs[0], Xs[-1], K_old, K
+    M = jnp.eye(3)[:, :, None] - A
+    den = _bl_det3(M)
+    num = _bl_sum([C[0, i] * _bl_det3(M.at[:, i].set(B)) for i in range(3)])
+    safe = jnp.where(den == 0.0, 1.0, den)
+    return jnp.where(den == 0.0, jnp.nan, num / safe)
 
 
-def _lyapunov_ok(X, F):
-    """X > 0 and X - F^T X F > 0 (numerically): then rho(F) < 1 whatever produced X."""
-    finite = jnp.all(jnp.isfinite(X)) & jnp.all(jnp.isfinite(F))
-    Xs = jnp.where(finite, X, jnp.eye(X.shape[0]))
+def _bl_pd(S):
+    """Symmetric (n, n, N) numerically positive definite: all unpivoted Cholesky pivots > 0."""
+    ok = jnp.ones(S.shape[-1], bool)
+    while S.shape[0] > 0:
+        d = S[0, 0]
+        ok = ok & (d > 0.0)
+        S = S[1:, 1:] - S[1:, 0][:, None] * S[0, 1:][None] / d
+    return ok
+
+
+def _stein_index(n):
+    """Index grids of the symmetric Stein system: unknowns x_ab (a <= b), equations (i, j)."""
+    pairs = [(a, b) for a in range(n) for b in range(a, n)]
+    pa = np.array([p[0] for p in pairs])
+    pb = np.array([p[1] for p in pairs])
+    pos = np.zeros((n, n), int)
+    for k, (a, b) in enumerate(pairs):
+        pos[a, b] = pos[b, a] = k
+    return pa, pb, pos
+
+
+def _bl_stein(F, M):
+    """Symmetric X with X - F^T X F = M: the n(n+1)/2 system (10 x 10 for n = 4), Gauss-Jordan
+    without pivoting (dmac.md §11). A bad pivot gives a non-finite or wrong X, which the
+    a-posteriori certificate of :func:`_bl_hewer` rejects (the case then goes to SDA)."""
+    n = F.shape[0]
+    pa, pb, pos = _stein_index(n)
+    ri, rj = pa[:, None], pb[:, None]  # equation (i, j), one per row
+    ca, cb = pa[None, :], pb[None, :]  # unknown x_ab, one per column
+    # coefficient of x_ab in (F^T X F)_ij: F_ai F_bj + F_bi F_aj (a != b), F_ai F_aj (a == b)
+    w = np.where(ca == cb, 0.5, 1.0)[:, :, None]
+    L = np.eye(len(pa))[:, :, None] - w * (F[ca, ri] * F[cb, rj] + F[cb, ri] * F[ca, rj])
+    Ab = jnp.concatenate([L, M[pa, pb][:, None]], axis=1)  # (m, m + 1, N)
+    m = len(pa)
+    for k in range(m):
+        row = Ab[k] / Ab[k, k][None]
+        Ab = (Ab - Ab[:, k][:, None] * row[None]).at[k].set(row)
+    x = Ab[:, m]
+    return x[pos]  # (n, n, N), symmetric by construction
+
+
+def _bl_lyapunov_ok(X, F):
+    """X > 0 and X - F^T X F > 0: then rho(F) < 1 whatever produced X (batch-last)."""
+    finite = _bl_all_finite(X) & _bl_all_finite(F)
+    Xs = jnp.where(finite, X, jnp.eye(X.shape[0])[:, :, None])
     Fs = jnp.where(finite, F, 0.0)
-    pos = jnp.linalg.eigvalsh(Xs)[0] > 0.0
-    dec = jnp.linalg.eigvalsh(_sym(Xs - Fs.T @ Xs @ Fs))[0] > 0.0
-    return finite & pos & dec
+    return finite & _bl_pd(Xs) & _bl_pd(_bl_sym(Xs - _bl_mm(_bl_T(Fs), _bl_mm(Xs, Fs))))
 
 
 class _HewerCase(NamedTuple):
-    K_lqr: jax.Array  # (1, n + 1) LQR sign
-    X: jax.Array
-    certified: jax.Array
-    start_stable: jax.Array
-    residual: jax.Array
+    """Batch-last outcome of Hewer steps."""
+
+    K_lqr: jax.Array  # (n, N) LQR sign
+    X: jax.Array  # (n, n, N) Stein solution of the last step's start gain
+    certified: jax.Array  # (N,)
+    start_stable: jax.Array  # (N,)
+    residual: jax.Array  # (N,)
 
 
-def _hewer_case(Aa, Ba, Q, R, K_start, steps, step_tol, res_tol):
-    X0, X, K_old, K_new = _hewer_steps(Aa, Ba, Q, R, K_start, steps)
-    step = jnp.linalg.norm(K_new - K_old) / jnp.maximum(jnp.linalg.norm(K_new), 1e-300)
-    residual = dare_residual(Aa, Ba, Q, R, X)
+def _bl_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol):
+    """``steps`` >= 1 Hewer (Newton-Kleinman) steps from K (LQR sign), batch-last, and the
+    certificate of dmac.md §11 step 4.
+
+    Aa (n, n, N), b (n, N), Q (n, n, N), R (N,), K (n, N).
+    """
+    fence = lax.optimization_barrier  # keeps XLA from re-fusing (and recomputing) each stage
+    for s in range(steps):  # static and small: unrolled
+        K_old = K
+        F = Aa - b[:, None] * K[None]
+        X = fence(_bl_stein(F, Q + R * K[:, None] * K[None]))
+        if s == 0:
+            X0, F0 = X, F
+        bX = _bl_vm(b, X)
+        S = R + _bl_sum([bX[i] * b[i] for i in range(b.shape[0])])
+        bXA = _bl_vm(bX, Aa)
+        K = fence(bXA / S)
+    step = jnp.sqrt(_bl_sumsq(K - K_old)) / jnp.maximum(jnp.sqrt(_bl_sumsq(K)), 1e-300)
+    # relative DARE residual at X (as dare_residual; here B^T X B is a scalar)
+    AtXA = _bl_mm(_bl_T(Aa), _bl_mm(X, Aa))
+    corr = bXA[:, None] * bXA[None] / S
+    res = AtXA - X - corr + Q
+    scale = _bl_fro(AtXA) + _bl_fro(X) + _bl_fro(corr) + _bl_fro(Q)
+    residual = _bl_fro(res) / jnp.maximum(scale, jnp.finfo(jnp.float64).tiny)
     certified = (
-        _lyapunov_ok(X, Aa - Ba @ K_new)
+        _bl_lyapunov_ok(X, Aa - b[:, None] * K[None])
         & (step < step_tol)
         & (residual < res_tol)
-        & jnp.all(jnp.isfinite(K_new))
+        & _bl_all_finite(K)
     )
     # Hewer from a stabilizing gain converges monotonically: such a case is worth more steps.
-    start_stable = _lyapunov_ok(X0, Aa - Ba @ K_start)
-    return _HewerCase(K_new, X, certified, start_stable, residual)
+    start_stable = _bl_lyapunov_ok(X0, F0)
+    return _HewerCase(K, X, certified, start_stable, residual)
 
 
 def _compact_map(mask, fn, size, args, out):
@@ -503,6 +610,27 @@ def _compact_map(mask, fn, size, args, out):
         res = fn(*sub)
         dst = jnp.where(valid, idx, N)  # out of range: dropped
         out = jax.tree_util.tree_map(lambda o, r: o.at[dst].set(r, mode="drop"), out, res)
+        remaining = remaining.at[dst].set(False, mode="drop")
+        return remaining, out
+
+    return lax.while_loop(cond, body, (mask, out))[1]
+
+
+def _compact_map_last(mask, fn, size, args, out):
+    """:func:`_compact_map` for batch-LAST pytrees (the batch is every leaf's last axis)."""
+    N = mask.shape[0]
+
+    def cond(state):
+        return jnp.any(state[0])
+
+    def body(state):
+        remaining, out = state
+        idx = jnp.nonzero(remaining, size=size, fill_value=N)[0]
+        valid = idx < N
+        sub = jax.tree_util.tree_map(lambda a: a[..., jnp.where(valid, idx, 0)], args)
+        res = fn(*sub)
+        dst = jnp.where(valid, idx, N)  # out of range: dropped
+        out = jax.tree_util.tree_map(lambda o, r: o.at[..., dst].set(r, mode="drop"), out, res)
         remaining = remaining.at[dst].set(False, mode="drop")
         return remaining, out
 
@@ -550,8 +678,11 @@ def hewer_gain(
     ----------
     Theta : array, shape (N, n_xi, n_reg)
         RLS estimates.
-    C, Q, R : arrays
+    C : array
         As in :func:`dmac_gain` (shared by the batch).
+    Q, R : arrays
+        As in :func:`dmac_gain`, shared by the batch, or per case with a leading batch axis
+        (Q: (N, n_xi + 1, n_xi + 1), R: (N, 1, 1)).
     K_prev : array, shape (N, 1, n_xi + 1)
         Last accepted gains, DMAC sign (zeros before the first acceptance).
     g_prev : array, shape (N,)
@@ -574,35 +705,48 @@ def hewer_gain(
         DC gain belonging to the returned gain (g where accepted, else ``g_prev``): carry it.
     """
     Theta = jnp.asarray(Theta, dtype=jnp.float64)
-    Q = jnp.asarray(Q, dtype=jnp.float64)
-    R = _as2d(R)
     K_prev = jnp.asarray(K_prev, dtype=jnp.float64)
     g_prev = jnp.asarray(g_prev, dtype=jnp.float64)
     N = Theta.shape[0]
+    n = n_xi + 1
+    if n_xi != 3:
+        raise NotImplementedError("hewer_gain: the batch-last kernels are written for n_xi = 3")
+    C = jnp.atleast_2d(jnp.asarray(C, dtype=jnp.float64)).reshape(1, n_xi)
+    # shared (n, n) / (1, 1) weights, or per case with a leading batch axis
+    Q = jnp.broadcast_to(jnp.asarray(Q, dtype=jnp.float64), (N, n, n))
+    R = jnp.asarray(R, dtype=jnp.float64)
+    R = jnp.broadcast_to(R if R.ndim == 3 else _as2d(R), (N, 1, 1))
     guard_flag = jnp.broadcast_to(jnp.asarray(sign_guard), (N,))
 
-    def prep(Th, Kp, gp):
-        A, B = Th[:, :n_xi], Th[:, n_xi : n_xi + 1]
-        Aa, Ba = lqi_augment(A, B, C)
-        g = dc_gain(A, B, C)
-        flip = jnp.isfinite(gp) & jnp.isfinite(g) & (jnp.sign(g) * jnp.sign(gp) < 0)
-        K0 = -Kp.reshape(1, n_xi + 1)
-        K0 = K0.at[:, n_xi:].multiply(jnp.where(flip, -1.0, 1.0))
-        return Aa, Ba, g, K0
-
-    Aa, Ba, g, K0 = jax.vmap(prep)(Theta, K_prev, g_prev)
+    # 1.-2. batch-last augmentation, DC gain, warm start (sign flip of K_q)
+    Th = jnp.moveaxis(Theta, 0, -1)  # (n_xi, n_reg, N)
+    A, B = Th[:, :n_xi], Th[:, n_xi]
+    zeros = jnp.zeros((1, N))
+    Aa = jnp.concatenate([
+        jnp.concatenate([A, jnp.zeros((n_xi, 1, N))], axis=1),
+        jnp.concatenate([jnp.broadcast_to(-C[:, :, None], (1, n_xi, N)), jnp.ones((1, 1, N))],
+                        axis=1),
+    ], axis=0)
+    b = jnp.concatenate([B, zeros], axis=0)
+    g = _bl_dc_gain(A, B, C)
+    flip = jnp.isfinite(g_prev) & jnp.isfinite(g) & (jnp.sign(g) * jnp.sign(g_prev) < 0)
+    K0 = -jnp.moveaxis(K_prev.reshape(N, n), 0, -1)  # (n, N), LQR sign
+    K0 = K0.at[n_xi].multiply(jnp.where(flip, -1.0, 1.0))
     guard_ok = jnp.logical_or(~guard_flag, jnp.isfinite(g) & (g < 0.0))
+    Qb, Rb = jnp.moveaxis(Q, 0, -1), R.reshape(N)
 
+    # 3.-4. Hewer steps for the whole batch, certificate
     def hewer(steps_):
-        return jax.vmap(lambda a, b, k: _hewer_case(a, b, Q, R, k, steps_, step_tol, res_tol))
+        return lambda a, b_, q, r, k: _bl_hewer(a, b_, q, r, k, steps_, step_tol, res_tol)
 
-    hc = hewer(steps)(Aa, Ba, K0)
+    hc = hewer(steps)(Aa, b, Qb, Rb, K0)
     # 5. more Hewer steps where the start gain was stabilizing but not yet certified.
     more = guard_ok & ~hc.certified & hc.start_stable
-    hc = _compact_map(more, hewer(extra_steps), extra_size, (Aa, Ba, hc.K_lqr), hc)
+    hc = _compact_map_last(more, hewer(extra_steps), extra_size, (Aa, b, Qb, Rb, hc.K_lqr), hc)
 
-    K_new = -hc.K_lqr
-    x_norm = jnp.linalg.norm(hc.X, axis=(1, 2))
+    # 6. acceptance
+    K_new = -jnp.moveaxis(hc.K_lqr, -1, 0).reshape(N, 1, n)
+    x_norm = _bl_fro(hc.X)
     caps = (x_norm < X_NORM_CAP) & (jnp.max(jnp.abs(K_new), axis=(1, 2)) < K_MAX_CAP)
     accepted = hc.certified & guard_ok & caps
     K = jnp.where(accepted[:, None, None], K_new, K_prev)
@@ -611,11 +755,13 @@ def hewer_gain(
     # 7. SDA-30 with the full acceptance test where no certificate was obtained.
     fallback = guard_ok & ~hc.certified
 
-    def sda(Th, Kp, gf):
+    def sda(Th, q, r, Kp, gf):
         return jax.vmap(
-            lambda t, k, s: dmac_gain(t, C, Q, R, k, n_xi=n_xi, sign_guard=s, iters=iters)
-        )(Th, Kp, gf)
+            lambda t, q_, r_, k, s: dmac_gain(t, C, q_, r_, k, n_xi=n_xi, sign_guard=s,
+                                              iters=iters)
+        )(Th, q, r, Kp, gf)
 
-    result = _compact_map(fallback, sda, fallback_size, (Theta, K_prev, guard_flag), result)
+    result = _compact_map(fallback, sda, fallback_size, (Theta, Q, R, K_prev, guard_flag),
+                          result)
     g_ref = jnp.where(result.accepted, result.dc_gain, g_prev)
     return result, g_ref

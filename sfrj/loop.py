@@ -6,7 +6,8 @@ Per step k (dmac.md §3, Variant A; product.md §4: dt = 0.05 s):
    (warm-started from the previous step's fixed point);
 2. xi_k = normalized [p_t4, X_CO, thrust] (symmetric min-max with fixed bounds);
 3. k >= 1: RLS update with the regressor [xi_{k-1}; u_{k-1} (applied); (1 if affine)];
-4. LQI gain from the identified (A, B) by SDA-30 with the acceptance test (keep the last gain);
+4. LQI gain from the identified (A, B) with the acceptance test (keep the last gain): warm
+   Hewer steps certified by a Lyapunov test, SDA-30 where no certificate holds (dmac.md §11);
 5. u_k = K_xi xi_k + K_q q_k + v_k, clipped to the cowl travel; q_{k+1} = q_k + (r_k - y_k);
 6. the port grows, r_3 += rdot dt (the paper's Eq. 3 has '-': sign erratum), until burnout at
    r_3,max, after which the case's outputs are masked (NaN thrust).
@@ -64,6 +65,8 @@ class ControllerConfig:
         (Variant B, the group's code v11: the gain used at k is from data through k-1)
     noise_variance : read sigma_v as a variance (the paper's N(0, sigma_v I)); default: std
     sda_iters : SDA doublings (dmac.md §6.3: 30)
+    gain : 'hewer' (warm Hewer steps with a Lyapunov certificate, SDA-30 fallback, dmac.md §11;
+        the default) or 'sda' (SDA-30 with the acceptance test at every step: the reference)
     pi_kp, pi_ki : the PI baseline's gains on the normalized error (kind == 'pi')
     """
 
@@ -76,6 +79,7 @@ class ControllerConfig:
     timing: str = "paper"
     noise_variance: bool = False
     sda_iters: int = 30
+    gain: str = "hewer"
     pi_kp: float = 0.0
     pi_ki: float = 0.0
 
@@ -84,6 +88,8 @@ class ControllerConfig:
             raise ValueError(f"controller kind must be 'dmac' or 'pi', got {self.kind!r}")
         if self.timing not in ("paper", "delayed"):
             raise ValueError(f"timing must be 'paper' or 'delayed', got {self.timing!r}")
+        if self.gain not in ("hewer", "sda"):
+            raise ValueError(f"gain must be 'hewer' or 'sda', got {self.gain!r}")
 
 
 #: The PI baseline, tuned once at the nominal 30 km point (benchmarks/tune_pi.py): the plant is
@@ -184,6 +190,7 @@ class Carry(NamedTuple):
     q: jax.Array
     xi_prev: jax.Array
     u_prev: jax.Array
+    g_ref: jax.Array  # DC gain at which K was last accepted (NaN before): Hewer's warm start
 
 
 class StepOut(NamedTuple):
@@ -215,10 +222,19 @@ class RunSummary(NamedTuple):
     burnout_step: jax.Array  # -1 if none
 
 
-def simulate_one(case: CaseInputs, cfg: LoopConfig, eq):
-    """Run one case; returns (StepOut with a leading step axis, RunSummary)."""
-    ccfg = cfg.controller
-    pcfg = cfg.plant
+class _Const(NamedTuple):
+    """Per-case constants of a run (a leading case axis inside :func:`simulate`)."""
+
+    params: PlantParams
+    bounds: Bounds
+    lam: jax.Array
+    Q: jax.Array  # [4, 4] LQI state weight R_1 I
+    R: jax.Array  # [1, 1] LQI input weight R_2
+
+
+def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
+    """Bounds, cold start at k = 0, excitation stream and initial carry of ONE case."""
+    ccfg, pcfg = cfg.controller, cfg.plant
     n_reg = N_XI + 1 + int(ccfg.affine)
     pr = case.params
     bounds = envelope_bounds(pr, eq, pcfg)
@@ -234,76 +250,143 @@ def simulate_one(case: CaseInputs, cfg: LoopConfig, eq):
     Q = case.R_1 * jnp.eye(N_XI + 1)
     R = jnp.reshape(case.R_2, (1, 1))
     K0 = jnp.zeros((1, N_XI + 1)).at[0, N_XI].set(ccfg.kq_init)
-    t_lo, t_hi = bounds.lo[2], bounds.hi[2]
     carry0 = Carry(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False), Theta0, P0, K0,
-                   jnp.asarray(0.0), jnp.zeros(N_XI), jnp.asarray(0.0))
+                   jnp.asarray(0.0), jnp.zeros(N_XI), jnp.asarray(0.0), jnp.asarray(jnp.nan))
+    return _Const(pr, bounds, case.lam, Q, R), carry0, noise
 
-    def regressor(xi, u):
-        parts = [xi, jnp.reshape(u, (1,))] + ([jnp.ones(1)] if ccfg.affine else [])
-        return jnp.concatenate(parts)
 
-    def step(c: Carry, inp):
-        k, cmd, v = inp
-        r_0 = R0_NOMINAL - U_SCALE * c.u_prev
-        o = plant.solve(pr, r_0, c.r_3, eq, pcfg, guess=c.guess, n_iter=cfg.warm_iters)
-        y = jnp.stack([o.p_t4, o.X_CO, o.thrust])
-        xi = normalize(y, bounds)
-        r_n = 2.0 * (cmd - t_lo) / (t_hi - t_lo) - 1.0
-        e = r_n - xi[2]  # z_k = r_k - y_k
-        if ccfg.kind == "dmac":
-            Th_new, P_new = control.rls_update(c.Theta, c.P, regressor(c.xi_prev, c.u_prev), xi,
-                                               case.lam)
-            upd = k >= 1
-            Theta = jnp.where(upd, Th_new, c.Theta)
-            P = jnp.where(upd, P_new, c.P)
-            g = control.dmac_gain(Theta, C_OUT, Q, R, c.K, n_xi=N_XI,
-                                  sign_guard=ccfg.sign_guard, iters=ccfg.sda_iters)
-            # Variant A uses the fresh gain now; Variant B uses the carried one (from k-1)
-            K_use = g.K if ccfg.timing == "paper" else c.K
-            K_next = g.K
-            u_raw = K_use[0, :N_XI] @ xi + K_use[0, N_XI] * c.q + v
-            kq = K_use[0, N_XI]
-            accepted, dcg = g.accepted, g.dc_gain
-        else:
-            Theta, P = c.Theta, c.P
-            u_raw = ccfg.pi_kp * e + ccfg.pi_ki * (c.q + e) + v
-            kq, K_next = jnp.asarray(ccfg.pi_ki), c.K
-            accepted, dcg = jnp.asarray(False), jnp.asarray(jnp.nan)
-        u = jnp.clip(u_raw, U_MIN, U_MAX)
-        if ccfg.anti_windup:
-            # conditional integration: freeze q while saturated and the error would push further
-            # into the limit (u moves by kq * e when q grows by e)
-            windup = (u != u_raw) & ((u_raw - u) * kq * e > 0)
-            q_next = jnp.where(windup, c.q, c.q + e)
-        else:
-            q_next = c.q + e
-        # port growth (Eq. 3 with the sign erratum fixed), burnout at r_3,max
-        r_3_next = jnp.minimum(c.r_3 + o.rdot * cfg.dt, R3_MAX)
-        burnt_now = c.burnt
-        burnt_next = c.burnt | (c.r_3 + o.rdot * cfg.dt >= R3_MAX)
-        nan = jnp.nan
-        out = StepOut(
-            thrust=jnp.where(burnt_now, nan, o.thrust), command=cmd, u=u, r_0=r_0, r_3=c.r_3,
-            p_t4=o.p_t4, X_CO=o.X_CO, phi_G=o.phi_G, gain_accepted=accepted, z=e,
-            K=K_use[0] if ccfg.kind == "dmac" else jnp.array([0.0, 0.0, 0.0, ccfg.pi_ki]),
-            Theta=Theta, dc_gain=dcg, clamped=o.clamped & ~burnt_now,
-            residual=jnp.where(burnt_now, 0.0, o.residual), burnt=burnt_now,
-        )
-        c_next = Carry(o.guess, r_3_next, burnt_next, Theta, P, K_next, q_next, xi, u)
-        return c_next, out
+class _Measured(NamedTuple):
+    o: plant.PlantOutput
+    r_0: jax.Array
+    xi: jax.Array
+    e: jax.Array
+    Theta: jax.Array
+    P: jax.Array
 
-    ks = jnp.arange(cfg.n_steps)
-    _, hist = jax.lax.scan(step, carry0, (ks, case.command, noise))
+
+def _measure(k, cst: _Const, c: Carry, cmd, cfg: LoopConfig, eq) -> _Measured:
+    """Steps 1-3 of ONE case: plant at the applied cowl, normalized state, RLS update."""
+    ccfg = cfg.controller
+    r_0 = R0_NOMINAL - U_SCALE * c.u_prev
+    o = plant.solve(cst.params, r_0, c.r_3, eq, cfg.plant, guess=c.guess, n_iter=cfg.warm_iters)
+    y = jnp.stack([o.p_t4, o.X_CO, o.thrust])
+    xi = normalize(y, cst.bounds)
+    t_lo, t_hi = cst.bounds.lo[2], cst.bounds.hi[2]
+    r_n = 2.0 * (cmd - t_lo) / (t_hi - t_lo) - 1.0
+    e = r_n - xi[2]  # z_k = r_k - y_k
+    Theta, P = c.Theta, c.P
+    if ccfg.kind == "dmac":
+        parts = [c.xi_prev, jnp.reshape(c.u_prev, (1,))] + ([jnp.ones(1)] if ccfg.affine else [])
+        Th_new, P_new = control.rls_update(c.Theta, c.P, jnp.concatenate(parts), xi, cst.lam)
+        upd = k >= 1
+        Theta = jnp.where(upd, Th_new, c.Theta)
+        P = jnp.where(upd, P_new, c.P)
+    return _Measured(o, r_0, xi, e, Theta, P)
+
+
+def _act(cst: _Const, c: Carry, m: _Measured, K_next, accepted, dcg, g_ref, cmd, v,
+         cfg: LoopConfig):
+    """Steps 5-6 of ONE case: control law, integrator, port growth; the step's outputs."""
+    ccfg = cfg.controller
+    o, xi, e = m.o, m.xi, m.e
+    if ccfg.kind == "dmac":
+        # Variant A uses the fresh gain now; Variant B uses the carried one (from k-1)
+        K_use = K_next if ccfg.timing == "paper" else c.K
+        u_raw = K_use[0, :N_XI] @ xi + K_use[0, N_XI] * c.q + v
+        kq = K_use[0, N_XI]
+        K_out = K_use[0]
+    else:
+        u_raw = ccfg.pi_kp * e + ccfg.pi_ki * (c.q + e) + v
+        kq = jnp.asarray(ccfg.pi_ki)
+        K_out = jnp.array([0.0, 0.0, 0.0, ccfg.pi_ki])
+    u = jnp.clip(u_raw, U_MIN, U_MAX)
+    if ccfg.anti_windup:
+        # conditional integration: freeze q while saturated and the error would push further
+        # into the limit (u moves by kq * e when q grows by e)
+        windup = (u != u_raw) & ((u_raw - u) * kq * e > 0)
+        q_next = jnp.where(windup, c.q, c.q + e)
+    else:
+        q_next = c.q + e
+    # port growth (Eq. 3 with the sign erratum fixed), burnout at r_3,max
+    r_3_next = jnp.minimum(c.r_3 + o.rdot * cfg.dt, R3_MAX)
+    burnt_now = c.burnt
+    burnt_next = c.burnt | (c.r_3 + o.rdot * cfg.dt >= R3_MAX)
+    nan = jnp.nan
+    out = StepOut(
+        thrust=jnp.where(burnt_now, nan, o.thrust), command=cmd, u=u, r_0=m.r_0, r_3=c.r_3,
+        p_t4=o.p_t4, X_CO=o.X_CO, phi_G=o.phi_G, gain_accepted=accepted, z=e, K=K_out,
+        Theta=m.Theta, dc_gain=dcg, clamped=o.clamped & ~burnt_now,
+        residual=jnp.where(burnt_now, 0.0, o.residual), burnt=burnt_now,
+    )
+    c_next = Carry(o.guess, r_3_next, burnt_next, m.Theta, m.P, K_next, q_next, xi, u, g_ref)
+    return c_next, out
+
+
+def _gain(cst: _Const, c: Carry, Theta, cfg: LoopConfig):
+    """Step 4 for the whole BATCH: ``(K_next, accepted, dc_gain, g_ref)`` per case.
+
+    ``gain='hewer'`` (default): :func:`sfrj.control.hewer_gain`, warm Hewer steps with a
+    Lyapunov certificate and an SDA-30 fallback (dmac.md §11); ``gain='sda'``: SDA-30 with the
+    acceptance test for every case at every step (dmac.md §5-6, the reference).
+    """
+    ccfg = cfg.controller
+    if ccfg.gain == "sda":
+        g = jax.vmap(lambda th, q, r, k: control.dmac_gain(
+            th, C_OUT, q, r, k, n_xi=N_XI, sign_guard=ccfg.sign_guard, iters=ccfg.sda_iters))(
+            Theta, cst.Q, cst.R, c.K)
+        g_ref = jnp.where(g.accepted, g.dc_gain, c.g_ref)
+    else:
+        g, g_ref = control.hewer_gain(Theta, C_OUT, cst.Q, cst.R, c.K, c.g_ref, n_xi=N_XI,
+                                      sign_guard=ccfg.sign_guard, iters=ccfg.sda_iters)
+    return g.K, g.accepted, g.dc_gain, g_ref
+
+
+def _summary(hist: StepOut, bounds: Bounds) -> RunSummary:
     burn_idx = jnp.argmax(hist.burnt)
-    summary = RunSummary(
+    return RunSummary(
         bounds.lo, bounds.hi, jnp.sum(hist.clamped), jnp.max(hist.residual),
         jnp.where(jnp.any(hist.burnt), burn_idx, -1),
     )
-    return hist, summary
+
+
+def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
+    ccfg = cfg.controller
+    cst, carry0, noise = jax.vmap(_init_case, in_axes=(0, None, None))(cases, cfg, eq)
+    measure = jax.vmap(lambda k, s, c, cmd: _measure(k, s, c, cmd, cfg, eq),
+                       in_axes=(None, 0, 0, 0))
+    act = jax.vmap(lambda s, c, m, K, a, d, g, cmd, v: _act(s, c, m, K, a, d, g, cmd, v, cfg))
+
+    def step(c: Carry, inp):
+        k, cmd, v = inp
+        m = measure(k, cst, c, cmd)
+        if ccfg.kind == "dmac":
+            K_next, accepted, dcg, g_ref = _gain(cst, c, m.Theta, cfg)
+        else:
+            n = cmd.shape[0]
+            K_next, accepted, dcg, g_ref = c.K, jnp.zeros(n, bool), jnp.full(n, jnp.nan), c.g_ref
+        return act(cst, c, m, K_next, accepted, dcg, g_ref, cmd, v)
+
+    ks = jnp.arange(cfg.n_steps)
+    _, hist = jax.lax.scan(step, carry0, (ks, cases.command.T, noise.T))
+    hist = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)  # [case, step, ...]
+    return hist, jax.vmap(_summary)(hist, cst.bounds)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     """Run a batch of cases (every leaf of ``cases`` with a leading case axis) in one compiled
-    call: ``vmap`` over cases of a ``lax.scan`` over steps."""
-    return jax.vmap(simulate_one, in_axes=(0, None, None))(cases, cfg, eq)
+    call: a ``lax.scan`` over steps whose body works on the whole batch (the plant, RLS and
+    control law ``vmap``-ped over cases; the gain batched, see :func:`_gain`).
+
+    A case's results depend on its own inputs only, never on the other cases of the batch
+    (tests/test_perf_equivalence.py checks a case alone against the same case in a batch).
+    """
+    return _simulate(cases, cfg, eq)
+
+
+def simulate_one(case: CaseInputs, cfg: LoopConfig, eq):
+    """Run one case (leaves without the case axis); returns (StepOut with a leading step axis,
+    RunSummary)."""
+    batch = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], case)
+    hist, summ = simulate(batch, cfg, eq)
+    return jax.tree_util.tree_map(lambda a: a[0], (hist, summ))
