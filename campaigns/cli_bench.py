@@ -1,0 +1,284 @@
+"""``sfrj bench``: the batched engine against the reference loop (product.md §6).
+
+Measured side by side in one process, after compilation, median of ``--repeats`` runs (with the
+range), on the ``mc-alpha-eta`` shape (default 200 cases x 1000 steps, controller ``dmac``, the
+shipped table):
+
+* ``batch``: :func:`sfrj.loop.simulate`, the default gain (warm Hewer + certificate, SDA-30
+  fallback; dmac.md §11);
+* ``floor``: the same cases with the ``pi`` preset: plant + table + control law, no RLS and no
+  gain (what the loop costs without DMAC's gain, issue "Performance");
+* ``sda``: the same cases with SDA-30 at every step for every case (the gain the fast path
+  replaces; ``--no-sda`` skips it);
+* ``reference``: the same plant and controller stepped case by case in Python with direct
+  Cantera equilibrium (:class:`surrogate.CanteraModel`) and ``scipy.linalg.solve_discrete_are``
+  gains, on a small sample (``--ref-cases`` x ``--ref-steps``); its rate is case-steps per second.
+
+Timings are wall-clock on a possibly shared machine: the JSON records the load average and the
+process CPU time of each timed run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from .errors import BadInput
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="benchmark the batched loop against the reference loop")
+    p.add_argument("--json", action="store_true", help="print one JSON object last")
+    p.add_argument("--cases", type=int, default=200, help="batch size [200]")
+    p.add_argument("--steps", type=int, default=1000, help="steps per case [1000]")
+    p.add_argument("--repeats", type=int, default=5, help="timed runs per kernel [5]")
+    p.add_argument("--ref-cases", type=int, default=2, help="reference loop cases [2]")
+    p.add_argument("--ref-steps", type=int, default=30, help="reference loop steps [30]")
+    p.add_argument("--no-sda", action="store_true", help="skip the SDA-30-every-step batch")
+    p.set_defaults(func=run)
+
+
+def _check(args) -> None:
+    for name in ("cases", "steps", "repeats", "ref_cases", "ref_steps"):
+        v = getattr(args, name)
+        if v < 1:
+            raise BadInput(f"--{name.replace('_', '-')} must be an integer >= 1, got {v}")
+
+
+def campaign_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
+    """The loop inputs of the first ``n_cases`` cases of a built-in campaign (its sampling)."""
+    from . import engine
+    from . import spec as specmod
+    from .sampling import ENGINE_COLUMNS, sample_cases
+
+    spec = specmod.load(name, {"cases": n_cases})
+    table = sample_cases(spec, np.arange(n_cases))[list(ENGINE_COLUMNS)].reset_index(drop=True)
+    spec = dict(spec, steps=int(n_steps))  # the command profile cut (or held) to n_steps
+    return spec, table, engine.case_inputs(spec, table)
+
+
+def _timed(fn, repeats: int):
+    """(first call [s], list of (wall [s], cpu [s]) of ``repeats`` more calls)."""
+    import jax
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        jax.block_until_ready(fn())
+        runs.append((time.perf_counter() - t0, time.process_time() - c0))
+    return first, runs, out
+
+
+def _stats(runs, case_steps: int) -> dict:
+    wall = [r[0] for r in runs]
+    med = statistics.median(wall)
+    return {"median_s": med, "min_s": min(wall), "max_s": max(wall),
+            "cpu_median_s": statistics.median(r[1] for r in runs),
+            "case_steps_per_s": case_steps / med}
+
+
+def batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool = True) -> dict:
+    """Compile time and medians of the batched loop (dmac, pi floor, optionally SDA-30)."""
+    import jax
+
+    from sfrj import loop
+    from surrogate import default_table
+
+    eq = default_table()
+    _, _, cases = campaign_inputs(n_cases, n_steps)
+    case_steps = n_cases * n_steps
+    variants = {"batch": loop.PRESETS["dmac"], "floor": loop.PRESETS["pi"]}
+    if sda:
+        variants["sda"] = loop.replace(loop.PRESETS["dmac"], gain="sda")
+    out = {}
+    for name, ccfg in variants.items():
+        cfg = loop.LoopConfig(n_steps=n_steps, controller=ccfg)
+        jax.clear_caches()  # each variant's compile time on its own
+        t0 = time.perf_counter()
+        compiled = loop.simulate.lower(cases, cfg, eq).compile()
+        compile_s = time.perf_counter() - t0
+        first, runs, res = _timed(lambda c=compiled: c(cases, eq), repeats)
+        st = _stats(runs, case_steps)
+        st.update(compile_s=compile_s, first_run_s=first)
+        if name != "floor":
+            st["accepted_fraction"] = float(np.mean(np.asarray(res[0].gain_accepted)))
+        out[name] = st
+    return out
+
+
+# --- the reference: case by case in Python, Cantera and scipy ----------------------------------
+
+
+def _reference_gain(Theta, Q, R, K_prev, sign_guard):
+    """scipy DARE on the LQI augmentation with the acceptance test of dmac.md §5."""
+    import scipy.linalg as sla
+
+    from sfrj.control import K_MAX_CAP, RESIDUAL_TOL, X_NORM_CAP
+
+    A, B = Theta[:, :3], Theta[:, 3:4]
+    Aa = np.block([[A, np.zeros((3, 1))], [-np.array([[0.0, 0.0, 1.0]]), np.ones((1, 1))]])
+    Ba = np.vstack([B, np.zeros((1, 1))])
+    M = np.eye(3) - A
+    den = np.linalg.det(M)
+    g = -np.linalg.det(np.block([[M, B], [np.array([[0.0, 0.0, 1.0]]), np.zeros((1, 1))]])) / den \
+        if den != 0.0 else np.nan
+    try:
+        X = sla.solve_discrete_are(Aa, Ba, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        return K_prev, False, g
+    S = R + Ba.T @ X @ Ba
+    K = -np.linalg.solve(S, Ba.T @ X @ Aa)
+    BtXA = Ba.T @ X @ Aa
+    AtXA = Aa.T @ X @ Aa
+    corr = BtXA.T @ np.linalg.solve(S, BtXA)
+    res = np.linalg.norm(AtXA - X - corr + Q) / (
+        np.linalg.norm(AtXA) + np.linalg.norm(X) + np.linalg.norm(corr) + np.linalg.norm(Q))
+    rho = np.max(np.abs(np.linalg.eigvals(Aa + Ba @ K)))
+    ok = (np.all(np.isfinite(X)) and np.all(np.isfinite(K)) and rho < 1.0 and res < RESIDUAL_TOL
+          and np.linalg.norm(X) < X_NORM_CAP and np.max(np.abs(K)) < K_MAX_CAP)
+    if sign_guard:
+        ok = ok and np.isfinite(g) and g < 0.0
+    return (K if ok else K_prev), bool(ok), g
+
+
+def reference_rate(n_cases: int = 2, n_steps: int = 30) -> dict:
+    """Case-steps per second of the reference loop (Cantera plant, scipy gains), and its
+    thrust next to the batched loop's on the same cases (a sanity check, not a tolerance)."""
+    import jax
+    import jax.numpy as jnp
+
+    from sfrj import loop, plant
+    from sfrj.params import R0_NOMINAL, U_MAX, U_MIN, U_SCALE
+    from surrogate import CanteraModel
+
+    eq = CanteraModel()
+    _, _, cases = campaign_inputs(n_cases, n_steps)
+    cfg = loop.LoopConfig(n_steps=n_steps).with_controller("dmac")
+    ccfg = cfg.controller
+    init = jax.jit(lambda c: loop._init_case(c, cfg, eq))
+    solve = jax.jit(lambda pr, r0, r3, g: plant.solve(pr, r0, r3, eq, cfg.plant, guess=g,
+                                                      n_iter=cfg.warm_iters))
+    thrust = np.full((n_cases, n_steps), np.nan)
+    elapsed = 0.0
+    for i in range(n_cases):
+        case = jax.tree_util.tree_map(lambda a, i=i: a[i], cases)
+        cst, c, noise = init(case)
+        pr = cst.params
+        lo, hi = np.asarray(cst.bounds.lo), np.asarray(cst.bounds.hi)
+        Q, R, lam = np.asarray(cst.Q), np.asarray(cst.R), float(cst.lam)
+        Theta, P, K = np.asarray(c.Theta), np.asarray(c.P), np.asarray(c.K)
+        guess, r_3, q, xi_prev, u_prev = c.guess, float(c.r_3), 0.0, np.zeros(3), 0.0
+        cmd, noise = np.asarray(case.command), np.asarray(noise)
+        jax.block_until_ready(solve(pr, R0_NOMINAL, r_3, guess))  # compile outside the clock
+        t0 = time.perf_counter()
+        for k in range(n_steps):
+            o = solve(pr, R0_NOMINAL - U_SCALE * u_prev, r_3, guess)
+            y = np.array([float(o.p_t4), float(o.X_CO), float(o.thrust)])
+            xi = 2.0 * (y - lo) / (hi - lo) - 1.0
+            e = 2.0 * (cmd[k] - lo[2]) / (hi[2] - lo[2]) - 1.0 - xi[2]
+            if k >= 1:
+                phi = np.append(xi_prev, u_prev)
+                Pphi = P @ phi
+                P = (P - np.outer(Pphi, Pphi) / (lam + phi @ Pphi)) / lam
+                P = 0.5 * (P + P.T)
+                Theta = Theta + np.outer(xi - Theta @ phi, phi @ P)
+            K, _, _ = _reference_gain(Theta, Q, R, K, ccfg.sign_guard)
+            u_raw = K[0, :3] @ xi + K[0, 3] * q + noise[k]
+            u = float(np.clip(u_raw, U_MIN, U_MAX))
+            windup = ccfg.anti_windup and u != u_raw and (u_raw - u) * K[0, 3] * e > 0
+            q = q if windup else q + e
+            r_3 = float(jnp.minimum(r_3 + o.rdot * cfg.dt, plant.R3_MAX))
+            guess, xi_prev, u_prev = o.guess, xi, u
+            thrust[i, k] = y[2]
+        elapsed += time.perf_counter() - t0
+    fast = np.asarray(loop.simulate(cases, cfg, eq)[0].thrust)
+    return {"case_steps_per_s": n_cases * n_steps / elapsed, "cases": n_cases,
+            "steps": n_steps, "elapsed_s": elapsed,
+            "max_rel_thrust_vs_batch_cantera": float(np.max(np.abs(fast - thrust) / thrust))}
+
+
+def reference_rate_subprocess(n_cases: int, n_steps: int) -> dict:
+    """:func:`reference_rate` in a fresh process with single-threaded BLAS: on a loaded 2-core
+    machine multithreaded OpenBLAS makes each 4x4 scipy DARE several times slower
+    (benchmarks/bench_dare.py), which would flatter the speedup."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    p = subprocess.run([sys.executable, "-m", "campaigns.cli_bench", str(n_cases), str(n_steps)],
+                       env=env, capture_output=True, text=True, check=True)
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    out["blas_threads"] = 1
+    return out
+
+
+def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=30, sda=True) -> dict:
+    """Everything ``sfrj bench --json`` reports (see the module docstring)."""
+    import jax
+
+    t0 = time.perf_counter()
+    b = batch_benchmarks(n_cases, n_steps, repeats, sda=sda)
+    ref = reference_rate_subprocess(ref_cases, ref_steps)
+    rate = b["batch"]["case_steps_per_s"]
+    out = {
+        "batch_case_steps_per_s": rate,
+        "reference_case_steps_per_s": ref["case_steps_per_s"],
+        "speedup": rate / ref["case_steps_per_s"],
+        "compile_s": b["batch"]["compile_s"],
+        "floor_case_steps_per_s": b["floor"]["case_steps_per_s"],
+        "batch_s": b["batch"]["median_s"],
+        "floor_s": b["floor"]["median_s"],
+        "cases": n_cases, "steps": n_steps, "repeats": repeats,
+        "kernels": b, "reference": ref,
+        "device": str(jax.devices()[0]), "cpus": os.cpu_count(),
+        "loadavg": os.getloadavg() if hasattr(os, "getloadavg") else None,
+        "wall_s": None,
+    }
+    if sda:
+        out["sda_s"] = b["sda"]["median_s"]
+        out["sda_case_steps_per_s"] = b["sda"]["case_steps_per_s"]
+        out["speedup_vs_sda"] = b["sda"]["median_s"] / b["batch"]["median_s"]
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _table(r: dict) -> str:
+    lines = [f"{'kernel':<10} {'median s':>9} {'range s':>15} {'cpu s':>7} {'case-steps/s':>13}"
+             f" {'compile s':>9}"]
+    for name, st in r["kernels"].items():
+        lines.append(f"{name:<10} {st['median_s']:9.3f} {st['min_s']:7.3f}-{st['max_s']:<7.3f} "
+                     f"{st['cpu_median_s']:7.3f} {st['case_steps_per_s']:13.0f} "
+                     f"{st['compile_s']:9.2f}")
+    ref = r["reference"]
+    lines.append(f"{'reference':<10} {ref['elapsed_s']:9.3f} {'':>15} {'':>7} "
+                 f"{ref['case_steps_per_s']:13.0f}   ({ref['cases']} x {ref['steps']}, Cantera "
+                 f"+ scipy)")
+    lines.append(f"speedup batch/reference: {r['speedup']:.0f}x"
+                 + (f"; batch vs SDA-30 every step: {r['speedup_vs_sda']:.1f}x"
+                    if "speedup_vs_sda" in r else ""))
+    lines.append(f"load average {r['loadavg']}, {r['cpus']} CPUs, {r['device']}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from .cli import emit_json
+
+    _check(args)
+    r = bench(args.cases, args.steps, args.repeats, args.ref_cases, args.ref_steps,
+              sda=not args.no_sda)
+    print(_table(r))
+    if args.json:
+        emit_json(r)
+    return 0
+
+
+if __name__ == "__main__":  # the reference loop's own process (reference_rate_subprocess)
+    import sfrj  # noqa: F401  (float64)
+
+    print(json.dumps(reference_rate(int(sys.argv[1]), int(sys.argv[2]))))
