@@ -20,6 +20,9 @@ from sfrj import params as P
 
 from .models import equilibrium_model
 
+#: smallest batch handed to the compiled loop (see run_chunk)
+MIN_BATCH = 4
+
 
 class ChunkResult(NamedTuple):
     cases: pd.DataFrame
@@ -99,9 +102,17 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
     hist_parts = []
     for ctrl, idx in cases.groupby("controller", sort=False).indices.items():
         sub = cases.iloc[idx]
-        ci = case_inputs(spec, sub)
+        # XLA's CPU code for batches of 1 or 2 rounds differently (1e-13 N) from larger ones,
+        # where a case's numbers are bitwise independent of the batch size and of its peers
+        # (tests/test_reliability_campaign.py): pad tiny batches by repeating the last row so
+        # that results never depend on the chunk size.
+        padded = sub.iloc[np.r_[np.arange(len(sub)), np.full(max(0, MIN_BATCH - len(sub)),
+                                                               len(sub) - 1)]]
+        ci = case_inputs(spec, padded)
         hist, summ = loop.simulate(ci, loop_config(spec, ctrl), eq)
-        hist = jax.tree_util.tree_map(np.asarray, hist)
+        keep = slice(0, len(sub))
+        hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))
+        ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)
         th = hist.thrust
         thrust[idx], command[idx] = th, hist.command
         r3_end = jnp.asarray(hist.r_3[:, -1])
