@@ -15,8 +15,9 @@ Faults (no mocks of JAX, Parquet or processes):
   history file, a truncated case file, a stray temporary, a damaged manifest.
 
 Determinism: the same spec and seed give bit-identical case and history tables across two
-separate runs, across backends and across a resume after each fault above; across chunk sizes
-(another compiled batch shape) only to round-off today (an xfail documents it). The controller is ``dmac-paper``, the most round-off-sensitive one
+separate runs, across backends, across chunk sizes (4 chunks of 2 vs one of 8: another compiled
+batch shape) and across a resume after each fault above. The controller is ``dmac-paper``, the
+most round-off-sensitive one
 (tests/test_loop.py: its DARE amplifies 1e-16 reassociation differences to ~1e-6 in K).
 
 Every engine run is a ``sfrj`` subprocess sharing one persistent JAX compilation cache, so each
@@ -122,13 +123,10 @@ def one_chunk(env, tmp_path_factory):
     return out
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "product.md §4 promises results independent of the chunk size, but the compiled batch shape "
-    "changes XLA-CPU round-off: batches of 2 and 8 differ from step 1-11 on at 1e-15 (Theta, "
-    "K; dmac too, and dmac batches of 4 vs 8), while dmac-paper batches of 3, 4, 8 agree bit "
-    "for bit. The loop/control code (sfrj/, being optimized) must make a case's arithmetic "
-    "independent of its batch; the campaigns layer cannot."))
 def test_dmac_paper_bit_identical_across_chunk_sizes(ref, one_chunk):
+    """product.md §4: results independent of the chunk size, bit for bit. XLA-CPU rounds 1- and
+    2-case batches differently (1e-13 N); the engine pads those to 4 cases (engine.MIN_BATCH),
+    and from 3 cases up a case's arithmetic is bitwise independent of its batch."""
     assert_same_results(ref, one_chunk)
 
 
