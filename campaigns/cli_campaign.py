@@ -108,6 +108,14 @@ def _exec_options(p) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
+def _chunk(text: str):
+    """``--chunk``: 'auto' or an integer (validated, with the field name, by the spec)."""
+    try:
+        return text if text == "auto" else int(text)
+    except ValueError:
+        return text
+
+
 def register(sub) -> None:
     p = sub.add_parser("campaign", help="run Monte Carlo campaigns")
     cs = p.add_subparsers(dest="campaign_cmd", required=True)
@@ -123,7 +131,8 @@ def register(sub) -> None:
     r.add_argument("--cases", type=int, default=None, help="number of cases")
     r.add_argument("--seed", type=int, default=None, help="campaign seed")
     r.add_argument("--controller", choices=CONTROLLERS, default=None)
-    r.add_argument("--chunk", type=int, default=None, help="cases per chunk")
+    r.add_argument("--chunk", type=_chunk, default=None,
+                   help="cases per chunk, or 'auto' (from available memory; the default)")
     r.add_argument("--equilibrium", choices=EQUILIBRIA, default=None)
     r.add_argument("--histories", choices=HISTORIES, default=None,
                    help="keep per-step histories (all) or not (none)")

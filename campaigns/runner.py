@@ -266,6 +266,29 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
     return store, manifest, missing
 
 
+def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None = None) -> dict:
+    """Fix ``chunk = "auto"``: the chunk an existing campaign in ``out`` was created with (so
+    that resume and continued runs keep the same chunk boundaries and spec hash), else
+    :func:`campaigns.memory.default_chunk_size` for the memory available now."""
+    if spec.get("chunk") != "auto":
+        return spec
+    spec = dict(spec)
+    store = Store(out)
+    if store.exists():
+        try:
+            stored = store.read_manifest().get("spec", {}).get("chunk")
+        except StoreError:
+            stored = None
+        if isinstance(stored, int):
+            spec["chunk"] = stored
+            return spec
+    from .memory import default_chunk_size
+
+    workers = 1 if backend == "local" else (jobs or os.cpu_count() or 1)
+    spec["chunk"] = default_chunk_size(spec["steps"], spec["histories"], jobs=workers)
+    return spec
+
+
 def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None,
              scheduler: str | None = None, progress: bool = True,
              resume_only: bool = False) -> Store:
@@ -289,6 +312,7 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
         raise BadInput("--backend", backend, "one of " + ", ".join(BACKENDS))
     if jobs is not None and jobs < 1:
         raise BadInput("--jobs", jobs, "an integer >= 1")
+    spec = resolve_chunk(spec, out, backend=backend, jobs=jobs)
     check_draws(spec)                      # bad draws are bad input: before anything is written
     _check_table(spec)                     # a damaged table file too
     if resume_only and not Store(out).exists():

@@ -19,7 +19,9 @@ Schema (every key optional unless noted; defaults in brackets)::
     controller = "dmac"            # ["dmac"] dmac | dmac-paper | pi
     equilibrium = "table"          # ["table"] table | cantera
     histories = "all"              # ["all"] all | none: keep the per-step history
-    chunk = 50                     # [50] cases per chunk (the unit of work and of storage)
+    chunk = "auto"                 # ["auto"] cases per chunk (the unit of work and of storage);
+                                   #   "auto": from the memory available (campaigns.memory), fixed
+                                   #   when the campaign is created and kept by resume
     stop_at_burnout = false        # [false] true: the run ends at burnout (full burn); burnout is
                                    #   then the end of the last segment, not a failure
 
@@ -118,7 +120,7 @@ DEFAULTS = {
     "controller": "dmac",
     "equilibrium": "table",
     "histories": "all",
-    "chunk": 50,
+    "chunk": "auto",
     "stop_at_burnout": False,
 }
 
@@ -364,7 +366,7 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     raw = apply_overrides(raw, overrides)
     _unknown("", raw, _TOP)
     for key, t in _TOP.items():
-        if key in raw:
+        if key in raw and not (key == "chunk" and raw[key] == "auto"):
             raw[key] = _check_type(key, raw[key], t)
     if raw.get("format", SPEC_FORMAT) != SPEC_FORMAT:
         raise BadInput("format", raw["format"], f"{SPEC_FORMAT} (the spec format this code reads)")
@@ -376,7 +378,8 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
         spec[key] = raw.get(key, default)
     spec["seed"] = _int_at_least("seed", spec["seed"], 0)
     spec["steps"] = _int_at_least("steps", spec["steps"], 1)
-    spec["chunk"] = _int_at_least("chunk", spec["chunk"], 1)
+    if spec["chunk"] != "auto":  # 'auto' is fixed by the runner (runner.resolve_chunk)
+        spec["chunk"] = _int_at_least("chunk", spec["chunk"], 1)
     if not 0 < spec["dt_s"] <= 10.0:
         raise BadInput("dt_s", spec["dt_s"], "(0, 10] s")
     if not models.MACH[0] <= spec["mach"] <= models.MACH[1]:
