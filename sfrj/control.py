@@ -590,35 +590,18 @@ def _bl_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol):
     return _HewerCase(K, X, certified, start_stable, residual)
 
 
-def _compact_map(mask, fn, size, args, out):
+def _compact_map(mask, fn, size, args, out, batch_last: bool = False):
     """Apply batched ``fn`` to the cases where ``mask`` holds, ``size`` at a time.
 
     A ``lax.while_loop`` over fixed-size compacted chunks (``jnp.nonzero(size=...)``): the work
     is proportional to the number of masked cases, not the batch, and shapes stay static, so it
-    runs inside ``lax.scan``. ``out`` (a pytree with the batch leading) holds the defaults.
+    runs inside ``lax.scan``. ``out`` (a pytree) holds the defaults; the batch is every leaf's
+    first axis, or its last with ``batch_last``.
     """
     N = mask.shape[0]
 
-    def cond(state):
-        return jnp.any(state[0])
-
-    def body(state):
-        remaining, out = state
-        idx = jnp.nonzero(remaining, size=size, fill_value=N)[0]
-        valid = idx < N
-        sub = jax.tree_util.tree_map(lambda a: a[jnp.where(valid, idx, 0)], args)
-        res = fn(*sub)
-        dst = jnp.where(valid, idx, N)  # out of range: dropped
-        out = jax.tree_util.tree_map(lambda o, r: o.at[dst].set(r, mode="drop"), out, res)
-        remaining = remaining.at[dst].set(False, mode="drop")
-        return remaining, out
-
-    return lax.while_loop(cond, body, (mask, out))[1]
-
-
-def _compact_map_last(mask, fn, size, args, out):
-    """:func:`_compact_map` for batch-LAST pytrees (the batch is every leaf's last axis)."""
-    N = mask.shape[0]
+    def at(i):
+        return (Ellipsis, i) if batch_last else (i,)
 
     def cond(state):
         return jnp.any(state[0])
@@ -627,10 +610,10 @@ def _compact_map_last(mask, fn, size, args, out):
         remaining, out = state
         idx = jnp.nonzero(remaining, size=size, fill_value=N)[0]
         valid = idx < N
-        sub = jax.tree_util.tree_map(lambda a: a[..., jnp.where(valid, idx, 0)], args)
+        sub = jax.tree_util.tree_map(lambda a: a[at(jnp.where(valid, idx, 0))], args)
         res = fn(*sub)
         dst = jnp.where(valid, idx, N)  # out of range: dropped
-        out = jax.tree_util.tree_map(lambda o, r: o.at[..., dst].set(r, mode="drop"), out, res)
+        out = jax.tree_util.tree_map(lambda o, r: o.at[at(dst)].set(r, mode="drop"), out, res)
         remaining = remaining.at[dst].set(False, mode="drop")
         return remaining, out
 
@@ -742,7 +725,8 @@ def hewer_gain(
     hc = hewer(steps)(Aa, b, Qb, Rb, K0)
     # 5. more Hewer steps where the start gain was stabilizing but not yet certified.
     more = guard_ok & ~hc.certified & hc.start_stable
-    hc = _compact_map_last(more, hewer(extra_steps), extra_size, (Aa, b, Qb, Rb, hc.K_lqr), hc)
+    hc = _compact_map(more, hewer(extra_steps), extra_size, (Aa, b, Qb, Rb, hc.K_lqr), hc,
+                      batch_last=True)
 
     # 6. acceptance
     K_new = -jnp.moveaxis(hc.K_lqr, -1, 0).reshape(N, 1, n)
