@@ -445,8 +445,16 @@ def spec_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def _fixed_chunk(spec: dict) -> int:
+    if not isinstance(spec["chunk"], int):
+        raise ValueError("chunk = 'auto' must be fixed before chunks exist "
+                         "(campaigns.runner.resolve_chunk)")
+    return spec["chunk"]
+
+
 def n_chunks(spec: dict) -> int:
     """Number of chunks of ``spec['chunk']`` cases."""
+    _fixed_chunk(spec)
     return -(-spec["cases"] // spec["chunk"])
 
 

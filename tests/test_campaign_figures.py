@@ -8,6 +8,7 @@ from campaigns import spec as S
 from campaigns.api import load
 from campaigns.errors import BadInput
 from campaigns.figures import kinds_for, render
+from campaigns.runner import resolve_chunk
 from campaigns.store import Store
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -34,6 +35,7 @@ def _history(ids, commands):
 
 def _campaign(tmp_path, name, overrides, extra=None):
     spec = S.load(name, {"steps": STEPS, "convergence.window": 4, **overrides})
+    spec = resolve_chunk(spec, tmp_path / name)  # what the runner does before creating a store
     ids = list(range(spec["cases"]))
     rng = np.random.default_rng(0)
     ncmd = len(spec["commands"]["segment_steps"])
