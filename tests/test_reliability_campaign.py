@@ -36,6 +36,7 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import fill_disk
 
 from campaigns.api import load
 from campaigns.cli import main
@@ -177,36 +178,9 @@ def test_dask_worker_sigkilled_mid_chunk_is_rescheduled(ref, env, tmp_path):
 
 # --- a full disk, a file-size limit, an unwritable output ---------------------------------------
 @pytest.fixture
-def tmpfs(tmp_path):
-    """Mount a small tmpfs (root with mount rights), or skip."""
-    mnt = tmp_path / "mnt"
-    mnt.mkdir()
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root")
-
-    def mount(*opts):
-        return subprocess.run(["mount", "-t", "tmpfs", "-o", ",".join(("size=1m", *opts)),
-                               "tmpfs", str(mnt)], capture_output=True, text=True)
-
-    p = mount()
-    if p.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {p.stderr.strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
-
-
-def fill_disk(mnt, leave: int = 0) -> None:
-    """Fill the filesystem at ``mnt`` to ENOSPC, then free ``leave`` bytes."""
-    path = os.path.join(mnt, "filler")
-    with open(path, "ab", buffering=0) as fh:
-        try:
-            while True:
-                fh.write(b"\0" * 4096)
-        except OSError as exc:
-            assert exc.errno == 28, exc
-    os.truncate(path, max(os.path.getsize(path) - leave, 0))
+def tmpfs(small_tmpfs):
+    """A 1 MiB tmpfs (tests/conftest.py), or skip."""
+    return small_tmpfs("1m")
 
 
 def chunk_bytes(ref) -> int:

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
+from conftest import fill_disk
 
 import surrogate
 from campaigns.cli import main
@@ -114,44 +113,15 @@ def test_cli_build_unwritable_out_is_refused_before_building(tmp_path, capsys):
 
 
 @pytest.fixture
-def tiny_fs(tmp_path):
-    """A mounted 256 KiB tmpfs (a disk that fills up for root too), or skip."""
-    mnt = tmp_path / "mnt"
-    mnt.mkdir()
-    if os.geteuid() != 0 or shutil.which("mount") is None:
-        pytest.skip("mounting a tmpfs needs root")
-    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)],
-                       capture_output=True, text=True)
-    if p.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {p.stderr.strip()}")
-    try:
-        yield mnt
-    finally:
-        subprocess.run(["umount", str(mnt)], check=False)
-
-
-def _fill(mnt, leave: int = 0) -> None:
-    """Fill the tmpfs up to ENOSPC, then give back ``leave`` bytes (rounded to pages)."""
-    fill_disk(mnt, leave)
-
-
-def fill_disk(mnt, leave: int = 0) -> None:
-    path = os.path.join(mnt, "filler")
-    block = b"\0" * 4096
-    with open(path, "ab", buffering=0) as fh:
-        try:
-            while True:
-                fh.write(block)
-        except OSError as exc:
-            assert exc.errno == 28, exc
-    if leave:
-        os.truncate(path, max(os.path.getsize(path) - leave, 0))
+def tiny_fs(small_tmpfs):
+    """A 256 KiB tmpfs (tests/conftest.py), or skip."""
+    return small_tmpfs("256k")
 
 
 def test_table_save_on_a_full_disk_leaves_no_file(tmp_path, clean, tiny_fs, capsys):
     """The table file on a full disk: ENOSPC; through the CLI exit 1, one line naming it, no
     partial table and no temporary; an older table at that path stays intact."""
-    _fill(tiny_fs)
+    fill_disk(tiny_fs)
     with pytest.raises(OSError) as exc:
         clean.save(tiny_fs / "t.npz")
     assert exc.value.errno == 28
@@ -159,7 +129,7 @@ def test_table_save_on_a_full_disk_leaves_no_file(tmp_path, clean, tiny_fs, caps
     # through the CLI, over an existing good table
     (tiny_fs / "filler").unlink()
     good = clean.save(tiny_fs / "t.npz").read_bytes()
-    _fill(tiny_fs)
+    fill_disk(tiny_fs)
     capsys.readouterr()
     assert main(["table", "build", "--out", str(tiny_fs / "t.npz"), "--jobs", "1", *TINY]) == 1
     line = _one_line(capsys.readouterr().err)
