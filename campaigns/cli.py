@@ -32,13 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sfrj", description="sfrj-mc: SFRJ thrust regulation engine")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name in GROUPS:
-        try:
-            mod = importlib.import_module(f"campaigns.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"campaigns.{name}":
-                continue  # group not built yet
-            raise
-        mod.register(sub)
+        importlib.import_module(f"campaigns.{name}").register(sub)
     return parser
 
 

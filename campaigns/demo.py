@@ -18,10 +18,6 @@ def run(argv=None) -> int:
     sfrj(["plant"])
     print("\n== thrust envelope over the cowl travel and the burn ==", flush=True)
     sfrj(["envelope"])
-    try:
-        from . import cli_campaign  # noqa: F401
-    except ImportError:
-        return 0
     for name in ("step", "double-step", "mc-alpha-eta", "mc-altitude-thrust"):
         print(f"\n== campaign {name} (controller dmac) ==", flush=True)
         rc = sfrj(["campaign", "run", name, "--out", f"{out}/{name}"])
