@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .gasdyn import choked_flow_coefficient, flow_function, subsonic_mach, total_to_static_T
+from .gasdyn import (
+    choked_flow_coefficient,
+    flow_exponent,
+    static_to_total_p,
+    subsonic_mach,
+    total_to_static_T,
+)
 from .params import CD_THROAT, R_4, R_THROAT
 
 A_THROAT = jnp.pi * R_THROAT**2  # 7.980e-3 m^2
@@ -20,15 +26,25 @@ def mach_4_choked(gamma_4, n_newton=8, M_init=None):
     """Station-4 Mach from the choked area ratio A_4/(Cd A_t): a function of gamma_4 only
     (M_4 = 0.338 at the cruise point, physics.md §5). Computing M_4 from continuity at fixed A_4
     inside the p_4 loop would add a P4-M4 feedback that doubles the iteration count (§6.1)."""
-    g_target = flow_function(1.0, gamma_4) * CD_THROAT * A_THROAT / A_4
-    return subsonic_mach(g_target, gamma_4, n_newton, M_init)
+    return choked_state(gamma_4, n_newton, M_init)[0]
 
 
-def p_t4_choked(mdot_4, R_4, T_t4, gamma_4):
-    """Chamber total pressure that passes mdot_4 through the choked throat [Pa] (§6.1)."""
-    return mdot_4 * jnp.sqrt(R_4 * T_t4) / (CD_THROAT * A_THROAT * choked_flow_coefficient(gamma_4))
+def choked_state(gamma_4, n_newton=8, M_init=None):
+    """(M_4, Gamma): the choked-area-ratio Mach (:func:`mach_4_choked`) and the choked-flow
+    coefficient Gamma = sqrt(g) (2/(g+1))^((g+1)/(2(g-1))) sharing one power: the throat's
+    flow function is g(1) = (2/(g+1))^((g+1)/(2(g-1)))."""
+    c = (2.0 / (gamma_4 + 1.0)) ** flow_exponent(gamma_4)
+    M_4 = subsonic_mach(c * (CD_THROAT * A_THROAT / A_4), gamma_4, n_newton, M_init)
+    return M_4, jnp.sqrt(gamma_4) * c
+
+
+def p_t4_choked(mdot_4, R_4, T_t4, gamma_4, Gamma=None):
+    """Chamber total pressure that passes mdot_4 through the choked throat [Pa] (§6.1);
+    ``Gamma``: the choked-flow coefficient if already computed (:func:`choked_state`)."""
+    Gamma = choked_flow_coefficient(gamma_4) if Gamma is None else Gamma
+    return mdot_4 * jnp.sqrt(R_4 * T_t4) / (CD_THROAT * A_THROAT * Gamma)
 
 
 def static_from_total_p(p_t, M, gamma):
     """p = p_t (1 + (g-1)/2 M^2)^(-g/(g-1)) [Pa]."""
-    return p_t * total_to_static_T(M, gamma) ** (-gamma / (gamma - 1.0))
+    return p_t * static_to_total_p(total_to_static_T(M, gamma), gamma)

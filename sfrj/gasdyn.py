@@ -6,12 +6,25 @@ import jax
 import jax.numpy as jnp
 
 
+def flow_exponent(gamma):
+    """e = (gamma + 1) / (2 (gamma - 1)), exactly an integer where one is meant.
+
+    For a static (Python) gamma whose exponent is an integer to round-off (air, gamma = 1.4:
+    e = 3), the integer is returned, so powers become multiplications (``lax.integer_pow``)
+    instead of ``exp(e log s)``: exact for gamma = 7/5 and ~30x cheaper on the CPU.
+    """
+    if isinstance(gamma, (int, float)):
+        e = (gamma + 1.0) / (2.0 * (gamma - 1.0))
+        return int(round(e)) if abs(e - round(e)) < 1e-12 else e
+    return (gamma + 1.0) / (2.0 * (gamma - 1.0))
+
+
 def flow_function(M, gamma):
     """Normalized mass-flow function g(M) = M (1 + (g-1)/2 M^2)^(-(g+1)/(2(g-1))) [-].
 
     The mass-flow parameter is mfp = mdot sqrt(T_t)/(A p_t) = sqrt(gamma/R) g(M).
     """
-    e = (gamma + 1.0) / (2.0 * (gamma - 1.0))
+    e = flow_exponent(gamma)
     return M * (1.0 + 0.5 * (gamma - 1.0) * M**2) ** (-e)
 
 
@@ -23,16 +36,23 @@ def subsonic_mach(g_target, gamma, n_iter: int = 8, M_init=None):
     start above the root overshoots below it once, then proceeds monotonically. The result is
     clipped to [0, 1) to stay on the subsonic branch; a target above the choking value g(1)
     returns M -> 1 (flagged by the caller's residual, not NaN).
+
+    Each iteration costs one power ``s^-e`` (``s^(-e-1) = s^-e / s``); for a static gamma with
+    an integer exponent (air) none (see :func:`flow_exponent`). Warm-started from the
+    previous fixed-point pass (the plant does, physics.md §6.1), 3 iterations reach round-off.
     """
     shape = jnp.broadcast_shapes(jnp.shape(g_target), jnp.shape(gamma))
     g_target = jnp.broadcast_to(g_target, shape)
     M = jnp.zeros(shape) if M_init is None else jnp.broadcast_to(M_init, shape)
-    e = (gamma + 1.0) / (2.0 * (gamma - 1.0))
+    e = flow_exponent(gamma)
+    half_gm1, half_gp1 = 0.5 * (gamma - 1.0), 0.5 * (gamma + 1.0)
 
     def newton(_, M):
-        s = 1.0 + 0.5 * (gamma - 1.0) * M**2
-        g = M * s ** (-e)
-        dg = s ** (-e - 1.0) * (s - (gamma + 1.0) * 0.5 * M**2)  # dg/dM, > 0 for M < 1
+        M2 = M * M
+        s = 1.0 + half_gm1 * M2
+        p = s ** (-e)  # integer_pow for air
+        g = M * p
+        dg = p * (s - half_gp1 * M2) / s  # dg/dM = s^(-e-1) (s - (g+1)/2 M^2), > 0 for M < 1
         return jnp.clip(M + (g_target - g) / dg, 0.0, 1.0 - 1e-9)
 
     # a rolled loop (not unrolled Python): keeps the compiled graph, and compile time, small
@@ -47,4 +67,19 @@ def total_to_static_T(M, gamma):
 
 def choked_flow_coefficient(gamma):
     """Gamma(g) = sqrt(g) (2/(g+1))^((g+1)/(2(g-1))): mdot = Cd A_t p_t Gamma / sqrt(R T_t)."""
-    return jnp.sqrt(gamma) * (2.0 / (gamma + 1.0)) ** ((gamma + 1.0) / (2.0 * (gamma - 1.0)))
+    return jnp.sqrt(gamma) * (2.0 / (gamma + 1.0)) ** flow_exponent(gamma)
+
+
+def static_to_total_p(k, gamma):
+    """p/p_t = k^(-gamma/(gamma-1)) for k = T_t/T [-].
+
+    For a static gamma whose exponent is a half-integer to round-off (air: 3.5) this is
+    ``k^-3 / sqrt(k)`` (multiplications and one square root instead of ``exp(3.5 log k)``).
+    """
+    if isinstance(gamma, (int, float)):
+        x = gamma / (gamma - 1.0)
+        if abs(2.0 * x - round(2.0 * x)) < 1e-12:
+            n2 = int(round(2.0 * x))
+            return k ** (-(n2 // 2)) / jnp.sqrt(k) if n2 % 2 else k ** (-(n2 // 2))
+        return k ** (-x)
+    return k ** (-gamma / (gamma - 1.0))

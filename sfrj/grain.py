@@ -10,15 +10,22 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .atmosphere import GAMMA_AIR, R_AIR
-from .gasdyn import total_to_static_T
+from .atmosphere import GAMMA_AIR
+from .gasdyn import static_to_total_p, total_to_static_T
 from .inlet import mach_from_continuity
 from .params import F_D, L_F, REG_A, REG_B, REG_C, RHO_F
 
 
+def regression_coefficient(alpha, G_a, T_t2):
+    """The p_4-independent factor of :func:`regression_rate`: rdot = coef (p_4/1 MPa)^0.30.
+
+    Constant over the plant's p_4 fixed point, so it is computed once per solve."""
+    return alpha * G_a**REG_A * T_t2**REG_C
+
+
 def regression_rate(alpha, G_a, p_4, T_t2):
     """Fuel regression rate rdot [m/s] (paper Eq. 4; p_4 [Pa] enters in MPa, physics.md §4)."""
-    return alpha * G_a**REG_A * (p_4 / 1e6) ** REG_B * T_t2**REG_C
+    return regression_coefficient(alpha, G_a, T_t2) * (p_4 / 1e6) ** REG_B
 
 
 def fuel_flow(rdot, r_3):
@@ -26,18 +33,22 @@ def fuel_flow(rdot, r_3):
     return RHO_F * 2.0 * jnp.pi * r_3 * L_F * rdot
 
 
-def friction_loss(mdot_a, T_t2, p_t2, r_3, n_newton=8):
-    """Port friction total-pressure loss [Pa], paper Eq. 2 implemented literally.
+def port_entrance(mdot_a, T_t2, p_t2, r_3, n_newton=8, M_init=None):
+    """(M_3, dp_t [Pa]): port-entrance Mach and port friction total-pressure loss, Eq. 2.
 
     dp_t = (f_D/4)(L_f/d)(rho_3 u_3^2/2), d = 2 r_3, with the air-only port-entrance state
-    (p_t3 = p_t2, T_t3 = T_t2, M_3 from continuity in A_3). Note the paper's '/4': standard
-    Darcy-Weisbach is 4x larger; the effect is ~0.08 % of p_t4 either way (physics.md §5).
+    (p_t3 = p_t2, T_t3 = T_t2, M_3 from continuity in A_3; ``M_init`` warm-starts it).
+    rho_3 u_3^2 = gamma p_3 M_3^2 (ideal gas). Note the paper's '/4': standard Darcy-Weisbach
+    is 4x larger; the effect is ~0.08 % of p_t4 either way (physics.md §5).
     """
     A_3 = jnp.pi * r_3**2
-    M_3 = mach_from_continuity(mdot_a, T_t2, p_t2, A_3, n_newton=n_newton)
-    k = total_to_static_T(M_3, GAMMA_AIR)
-    T_3 = T_t2 / k
-    p_3 = p_t2 * k ** (-GAMMA_AIR / (GAMMA_AIR - 1.0))
-    rho_3 = p_3 / (R_AIR * T_3)
-    u_3 = M_3 * jnp.sqrt(GAMMA_AIR * R_AIR * T_3)
-    return (F_D / 4.0) * (L_F / (2.0 * r_3)) * 0.5 * rho_3 * u_3**2
+    M_3 = mach_from_continuity(mdot_a, T_t2, p_t2, A_3, n_newton=n_newton, M_init=M_init)
+    p_3 = p_t2 * static_to_total_p(total_to_static_T(M_3, GAMMA_AIR), GAMMA_AIR)
+    dp = (F_D / 4.0) * (L_F / (2.0 * r_3)) * 0.5 * GAMMA_AIR * p_3 * M_3**2
+    return M_3, dp
+
+
+def friction_loss(mdot_a, T_t2, p_t2, r_3, n_newton=8):
+    """Port friction total-pressure loss [Pa], paper Eq. 2 implemented literally
+    (:func:`port_entrance`)."""
+    return port_entrance(mdot_a, T_t2, p_t2, r_3, n_newton)[1]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .atmosphere import GAMMA_AIR, R_AIR
-from .gasdyn import subsonic_mach, total_to_static_T
+from .gasdyn import static_to_total_p, subsonic_mach, total_to_static_T
 from .params import MACH_0, R0_NOMINAL
 
 
@@ -34,7 +34,7 @@ def isolator_exit(mdot_a, T_t2, p_t2, area_2, n_newton=8, M_init=None):
     """(M_2, T_2 [K], p_2 [Pa]) at the isolator exit from continuity (physics.md §3.2)."""
     M_2 = mach_from_continuity(mdot_a, T_t2, p_t2, area_2, n_newton=n_newton, M_init=M_init)
     k = total_to_static_T(M_2, GAMMA_AIR)
-    return M_2, T_t2 / k, p_t2 * k ** (-GAMMA_AIR / (GAMMA_AIR - 1.0))
+    return M_2, T_t2 / k, p_t2 * static_to_total_p(k, GAMMA_AIR)
 
 
 def paper_recovery(r_0):

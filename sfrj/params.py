@@ -49,6 +49,8 @@ F_D = 0.02
 #: regression exponents [EC] physics.md §4: rdot = alpha G^a (p_4/1 MPa)^b T_t2^c
 REG_A, REG_B, REG_C = 0.40, 0.30, 0.75
 CD_THROAT = 1.0
+#: Newton iterations of a subsonic-Mach inversion started from M = 0 (no warm start)
+N_NEWTON_COLD = 8
 #: envelope of the model (the campaigns and the normalization bounds use 23-36 km)
 ALTITUDE_MIN_M, ALTITUDE_MAX_M = 23_000.0, 36_000.0
 
@@ -92,13 +94,15 @@ class PlantConfig:
         literal feed-forward, §6.2)
     nozzle_eff : 'velocity' (u_e = eta_n u_e,th, default) or 'KE' (u_e = sqrt(eta_n) u_e,th)
     n_iter : fixed-point iterations on p_4 (cold start; 12 reach 1e-9 relative everywhere)
-    n_newton : Newton iterations of each subsonic-Mach inversion
+    n_newton : Newton iterations of each subsonic-Mach inversion per fixed-point pass, each
+        warm-started from the previous pass (or step): the Mach numbers converge together with
+        p_4, so the converged point is the exact one whatever the count (issue "Performance")
     """
 
     closure: str = "choked"
     nozzle_eff: str = "velocity"
     n_iter: int = 12
-    n_newton: int = 8
+    n_newton: int = 3
 
     def __post_init__(self):
         if self.closure not in ("choked", "paper"):

@@ -24,7 +24,17 @@ import jax.numpy as jnp
 
 from . import atmosphere, combustor, grain, inlet, nozzle
 from .gasdyn import total_to_static_T
-from .params import R0_MAX, R0_MIN, R3_INITIAL, R3_MAX, R_2, PlantConfig, PlantParams
+from .params import (
+    N_NEWTON_COLD,
+    R0_MAX,
+    R0_MIN,
+    R3_INITIAL,
+    R3_MAX,
+    R_2,
+    REG_B,
+    PlantConfig,
+    PlantParams,
+)
 
 A_2 = jnp.pi * R_2**2
 
@@ -36,6 +46,8 @@ class PlantGuess(NamedTuple):
     T_2: jax.Array
     p_t2: jax.Array
     M_4: jax.Array
+    M_2: jax.Array  # isolator exit: warm start of its Newton inversion
+    M_3: jax.Array  # port entrance (friction loss): warm start of its Newton inversion
 
 
 class PlantOutput(NamedTuple):
@@ -75,11 +87,13 @@ class PlantOutput(NamedTuple):
 
 
 def cold_guess(params: PlantParams, fs: atmosphere.Freestream | None = None) -> PlantGuess:
-    """Initial guess (physics.md §6.1 step 2): p_4 = 0.35 p_t0, M_2 = 0.40, M_4 = 0.3."""
+    """Initial guess (physics.md §6.1 step 2): p_4 = 0.35 p_t0, M_2 = 0.40, M_4 = 0.3 (and the
+    Newton starts M_2 = 0.40, M_3 = 0.3)."""
     fs = atmosphere.freestream(params.altitude, params.mach, params.T_t0_override) if fs is None \
         else fs
     T_2 = fs.T_t0 / total_to_static_T(0.40, atmosphere.GAMMA_AIR)
-    return PlantGuess(0.35 * fs.p_t0, T_2, 0.35 * fs.p_t0 * 1.07, jnp.full_like(T_2, 0.3))
+    M = jnp.full_like(T_2, 0.3)
+    return PlantGuess(0.35 * fs.p_t0, T_2, 0.35 * fs.p_t0 * 1.07, M, jnp.full_like(T_2, 0.4), M)
 
 
 def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig(),
@@ -105,18 +119,22 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
     shape = jnp.broadcast_shapes(jnp.shape(mdot_a), jnp.shape(G_a), jnp.shape(params.alpha),
                                  jnp.shape(params.eta_c), *(jnp.shape(x) for x in g))
     g = PlantGuess(*(jnp.broadcast_to(x, shape) for x in g))
+    # invariants of the fixed point, computed once (not once per pass)
+    rdot_coef = grain.regression_coefficient(params.alpha, G_a, T_t2)
     paper = config.closure == "paper"
     if paper:
-        # feed-forward: the inlet fixes p_t2, M_2, T_2 and, through Eq. 2, p_t4
+        # feed-forward: the inlet fixes p_t2, M_2, T_2 and, through Eq. 2, p_t4 (cold Newton
+        # starts, once per solve)
         p_t2_ff = inlet.paper_recovery(r_0) * fs.p_t0
-        M_2_ff, T_2_ff, _ = inlet.isolator_exit(mdot_a, T_t2, p_t2_ff, A_2, nn)
-        dp_ff = grain.friction_loss(mdot_a, T_t2, p_t2_ff, r_3, nn)
+        M_2_ff, T_2_ff, _ = inlet.isolator_exit(mdot_a, T_t2, p_t2_ff, A_2, N_NEWTON_COLD)
+        M_3_ff, dp_ff = grain.port_entrance(mdot_a, T_t2, p_t2_ff, r_3, N_NEWTON_COLD)
         p_t4_ff = p_t2_ff - dp_ff
-        g = g._replace(T_2=T_2_ff, p_t2=p_t2_ff)
+        g = g._replace(T_2=T_2_ff, p_t2=p_t2_ff, M_2=M_2_ff, M_3=M_3_ff)
 
     def evaluate(g: PlantGuess):
+        # every Newton inversion is warm-started from the previous pass (or step): g.M_*
         p_4, T_2, p_t2 = g.p_4, g.T_2, g.p_t2
-        rdot = grain.regression_rate(params.alpha, G_a, p_4, T_t2)
+        rdot = rdot_coef * (p_4 / 1e6) ** REG_B
         mdot_f = grain.fuel_flow(rdot, r_3)
         f = mdot_f / mdot_a
         phi_G = f / eq.f_stoich
@@ -130,19 +148,19 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
             for _ in range(2):
                 T_t4 = T_4 * total_to_static_T(M_4, st.gamma)
                 M_4 = inlet.mach_from_continuity(mdot_4, T_t4, p_t4, combustor.A_4, st.gamma,
-                                                 st.R, nn, M_init=None)
+                                                 st.R, nn, M_init=M_4)
             T_t4 = T_4 * total_to_static_T(M_4, st.gamma)
             dp = dp_ff
-            p_t2_new, M_2, T_2_new = p_t2_ff, M_2_ff, T_2_ff
+            p_t2_new, M_2, T_2_new, M_3 = p_t2_ff, M_2_ff, T_2_ff, M_3_ff
         else:
-            M_4 = combustor.mach_4_choked(st.gamma, nn)
+            M_4, Gamma = combustor.choked_state(st.gamma, nn, M_init=g.M_4)
             T_t4 = T_4 * total_to_static_T(M_4, st.gamma)
-            p_t4 = combustor.p_t4_choked(mdot_4, st.R, T_t4, st.gamma)
-            dp = grain.friction_loss(mdot_a, T_t2, p_t2, r_3, nn)
+            p_t4 = combustor.p_t4_choked(mdot_4, st.R, T_t4, st.gamma, Gamma)
+            M_3, dp = grain.port_entrance(mdot_a, T_t2, p_t2, r_3, nn, M_init=g.M_3)
             p_t2_new = p_t4 + dp
-            M_2, T_2_new, _ = inlet.isolator_exit(mdot_a, T_t2, p_t2_new, A_2, nn)
+            M_2, T_2_new, _ = inlet.isolator_exit(mdot_a, T_t2, p_t2_new, A_2, nn, M_init=g.M_2)
         p_4_new = combustor.static_from_total_p(p_t4, M_4, st.gamma)
-        new = PlantGuess(p_4_new, T_2_new, p_t2_new, M_4)
+        new = PlantGuess(p_4_new, T_2_new, p_t2_new, M_4, M_2, M_3)
         return new, (rdot, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp)
 
     # rolled fixed-point loop (fori_loop, not Python unrolling): small graph, fast compile

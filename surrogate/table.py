@@ -33,7 +33,6 @@ import dataclasses
 import functools
 import hashlib
 import io
-import itertools
 import json
 import math
 from dataclasses import dataclass, field
@@ -188,8 +187,9 @@ def _weights(t, order):
 class Table:
     """Tabulated HP equilibrium behind the equilibrium protocol (pure JAX, float64).
 
-    A JAX pytree: ``values`` (stored nodes x 4 channels, flattened to rows) is the only leaf;
-    the grid, ``f_stoich`` and the provenance (a JSON string) are static.
+    A JAX pytree: ``values`` (stored nodes x 4 channels, flattened to rows) and ``cells`` (the
+    same numbers in the lookup's layout, derived from ``values`` when the table is made) are the
+    leaves; the grid, ``f_stoich`` and the provenance (a JSON string) are static.
 
     Attributes
     ----------
@@ -197,12 +197,21 @@ class Table:
     spec : the grid
     f_stoich : stoichiometric fuel/air mass ratio of the tabulated air and fuel [-]
     provenance_json : build provenance and error certificate, as JSON
+    cells : 1-D array, the lookup layout (:func:`cell_layout`); computed from ``values`` if None
     """
 
     values: jax.Array
     spec: GridSpec = field(metadata=dict(static=True))
     f_stoich: float = field(metadata=dict(static=True))
     provenance_json: str = field(default="{}", metadata=dict(static=True))
+    cells: jax.Array | None = None
+
+    def __post_init__(self):
+        if self.cells is None and isinstance(self.values, (np.ndarray, jax.Array)) \
+                and not isinstance(self.values, jax.core.Tracer):
+            object.__setattr__(self, "cells", jnp.asarray(cell_layout(
+                np.asarray(self.values).reshape(self.spec.shape + (len(CHANNELS),)),
+                self.spec.orders)))
 
     @property
     def provenance(self) -> dict:
@@ -229,6 +238,27 @@ class Table:
         return save_table(self, path)
 
 
+def cell_layout(grid: np.ndarray, orders) -> np.ndarray:
+    """The lookup layout of the stored grid (n_phi', n_T', n_p', 4): one record per
+    (T_2 cell j, p_4 cell k, phi_G node i) holding the ``o_T x o_p`` corner nodes x 4 channels,
+    ordered (j, k, i), flattened.
+
+    A query's whole stencil, ``o_phi`` consecutive phi_G nodes of one (j, k) record row, is
+    then ONE contiguous slice of ``o_phi * o_T * o_p * 4`` numbers (64 for ``cubic-phi``): one
+    gather per lookup instead of one per stencil corner. Costs ``o_T * o_p`` times the storage
+    (10 MB for the shipped table), built in memory when the table is made, never stored.
+    """
+    _, o_T, o_p = orders
+    n_i, n_j, n_k, n_c = grid.shape
+    nj, nk = n_j - o_T + 1, n_k - o_p + 1
+    out = np.empty((nj, nk, n_i, o_T, o_p, n_c))
+    for a in range(o_T):
+        for b in range(o_p):
+            # out[j, k, i, a, b] = grid[i, j + a, k + b]
+            out[:, :, :, a, b] = np.transpose(grid[:, a:a + nj, b:b + nk], (1, 2, 0, 3))
+    return np.ascontiguousarray(out).reshape(-1)
+
+
 @jax.jit
 def _lookup(table: Table, phi_G, T_2, p_4) -> EquilibriumState:
     spec = table.spec
@@ -236,6 +266,8 @@ def _lookup(table: Table, phi_G, T_2, p_4) -> EquilibriumState:
         jnp.asarray(phi_G, jnp.float64), jnp.asarray(T_2, jnp.float64),
         jnp.asarray(p_4, jnp.float64),
     )
+    shape_q = phi_G.shape
+    phi_G, T_2, p_4 = (x.reshape(-1) for x in (phi_G, T_2, p_4))
     clamped = ((phi_G < spec.phi_min) | (phi_G > spec.phi_max) | (T_2 < spec.T2_min)
                | (T_2 > spec.T2_max) | (p_4 < spec.p4_min) | (p_4 > spec.p4_max))
     coords = (
@@ -243,34 +275,42 @@ def _lookup(table: Table, phi_G, T_2, p_4) -> EquilibriumState:
         jnp.clip(T_2, spec.T2_min, spec.T2_max),
         jnp.log(jnp.clip(p_4, spec.p4_min, spec.p4_max)),
     )
-    shape = spec.shape
-    strides = (shape[1] * shape[2], shape[2], 1)
+    o_phi, o_T, o_p = spec.orders
     n_dom = (spec.n_phi, spec.n_T2, spec.n_p4)
-    base = 0
-    ts = []
-    for x, (lo, hi), n, stride in zip(
-        coords, spec.transformed_bounds(), n_dom, strides, strict=True
-    ):
+    idx, ts = [], []
+    for x, (lo, hi), n in zip(coords, spec.transformed_bounds(), n_dom, strict=True):
         h = (hi - lo) / (n - 1)
         u = (x - lo) * (1.0 / h)  # index coordinate inside the domain, [0, n-1]
         # cell; the last cell takes u = n-1 with t = 1. A NaN query gets cell 0 (the gather
-        # index must stay in bounds) and NaN weights, so its outputs are NaN.
+        # index must stay in bounds) and NaN weights, so its outputs are NaN. A cubic stencil
+        # starts one node before the cell, i.e. at stored index i (one ghost node) for both
+        # orders.
         i = jnp.clip(jnp.nan_to_num(jnp.floor(u)), 0, n - 2)
-        # Stored index = domain index + ghosts; a cubic stencil starts one node before the cell,
-        # so for both orders the stencil starts at stored index i.
-        base = base + i.astype(jnp.int32) * stride
+        idx.append(i.astype(jnp.int32))
         ts.append(u - i)
-    axis_weights = [_weights(t, order) for t, order in zip(ts, spec.orders, strict=True)]
-    # One gather of a 4-channel row per stencil corner, accumulated in an unrolled sum: on the
-    # XLA CPU backend this is ~2x faster than one (..., K, 4) gather contracted by einsum.
+    # record (j, k, i) of :func:`cell_layout`; its stencil is one contiguous slice
+    n_i = spec.shape[0]
+    width = o_T * o_p * len(CHANNELS)
+    start = ((idx[1] * (spec.n_p4 - 1) + idx[2]) * n_i + idx[0]) * width
+    rows = jax.lax.gather(
+        table.cells, start[:, None],
+        jax.lax.GatherDimensionNumbers(offset_dims=(1,), collapsed_slice_dims=(),
+                                       start_index_map=(0,)),
+        slice_sizes=(o_phi * width,), mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS,
+    ).reshape(-1, o_phi, o_T * o_p, len(CHANNELS))
+    w_phi, w_T, w_p = (_weights(t, order) for t, order in zip(ts, spec.orders, strict=True))
     out = 0.0
-    for corner in itertools.product(*(range(o) for o in spec.orders)):
-        off = sum(c * st for c, st in zip(corner, strides, strict=True))
-        w = axis_weights[0][..., corner[0]] * axis_weights[1][..., corner[1]]
-        w = w * axis_weights[2][..., corner[2]]
-        row = table.values.at[base + off].get(mode="promise_in_bounds")  # (..., 4)
-        out = out + w[..., None] * row
-    return EquilibriumState(out[..., 0], out[..., 1], out[..., 2], jnp.exp(out[..., 3]), clamped)
+    for a in range(o_phi):
+        for b in range(o_T):
+            for c in range(o_p):
+                w = w_phi[:, a] * w_T[:, b] * w_p[:, c]
+                out = out + w[:, None] * rows[:, a, b * o_p + c]
+    # materialize once: without the barrier XLA re-fuses (recomputes) the stencil sum into
+    # every consumer of T_eq, gamma and R
+    out = jax.lax.optimization_barrier(out)
+    out = out.reshape(shape_q + (len(CHANNELS),))
+    return EquilibriumState(out[..., 0], out[..., 1], out[..., 2], jnp.exp(out[..., 3]),
+                            clamped.reshape(shape_q))
 
 
 # --- the file ---------------------------------------------------------------------------------
