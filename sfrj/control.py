@@ -429,52 +429,220 @@ def dmac_gain(Theta, C, Q, R, K_prev, *, n_xi: int = 3, sign_guard=False, iters:
 # --------------------------------------------------------------------------------------------
 
 
-# Batch-last kernels. Every array has the batch on its LAST axis: a matrix is (n, n, N), a vector
-# (n, N), a scalar (N,). Matrix products are unrolled sums in a fixed order and there is no
-# LAPACK call, so XLA fuses each stage into a few elementwise loops over the batch (dmac.md §11:
-# one array per matrix, batch-last), and every case's arithmetic is the same scalar sequence
-# whatever the batch size or the case's position in it (a case's result never depends on its
-# peers). m = 1 (one input) throughout: R and B^T X B are scalars.
+# Entry-list kernels. A matrix is a nested list of its entries, a vector a list: each entry is an
+# (N,) array over the batch, or a Python float where the LQI augmentation fixes it (the last
+# row [-C, 1] and column [0; 1] of Aa, the last entry 0 of Ba). Everything is then elementwise
+# over the batch, with no slicing, gathers or scatters, structural zeros and ones drop out at
+# trace time, and XLA fuses each stage into a few loops (2.3x faster than batch-last (n, n, N)
+# arrays, benchmarks/bench_dare.py). There is no LAPACK call, products are sums in a fixed
+# order, so a case's arithmetic is the same scalar sequence whatever the batch size or its
+# position in it (a case's result never depends on its peers). m = 1 (one input) throughout: R
+# and B^T X B are scalars.
 
 
-def _bl_sum(terms):
-    out = terms[0]
-    for t in terms[1:]:
-        out = out + t
+def _is_const(x, v=None):
+    return isinstance(x, float) and (v is None or x == v)
+
+
+def _mul(x, y):
+    if _is_const(x, 0.0) or _is_const(y, 0.0):
+        return 0.0
+    if _is_const(x, 1.0):
+        return y
+    if _is_const(y, 1.0):
+        return x
+    return x * y
+
+
+def _add(*terms):
+    out = 0.0
+    for t in terms:
+        if _is_const(t, 0.0):
+            continue
+        out = t if _is_const(out, 0.0) else out + t
     return out
 
 
-def _bl_mm(A, B):
-    """(i, j, N) @ (j, k, N) -> (i, k, N)."""
-    return _bl_sum([A[:, j][:, None] * B[j][None] for j in range(A.shape[1])])
+def _sub(x, y):
+    if _is_const(y, 0.0):
+        return x
+    if _is_const(x, 0.0):
+        return -y
+    return x - y
 
 
-def _bl_vm(v, A):
-    """Row vector times matrix: (i, N), (i, j, N) -> (j, N)."""
-    return _bl_sum([v[i][None] * A[i] for i in range(A.shape[0])])
+def _el_mm(A, B):
+    return [[_add(*[_mul(A[i][p], B[p][j]) for p in range(len(B))]) for j in range(len(B[0]))]
+            for i in range(len(A))]
 
 
-def _bl_T(A):
-    return jnp.swapaxes(A, 0, 1)
+def _el_T(A):
+    return [list(r) for r in zip(*A, strict=True)]
 
 
-def _bl_sym(A):
-    return 0.5 * (A + _bl_T(A))
+def _el_flat(A):
+    return [x for r in A for x in r] if isinstance(A[0], list) else list(A)
 
 
-def _bl_sumsq(A):
-    """Sum of squares over all but the last axis, (..., N) -> (N,)."""
-    flat = A.reshape(-1, A.shape[-1])
-    return _bl_sum([flat[i] * flat[i] for i in range(flat.shape[0])])
+def _el_sumsq(A):
+    return _add(*[_mul(x, x) for x in _el_flat(A)])
+
+
+def _el_norm(A):
+    return jnp.sqrt(_el_sumsq(A))
+
+
+def _el_finite(A, N):
+    ok = jnp.ones(N, bool)
+    for x in _el_flat(A):
+        if not _is_const(x):
+            ok = ok & jnp.isfinite(x)
+    return ok
+
+
+def _el_stack(A, N):
+    """Entry lists -> a batch-last array ((n, N) or (n, n, N))."""
+    def full(x):
+        return jnp.full((N,), x) if _is_const(x) else x
+    if isinstance(A[0], list):
+        return jnp.stack([jnp.stack([full(x) for x in row]) for row in A])
+    return jnp.stack([full(x) for x in A])
+
+
+def _el_pd(S, N):
+    """Symmetric S numerically positive definite: all unpivoted Cholesky pivots > 0."""
+    ok = jnp.ones(N, bool)
+    S = [list(r) for r in S]
+    while S:
+        d = S[0][0]
+        ok = ok & (d > 0.0)
+        S = [[_sub(S[i][j], S[i][0] * S[0][j] / d) for j in range(1, len(S))]
+             for i in range(1, len(S))]
+    return ok
+
+
+def _stein_index(n):
+    """Unknowns x_ab (a <= b) of the symmetric Stein system; equation (i, j) likewise."""
+    return [(a, b) for a in range(n) for b in range(a, n)]
+
+
+def _el_stein(F, M):
+    """Symmetric X with X - F^T X F = M: the n(n+1)/2 system (10 x 10 for n = 4) by Gaussian
+    elimination without pivoting and back substitution (dmac.md §11). A bad pivot gives a
+    non-finite or wrong X, which the a-posteriori certificate of :func:`_el_hewer` rejects (the
+    case then goes to SDA)."""
+    pairs = _stein_index(len(F))
+    m = len(pairs)
+    rows = []
+    for r, (i, j) in enumerate(pairs):  # equation (i, j)
+        row = []
+        for c, (a, b) in enumerate(pairs):  # coefficient of x_ab in (F^T X F)_ij
+            coef = (_mul(F[a][i], F[a][j]) if a == b
+                    else _add(_mul(F[a][i], F[b][j]), _mul(F[b][i], F[a][j])))
+            row.append(_sub(1.0, coef) if r == c else _sub(0.0, coef))
+        row.append(M[i][j])
+        rows.append(row)
+    inv = []
+    for k in range(m):
+        inv.append(1.0 / rows[k][k])
+        for r in range(k + 1, m):
+            if _is_const(rows[r][k], 0.0):
+                continue
+            f = rows[r][k] * inv[k]
+            for c in range(k + 1, m + 1):
+                rows[r][c] = _sub(rows[r][c], _mul(f, rows[k][c]))
+    x = [None] * m
+    for k in reversed(range(m)):
+        x[k] = _mul(_sub(rows[k][m], _add(*[_mul(rows[k][c], x[c]) for c in range(k + 1, m)])),
+                    inv[k])
+    X = [[None] * len(F) for _ in F]
+    for k, (a, b) in enumerate(pairs):
+        X[a][b] = X[b][a] = x[k]
+    return X
+
+
+def _el_lyapunov_ok(X, F, N):
+    """X > 0 and X - F^T X F > 0: then rho(F) < 1 whatever produced X."""
+    finite = _el_finite(X, N) & _el_finite(F, N)
+    n = len(X)
+    Xs = [[jnp.where(finite, X[i][j], float(i == j)) for j in range(n)] for i in range(n)]
+    Fs = [[F[i][j] if _is_const(F[i][j]) else jnp.where(finite, F[i][j], 0.0)
+           for j in range(n)] for i in range(n)]
+    D = _el_mm(_el_T(Fs), _el_mm(Xs, Fs))
+    D = [[_sub(Xs[i][j], 0.5 * _add(D[i][j], D[j][i])) for j in range(n)] for i in range(n)]
+    return finite & _el_pd(Xs, N) & _el_pd(D, N)
+
+
+def _el_closed_loop(Aa, b, K):
+    n = len(b)
+    return [[_sub(Aa[i][j], _mul(b[i], K[j])) for j in range(n)] for i in range(n)]
+
+
+class _HewerCase(NamedTuple):
+    """Batch-last outcome of Hewer steps."""
+
+    K_lqr: jax.Array  # (n, N) LQR sign
+    X: jax.Array  # (n, n, N) Stein solution of the last step's start gain
+    certified: jax.Array  # (N,)
+    start_stable: jax.Array  # (N,)
+    residual: jax.Array  # (N,)
+
+
+def _lqi_lists(A, B, C):
+    """Entry lists of Aa = [[A, 0], [-C, 1]], Ba = [B; 0] from batch-last A (3, 3, N), B (3, N)
+    and a concrete C (1, 3) (its entries become Python constants)."""
+    n_xi = A.shape[0]
+    c = np.asarray(C, dtype=float).reshape(n_xi)
+    Aa = [[A[i, j] for j in range(n_xi)] + [0.0] for i in range(n_xi)]
+    Aa.append([-float(v) + 0.0 for v in c] + [1.0])
+    return Aa, [B[i] for i in range(n_xi)] + [0.0]
+
+
+def _el_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol):
+    """``steps`` >= 1 Hewer (Newton-Kleinman) steps from K (LQR sign) and the certificate of
+    dmac.md §11 step 4, on entry lists: Aa (n x n), b (n), Q (n x n), R (N,), K (n)."""
+    fence = lax.optimization_barrier  # keeps XLA from re-fusing (and recomputing) each stage
+    n, N = len(b), R.shape[0]
+    for s in range(steps):  # static and small: unrolled
+        K_old = K
+        F = _el_closed_loop(Aa, b, K)
+        M = [[_add(Q[i][j], R * K[i] * K[j]) for j in range(n)] for i in range(n)]
+        X = fence(_el_stein(F, M))
+        if s == 0:
+            X0, F0 = X, F
+        bX = [_add(*[_mul(b[i], X[i][j]) for i in range(n)]) for j in range(n)]
+        S = _add(R, *[_mul(bX[i], b[i]) for i in range(n)])
+        bXA = [_add(*[_mul(bX[i], Aa[i][j]) for i in range(n)]) for j in range(n)]
+        K = fence([x / S for x in bXA])
+    step = (jnp.sqrt(_el_sumsq([_sub(K[i], K_old[i]) for i in range(n)]))
+            / jnp.maximum(_el_norm(K), 1e-300))
+    # relative DARE residual at X (as dare_residual; here B^T X B is a scalar)
+    AtXA = _el_mm(_el_T(Aa), _el_mm(X, Aa))
+    corr = [[bXA[i] * bXA[j] / S for j in range(n)] for i in range(n)]
+    res = [[_add(_sub(_sub(AtXA[i][j], X[i][j]), corr[i][j]), Q[i][j]) for j in range(n)]
+           for i in range(n)]
+    scale = _el_norm(AtXA) + _el_norm(X) + _el_norm(corr) + _el_norm(Q)
+    residual = _el_norm(res) / jnp.maximum(scale, jnp.finfo(jnp.float64).tiny)
+    certified = (_el_lyapunov_ok(X, _el_closed_loop(Aa, b, K), N) & (step < step_tol)
+                 & (residual < res_tol) & _el_finite(K, N))
+    # Hewer from a stabilizing gain converges monotonically: such a case is worth more steps.
+    start_stable = _el_lyapunov_ok(X0, F0, N)
+    return _HewerCase(_el_stack(K, N), _el_stack(X, N), certified, start_stable, residual)
+
+
+def _bl_hewer(A, B, C, Q, R, K, steps, step_tol, res_tol):
+    """:func:`_el_hewer` on batch-last arrays: A (3, 3, N), B (3, N), C (1, 3) concrete,
+    Q (n, n, N), R (N,), K (n, N) LQR sign."""
+    Aa, b = _lqi_lists(A, B, C)
+    n = len(b)
+    Ql = [[Q[i, j] for j in range(n)] for i in range(n)]
+    return _el_hewer(Aa, b, Ql, R, [K[i] for i in range(n)], steps, step_tol, res_tol)
 
 
 def _bl_fro(A):
-    return jnp.sqrt(_bl_sumsq(A))
-
-
-def _bl_all_finite(A):
+    """Frobenius norm over all but the last (batch) axis."""
     flat = A.reshape(-1, A.shape[-1])
-    return jnp.all(jnp.isfinite(flat), axis=0)
+    return jnp.sqrt(_add(*[flat[i] * flat[i] for i in range(flat.shape[0])]))
 
 
 def _bl_det3(M):
@@ -491,103 +659,9 @@ def _bl_dc_gain(A, B, C):
     """
     M = jnp.eye(3)[:, :, None] - A
     den = _bl_det3(M)
-    num = _bl_sum([C[0, i] * _bl_det3(M.at[:, i].set(B)) for i in range(3)])
+    num = _add(*[C[0, i] * _bl_det3(M.at[:, i].set(B)) for i in range(3)])
     safe = jnp.where(den == 0.0, 1.0, den)
     return jnp.where(den == 0.0, jnp.nan, num / safe)
-
-
-def _bl_pd(S):
-    """Symmetric (n, n, N) numerically positive definite: all unpivoted Cholesky pivots > 0."""
-    ok = jnp.ones(S.shape[-1], bool)
-    while S.shape[0] > 0:
-        d = S[0, 0]
-        ok = ok & (d > 0.0)
-        S = S[1:, 1:] - S[1:, 0][:, None] * S[0, 1:][None] / d
-    return ok
-
-
-def _stein_index(n):
-    """Index grids of the symmetric Stein system: unknowns x_ab (a <= b), equations (i, j)."""
-    pairs = [(a, b) for a in range(n) for b in range(a, n)]
-    pa = np.array([p[0] for p in pairs])
-    pb = np.array([p[1] for p in pairs])
-    pos = np.zeros((n, n), int)
-    for k, (a, b) in enumerate(pairs):
-        pos[a, b] = pos[b, a] = k
-    return pa, pb, pos
-
-
-def _bl_stein(F, M):
-    """Symmetric X with X - F^T X F = M: the n(n+1)/2 system (10 x 10 for n = 4), Gauss-Jordan
-    without pivoting (dmac.md §11). A bad pivot gives a non-finite or wrong X, which the
-    a-posteriori certificate of :func:`_bl_hewer` rejects (the case then goes to SDA)."""
-    n = F.shape[0]
-    pa, pb, pos = _stein_index(n)
-    ri, rj = pa[:, None], pb[:, None]  # equation (i, j), one per row
-    ca, cb = pa[None, :], pb[None, :]  # unknown x_ab, one per column
-    # coefficient of x_ab in (F^T X F)_ij: F_ai F_bj + F_bi F_aj (a != b), F_ai F_aj (a == b)
-    w = np.where(ca == cb, 0.5, 1.0)[:, :, None]
-    L = np.eye(len(pa))[:, :, None] - w * (F[ca, ri] * F[cb, rj] + F[cb, ri] * F[ca, rj])
-    Ab = jnp.concatenate([L, M[pa, pb][:, None]], axis=1)  # (m, m + 1, N)
-    m = len(pa)
-    for k in range(m):
-        row = Ab[k] / Ab[k, k][None]
-        Ab = (Ab - Ab[:, k][:, None] * row[None]).at[k].set(row)
-    x = Ab[:, m]
-    return x[pos]  # (n, n, N), symmetric by construction
-
-
-def _bl_lyapunov_ok(X, F):
-    """X > 0 and X - F^T X F > 0: then rho(F) < 1 whatever produced X (batch-last)."""
-    finite = _bl_all_finite(X) & _bl_all_finite(F)
-    Xs = jnp.where(finite, X, jnp.eye(X.shape[0])[:, :, None])
-    Fs = jnp.where(finite, F, 0.0)
-    return finite & _bl_pd(Xs) & _bl_pd(_bl_sym(Xs - _bl_mm(_bl_T(Fs), _bl_mm(Xs, Fs))))
-
-
-class _HewerCase(NamedTuple):
-    """Batch-last outcome of Hewer steps."""
-
-    K_lqr: jax.Array  # (n, N) LQR sign
-    X: jax.Array  # (n, n, N) Stein solution of the last step's start gain
-    certified: jax.Array  # (N,)
-    start_stable: jax.Array  # (N,)
-    residual: jax.Array  # (N,)
-
-
-def _bl_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol):
-    """``steps`` >= 1 Hewer (Newton-Kleinman) steps from K (LQR sign), batch-last, and the
-    certificate of dmac.md §11 step 4.
-
-    Aa (n, n, N), b (n, N), Q (n, n, N), R (N,), K (n, N).
-    """
-    fence = lax.optimization_barrier  # keeps XLA from re-fusing (and recomputing) each stage
-    for s in range(steps):  # static and small: unrolled
-        K_old = K
-        F = Aa - b[:, None] * K[None]
-        X = fence(_bl_stein(F, Q + R * K[:, None] * K[None]))
-        if s == 0:
-            X0, F0 = X, F
-        bX = _bl_vm(b, X)
-        S = R + _bl_sum([bX[i] * b[i] for i in range(b.shape[0])])
-        bXA = _bl_vm(bX, Aa)
-        K = fence(bXA / S)
-    step = jnp.sqrt(_bl_sumsq(K - K_old)) / jnp.maximum(jnp.sqrt(_bl_sumsq(K)), 1e-300)
-    # relative DARE residual at X (as dare_residual; here B^T X B is a scalar)
-    AtXA = _bl_mm(_bl_T(Aa), _bl_mm(X, Aa))
-    corr = bXA[:, None] * bXA[None] / S
-    res = AtXA - X - corr + Q
-    scale = _bl_fro(AtXA) + _bl_fro(X) + _bl_fro(corr) + _bl_fro(Q)
-    residual = _bl_fro(res) / jnp.maximum(scale, jnp.finfo(jnp.float64).tiny)
-    certified = (
-        _bl_lyapunov_ok(X, Aa - b[:, None] * K[None])
-        & (step < step_tol)
-        & (residual < res_tol)
-        & _bl_all_finite(K)
-    )
-    # Hewer from a stabilizing gain converges monotonically: such a case is worth more steps.
-    start_stable = _bl_lyapunov_ok(X0, F0)
-    return _HewerCase(K, X, certified, start_stable, residual)
 
 
 def _compact_map(mask, fn, size, args, out, batch_last: bool = False):
@@ -631,8 +705,7 @@ def hewer_gain(
     n_xi: int = 3,
     sign_guard=False,
     steps: int = 2,
-    extra_steps: int = 3,
-    extra_size: int = 32,
+    extra_rounds: int = 2,
     fallback_size: int = 8,
     iters: int = 30,
     step_tol: float = 1e-6,
@@ -651,8 +724,10 @@ def hewer_gain(
        F = Aa - Ba K, then K = (R + Ba^T X Ba)^-1 Ba^T X Aa;
     4. certified iff X > 0 and X - F^T X F > 0 for the new gain (Lyapunov), the last relative
        gain step < ``step_tol`` and the relative residual < ``res_tol``;
-    5. uncertified cases that started from a stabilizing gain: ``extra_steps`` more steps on
-       compacted chunks of ``extra_size``;
+    5. uncertified cases that started from a stabilizing gain: up to ``extra_rounds`` more
+       rounds of ``steps`` steps, from where they stopped (the rounds run on the whole batch,
+       inside one ``lax.while_loop`` with the first, so the Hewer kernels are compiled once;
+       they are needed in ~3 % of the steps of a campaign, mostly during the RLS transient);
     6. accept if certified, the guard passes, ||X||_F < 1e8 and max|K| < 1e6;
     7. cases still uncertified (guard passing) go to :func:`dmac_gain` (SDA-30 with the
        acceptance test of dmac.md §5) on compacted chunks of ``fallback_size``.
@@ -674,9 +749,9 @@ def hewer_gain(
         As in :func:`dmac_gain`.
     sign_guard : bool
         Known-sign guard (a Python bool or a traced bool / per-case bool array).
-    steps, extra_steps, extra_size, fallback_size : int, static
-        Hewer steps for the whole batch, more steps for the converging cases, and the chunk
-        sizes of the two compacted stages.
+    steps, extra_rounds, fallback_size : int, static
+        Hewer steps per round, more rounds for the converging cases, and the chunk size of the
+        compacted SDA fallback.
     step_tol, res_tol : float
         Certification thresholds of step 4.
 
@@ -694,23 +769,19 @@ def hewer_gain(
     n = n_xi + 1
     if n_xi != 3:
         raise NotImplementedError("hewer_gain: the batch-last kernels are written for n_xi = 3")
-    C = jnp.atleast_2d(jnp.asarray(C, dtype=jnp.float64)).reshape(1, n_xi)
+    if isinstance(C, jax.core.Tracer):
+        raise TypeError("hewer_gain: C must be concrete (its entries are built into the kernels)")
+    C_np = np.asarray(C, dtype=np.float64).reshape(1, n_xi)
+    C = jnp.asarray(C_np)
     # shared (n, n) / (1, 1) weights, or per case with a leading batch axis
     Q = jnp.broadcast_to(jnp.asarray(Q, dtype=jnp.float64), (N, n, n))
     R = jnp.asarray(R, dtype=jnp.float64)
     R = jnp.broadcast_to(R if R.ndim == 3 else _as2d(R), (N, 1, 1))
     guard_flag = jnp.broadcast_to(jnp.asarray(sign_guard), (N,))
 
-    # 1.-2. batch-last augmentation, DC gain, warm start (sign flip of K_q)
+    # 1.-2. DC gain, warm start (sign flip of K_q); the augmentation is built in the kernels
     Th = jnp.moveaxis(Theta, 0, -1)  # (n_xi, n_reg, N)
     A, B = Th[:, :n_xi], Th[:, n_xi]
-    zeros = jnp.zeros((1, N))
-    Aa = jnp.concatenate([
-        jnp.concatenate([A, jnp.zeros((n_xi, 1, N))], axis=1),
-        jnp.concatenate([jnp.broadcast_to(-C[:, :, None], (1, n_xi, N)), jnp.ones((1, 1, N))],
-                        axis=1),
-    ], axis=0)
-    b = jnp.concatenate([B, zeros], axis=0)
     g = _bl_dc_gain(A, B, C)
     flip = jnp.isfinite(g_prev) & jnp.isfinite(g) & (jnp.sign(g) * jnp.sign(g_prev) < 0)
     K0 = -jnp.moveaxis(K_prev.reshape(N, n), 0, -1)  # (n, N), LQR sign
@@ -718,15 +789,23 @@ def hewer_gain(
     guard_ok = jnp.logical_or(~guard_flag, jnp.isfinite(g) & (g < 0.0))
     Qb, Rb = jnp.moveaxis(Q, 0, -1), R.reshape(N)
 
-    # 3.-4. Hewer steps for the whole batch, certificate
-    def hewer(steps_):
-        return lambda a, b_, q, r, k: _bl_hewer(a, b_, q, r, k, steps_, step_tol, res_tol)
+    # 3.-5. rounds of Hewer steps with the certificate: the first for the whole batch, more
+    # where a stabilizing start has not yet converged
+    def round_(state):
+        i, hc, more = state
+        new = _bl_hewer(A, B, C_np, Qb, Rb, hc.K_lqr, steps, step_tol, res_tol)
+        # the start's stability is the first round's (the warm start's) property
+        new = new._replace(start_stable=jnp.where(i == 0, new.start_stable, hc.start_stable))
+        hc = jax.tree_util.tree_map(lambda a, b: jnp.where(more, a, b), new, hc)
+        return i + 1, hc, guard_ok & ~hc.certified & hc.start_stable
 
-    hc = hewer(steps)(Aa, b, Qb, Rb, K0)
-    # 5. more Hewer steps where the start gain was stabilizing but not yet certified.
-    more = guard_ok & ~hc.certified & hc.start_stable
-    hc = _compact_map(more, hewer(extra_steps), extra_size, (Aa, b, Qb, Rb, hc.K_lqr), hc,
-                      batch_last=True)
+    def again(state):
+        i, _, more = state
+        return (i == 0) | ((i <= extra_rounds) & jnp.any(more))
+
+    hc0 = _HewerCase(K0, jnp.zeros((n, n, N)), jnp.zeros(N, bool), jnp.zeros(N, bool),
+                     jnp.full(N, jnp.inf))
+    _, hc, _ = lax.while_loop(again, round_, (jnp.asarray(0), hc0, jnp.ones(N, bool)))
 
     # 6. acceptance
     K_new = -jnp.moveaxis(hc.K_lqr, -1, 0).reshape(N, 1, n)
