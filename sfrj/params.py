@@ -102,7 +102,7 @@ class PlantConfig:
     closure: str = "choked"
     nozzle_eff: str = "velocity"
     n_iter: int = 12
-    n_newton: int = 3
+    n_newton: int = 2
 
     def __post_init__(self):
         if self.closure not in ("choked", "paper"):
