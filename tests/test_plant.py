@@ -174,3 +174,44 @@ def test_jit_vmap_grad(cantera_eq):
     r0 = jnp.array([0.050, 0.055])
     v = jax.vmap(f)(r0)
     np.testing.assert_allclose(v, [float(f(r0[0])), float(f(r0[1]))], rtol=1e-12)
+
+
+def test_warm_started_newton_equals_newton_to_round_off():
+    """Slow twin of the plant's Newton budget: each subsonic-Mach inversion takes
+    ``n_newton = 2`` steps per fixed-point pass, warm-started from the previous pass; with 8
+    per pass every inversion is converged to round-off. Both must give the same operating point
+    (cold 12-pass solves over the envelope, tabulated equilibrium) to 1e-12, for both closures."""
+    from surrogate import default_table
+
+    rng = np.random.default_rng(5)
+    n = 300
+    pr = P.make_params(rng.uniform(23e3, 36e3, n), 3.25, 4.44e-7 * rng.uniform(0.7, 1.3, n),
+                       rng.uniform(0.6, 0.9, n))
+    r0 = rng.uniform(P.R0_MIN, P.R0_MAX, n)
+    r3 = rng.uniform(P.R3_INITIAL, P.R3_MAX, n)
+    eq = default_table()
+    for closure in ("choked", "paper"):
+        fast = plant.solve(pr, r0, r3, eq, P.PlantConfig(closure=closure))
+        slow = plant.solve(pr, r0, r3, eq, P.PlantConfig(closure=closure, n_newton=8))
+        assert P.PlantConfig().n_newton == 2
+        for name in ("thrust", "p_4", "p_t4", "T_2", "M_2", "M_4", "dp_t_friction"):
+            np.testing.assert_allclose(np.asarray(getattr(fast, name)),
+                                       np.asarray(getattr(slow, name)), rtol=1e-12,
+                                       err_msg=f"{closure}: {name}")
+
+
+def test_static_gamma_powers_equal_generic_pow():
+    """Air's exponents are integers (g(M): 3) or half-integers (p/p_t: 3.5): the static-gamma
+    path multiplies; the traced-gamma path calls pow. Same numbers to round-off."""
+    from sfrj import gasdyn
+
+    M = jnp.linspace(0.01, 0.99, 50)
+    gam = jnp.asarray(1.4)  # an array: the generic path
+    np.testing.assert_allclose(gasdyn.flow_function(M, 1.4), gasdyn.flow_function(M, gam),
+                               rtol=1e-14)
+    k = gasdyn.total_to_static_T(M, 1.4)
+    np.testing.assert_allclose(gasdyn.static_to_total_p(k, 1.4), k ** (-1.4 / 0.4), rtol=1e-14)
+    g = gasdyn.flow_function(M, 1.4)
+    np.testing.assert_allclose(gasdyn.subsonic_mach(g, 1.4, 12), M, rtol=1e-12)
+    np.testing.assert_allclose(gasdyn.subsonic_mach(g, gam, 12), M, rtol=1e-12)
+    assert gasdyn.flow_exponent(1.4) == 3 and isinstance(gasdyn.flow_exponent(1.4), int)

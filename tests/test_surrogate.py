@@ -78,6 +78,66 @@ def test_lookup_reproduces_nodes(table):
         assert float(getattr(got, name)) == pytest.approx(float(ref[name]), rel=1e-11)
 
 
+# --- the slow twin of the lookup algorithm: corner-by-corner NumPy interpolation --------------
+def _reference_lookup(table, phi_G, T_2, p_4):
+    """The tensor-product interpolant written out per query and per stencil corner, straight
+    from the grid (no cell layout, no single gather): Catmull-Rom or linear weights per axis."""
+    spec = table.spec
+    grid = table.grid_values()
+    bounds = spec.transformed_bounds()
+    n_dom = (spec.n_phi, spec.n_T2, spec.n_p4)
+    out = np.empty((len(phi_G), 4))
+    for q, (a, b, c) in enumerate(zip(phi_G, T_2, p_4, strict=True)):
+        x = (float(spec.s_phi(np.clip(a, spec.phi_min, spec.phi_max))),
+             float(np.clip(b, spec.T2_min, spec.T2_max)),
+             math.log(np.clip(c, spec.p4_min, spec.p4_max)))
+        starts, weights = [], []
+        for xi, (lo, hi), n, order in zip(x, bounds, n_dom, spec.orders, strict=True):
+            u = (xi - lo) / ((hi - lo) / (n - 1))
+            i = int(min(max(math.floor(u), 0), n - 2))
+            t = u - i
+            if order == 2:
+                w = [1 - t, t]
+            else:  # Catmull-Rom
+                w = [0.5 * (-t**3 + 2 * t**2 - t), 0.5 * (3 * t**3 - 5 * t**2 + 2),
+                     0.5 * (-3 * t**3 + 4 * t**2 + t), 0.5 * (t**3 - t**2)]
+            starts.append(i)
+            weights.append(w)
+        acc = np.zeros(4)
+        for da, wa in enumerate(weights[0]):
+            for db, wb in enumerate(weights[1]):
+                for dc, wc in enumerate(weights[2]):
+                    acc += wa * wb * wc * grid[starts[0] + da, starts[1] + db, starts[2] + dc]
+        out[q] = acc
+    return out
+
+
+@pytest.mark.parametrize("method", sorted(surrogate.table.METHODS))
+def test_one_gather_lookup_equals_corner_by_corner_twin(method, table):
+    """The lookup (cell layout, one gather per query) equals the plain per-corner sum for every
+    interpolation method, inside the grid, on its faces and clamped outside. Tolerance 1e-12
+    relative: only the order of the 16-64 products of the sum differs."""
+    rng = np.random.default_rng(7)
+    if method == "cubic-phi":
+        t = table  # the shipped table itself
+    else:  # any values will do: this checks the interpolation algebra, not the chemistry
+        spec = GridSpec(n_phi=13, n_T2=6, n_p4=5, method=method)
+        t = Table(values=jnp.asarray(rng.uniform(0.5, 2.0, (math.prod(spec.shape), 4))),
+                  spec=spec, f_stoich=0.07)
+    s = t.spec
+    n = 300
+    phi = rng.uniform(s.phi_min - 0.1, s.phi_max + 0.1, n)
+    T = rng.uniform(s.T2_min - 20, s.T2_max + 20, n)
+    p = np.exp(rng.uniform(np.log(s.p4_min) - 0.1, np.log(s.p4_max) + 0.1, n))
+    phi[:3], T[3:6], p[6:9] = s.phi_max, s.T2_min, s.p4_max  # exactly on faces
+    got = t.lookup(phi, T, p)
+    ref = _reference_lookup(t, phi, T, p)
+    np.testing.assert_allclose(np.asarray(got.T_eq), ref[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(got.gamma), ref[:, 1], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(got.R), ref[:, 2], rtol=1e-12)
+    np.testing.assert_allclose(np.log(np.asarray(got.X_CO)), ref[:, 3], rtol=1e-12, atol=1e-12)
+
+
 # --- clamping ---------------------------------------------------------------------------------
 def test_out_of_grid_is_clamped_flagged_finite(table):
     phi = np.array([0.1, 3.0, 0.8, 0.8, 0.8, 0.8, 0.8, -1.0, 0.8])
