@@ -21,7 +21,7 @@ from sfrj import params as P
 from .models import equilibrium_model
 
 #: smallest batch handed to the compiled loop (see run_chunk)
-MIN_BATCH = 4
+MIN_BATCH = loop.MIN_SHARD
 
 
 class ChunkResult(NamedTuple):
@@ -105,9 +105,10 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         # XLA's CPU code for batches of 1 or 2 rounds differently (1e-13 N) from larger ones,
         # where a case's numbers are bitwise independent of the batch size and of its peers
         # (tests/test_reliability_campaign.py): pad tiny batches by repeating the last row so
-        # that results never depend on the chunk size.
-        padded = sub.iloc[np.r_[np.arange(len(sub)), np.full(max(0, MIN_BATCH - len(sub)),
-                                                               len(sub) - 1)]]
+        # that results never depend on the chunk size; and to a multiple of the device count,
+        # so that the loop is split over every device (loop.preferred_batch).
+        n_pad = loop.preferred_batch(len(sub)) - len(sub)
+        padded = sub.iloc[np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]]
         ci = case_inputs(spec, padded)
         hist, summ = loop.simulate(ci, loop_config(spec, ctrl), eq)
         keep = slice(0, len(sub))

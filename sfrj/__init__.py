@@ -9,10 +9,39 @@ Modules: ``atmosphere`` (US76), ``inlet``, ``grain`` (regression, friction), ``c
 equilibrium model as an argument (see :mod:`sfrj.equilibrium`).
 """
 
+import os
+
 import jax
 
 # The whole engine is float64: the Riccati certificates (1e-8 residuals) and the p_4 fixed point
 # (1e-8 relative) need it.
 jax.config.update("jax_enable_x64", True)
+
+
+def _configure_cpu_devices() -> None:
+    """One XLA CPU device per available core (``SFRJ_CPU_DEVICES`` overrides; 1 disables).
+
+    :func:`sfrj.loop.simulate` splits a batch over the default backend's devices (shard_map, one
+    thread per device): on CPU this is what uses more than one core for the batched loop, whose
+    per-case kernels are too small for XLA's intra-op threads (2.1x on 2 cores). It must happen
+    before JAX starts its backends: if the user's code already did, or set
+    ``--xla_force_host_platform_device_count`` itself, nothing is changed. On a GPU the default
+    backend is the GPU and the CPU device count does not matter.
+    """
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return
+    env = os.environ.get("SFRJ_CPU_DEVICES")
+    try:
+        n = int(env) if env else len(os.sched_getaffinity(0))
+    except (ValueError, AttributeError):
+        n = os.cpu_count() or 1
+    n = max(1, min(n, 64))
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except Exception:  # backends already initialized, or an older JAX: keep its devices
+        pass
+
+
+_configure_cpu_devices()
 
 __version__ = "0.1.0"

@@ -372,16 +372,56 @@ def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     return hist, jax.vmap(_summary)(hist, cst.bounds)
 
 
+#: smallest batch per device: XLA rounds batches of 1-2 cases differently (at 1e-13 N), so a
+#: case's numbers are bitwise independent of its batch only from 4 cases up (the campaign engine
+#: pads smaller batches to this size)
+MIN_SHARD = 4
+
+
+def shard_count(n_cases: int) -> int:
+    """Devices :func:`simulate` splits a batch of ``n_cases`` over: the most devices ``d`` of the
+    default backend with ``n_cases % d == 0`` and at least :data:`MIN_SHARD` cases each."""
+    d = jax.device_count()
+    while d > 1 and (n_cases % d or n_cases // d < MIN_SHARD):
+        d -= 1
+    return d
+
+
+def preferred_batch(n_cases: int) -> int:
+    """The batch size to pad ``n_cases`` to (by repeating a case): at least :data:`MIN_SHARD`
+    and, from ``MIN_SHARD`` cases per device up, a multiple of the device count, so that
+    :func:`simulate` uses every device."""
+    n = max(int(n_cases), MIN_SHARD)
+    d = jax.device_count()
+    if d > 1 and n >= MIN_SHARD * d:
+        n = -(-n // d) * d
+    return n
+
+
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     """Run a batch of cases (every leaf of ``cases`` with a leading case axis) in one compiled
     call: a ``lax.scan`` over steps whose body works on the whole batch (the plant, RLS and
     control law ``vmap``-ped over cases; the gain batched, see :func:`_gain`).
 
-    A case's results depend on its own inputs only, never on the other cases of the batch
-    (tests/test_perf_equivalence.py checks a case alone against the same case in a batch).
+    The batch is split over the default backend's devices where it divides evenly
+    (:func:`shard_count`; ``shard_map``, each device an independent copy of the loop on its
+    cases: on CPU one device per core, see :mod:`sfrj`). A case's results depend on its own
+    inputs only, never on the other cases of the batch nor on the split
+    (tests/test_perf_equivalence.py checks a case alone against the same case in a batch, and
+    the split against one device, bitwise).
     """
-    return _simulate(cases, cfg, eq)
+    d = shard_count(cases.command.shape[0])
+    if d == 1:
+        return _simulate(cases, cfg, eq)
+    from jax.sharding import Mesh, PartitionSpec
+
+    mesh = Mesh(np.array(jax.devices()[:d]), ("cases",))
+    split = jax.tree_util.tree_map(lambda _: PartitionSpec("cases"), cases)
+    run = jax.shard_map(lambda c, e: _simulate(c, cfg, e), mesh=mesh,
+                        in_specs=(split, PartitionSpec()), out_specs=PartitionSpec("cases"),
+                        check_vma=False)
+    return run(cases, eq)
 
 
 def simulate_one(case: CaseInputs, cfg: LoopConfig, eq):

@@ -70,3 +70,22 @@ def test_case_results_do_not_depend_on_peers(table, preset):
         small, _ = _run(take(idx), table, n_steps, preset=preset)
         for j, i in enumerate(idx):
             np.testing.assert_allclose(small.thrust[j], big.thrust[i], rtol=1e-12)
+
+
+def test_split_over_devices_is_bitwise_one_device(table):
+    """``simulate`` splits a batch over the devices (one per core on CPU, sfrj/__init__.py);
+    the split is a performance choice only: every output equals the one-device run bitwise."""
+    if jax.device_count() < 2:
+        pytest.skip("one device only (SFRJ_CPU_DEVICES=1 or a single-core machine)")
+    n_steps = 40
+    _, _, cases = campaign_inputs(16, n_steps)
+    cfg = loop.LoopConfig(n_steps=n_steps)
+    assert loop.shard_count(16) >= 2
+    split = loop.simulate(cases, cfg, table)
+    one = jax.jit(loop._simulate, static_argnames="cfg")(cases, cfg, table)
+    for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(one),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    d = jax.device_count()
+    assert loop.preferred_batch(loop.MIN_SHARD * d + 1) % d == 0  # padded to use every device
+    assert loop.preferred_batch(1) == loop.MIN_SHARD
