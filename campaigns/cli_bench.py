@@ -5,9 +5,10 @@ range), on the ``mc-alpha-eta`` shape (default 200 cases x 1000 steps, controlle
 shipped table):
 
 * ``batch``: :func:`sfrj.loop.simulate`, the default gain (warm Hewer + certificate, SDA-30
-  fallback; dmac.md §11);
-* ``floor``: the same cases with the ``pi`` preset: plant + table + control law, no RLS and no
-  gain (what the loop costs without DMAC's gain, issue "Performance");
+  fallback; dmac.md §11), the batch split over every device (one per core on CPU);
+* ``floor``: the same, but the gain never computed (``gain='none'``): plant + table + RLS +
+  control law, what the loop costs without DMAC's gain (issue "Performance");
+* ``one_device``: ``batch`` on one device (no split: what one core does);
 * ``sda``: the same cases with SDA-30 at every step for every case (the gain the fast path
   replaces; ``--no-sda`` skips it);
 * ``reference``: the same plant and controller stepped case by case in Python with direct
@@ -39,7 +40,7 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=1000, help="steps per case [1000]")
     p.add_argument("--repeats", type=int, default=5, help="timed runs per kernel [5]")
     p.add_argument("--ref-cases", type=int, default=2, help="reference loop cases [2]")
-    p.add_argument("--ref-steps", type=int, default=30, help="reference loop steps [30]")
+    p.add_argument("--ref-steps", type=int, default=100, help="reference loop steps [100]")
     p.add_argument("--no-sda", action="store_true", help="skip the SDA-30-every-step batch")
     p.set_defaults(func=run)
 
@@ -48,7 +49,7 @@ def _check(args) -> None:
     for name in ("cases", "steps", "repeats", "ref_cases", "ref_steps"):
         v = getattr(args, name)
         if v < 1:
-            raise BadInput(f"--{name.replace('_', '-')} must be an integer >= 1, got {v}")
+            raise BadInput(f"--{name.replace('_', '-')}", v, "integers >= 1")
 
 
 def campaign_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
@@ -96,15 +97,19 @@ def batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool = True)
     eq = default_table()
     _, _, cases = campaign_inputs(n_cases, n_steps)
     case_steps = n_cases * n_steps
-    variants = {"batch": loop.PRESETS["dmac"], "floor": loop.PRESETS["pi"]}
+    dmac = loop.PRESETS["dmac"]
+    one_device = jax.jit(loop._simulate, static_argnames="cfg")  # the loop without the split
+    variants = {"batch": (dmac, loop.simulate), "floor": (loop.replace(dmac, gain="none"),
+                                                          loop.simulate),
+                "one_device": (dmac, one_device)}
     if sda:
-        variants["sda"] = loop.replace(loop.PRESETS["dmac"], gain="sda")
+        variants["sda"] = (loop.replace(dmac, gain="sda"), loop.simulate)
     out = {}
-    for name, ccfg in variants.items():
+    for name, (ccfg, fn) in variants.items():
         cfg = loop.LoopConfig(n_steps=n_steps, controller=ccfg)
         jax.clear_caches()  # each variant's compile time on its own
         t0 = time.perf_counter()
-        compiled = loop.simulate.lower(cases, cfg, eq).compile()
+        compiled = fn.lower(cases, cfg, eq).compile()
         compile_s = time.perf_counter() - t0
         first, runs, res = _timed(lambda c=compiled: c(cases, eq), repeats)
         st = _stats(runs, case_steps)
@@ -222,6 +227,8 @@ def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=30, sda=T
     """Everything ``sfrj bench --json`` reports (see the module docstring)."""
     import jax
 
+    from sfrj import loop
+
     t0 = time.perf_counter()
     b = batch_benchmarks(n_cases, n_steps, repeats, sda=sda)
     ref = reference_rate_subprocess(ref_cases, ref_steps)
@@ -234,6 +241,8 @@ def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=30, sda=T
         "floor_case_steps_per_s": b["floor"]["case_steps_per_s"],
         "batch_s": b["batch"]["median_s"],
         "floor_s": b["floor"]["median_s"],
+        "one_device_s": b["one_device"]["median_s"],
+        "devices": jax.device_count(), "split": loop.shard_count(n_cases),
         "cases": n_cases, "steps": n_steps, "repeats": repeats,
         "kernels": b, "reference": ref,
         "device": str(jax.devices()[0]), "cpus": os.cpu_count(),
@@ -262,7 +271,8 @@ def _table(r: dict) -> str:
     lines.append(f"speedup batch/reference: {r['speedup']:.0f}x"
                  + (f"; batch vs SDA-30 every step: {r['speedup_vs_sda']:.1f}x"
                     if "speedup_vs_sda" in r else ""))
-    lines.append(f"load average {r['loadavg']}, {r['cpus']} CPUs, {r['device']}")
+    lines.append(f"load average {r['loadavg']}, {r['cpus']} CPUs, {r['device']} "
+                 f"(batch split over {r['split']} of {r['devices']} devices)")
     return "\n".join(lines)
 
 

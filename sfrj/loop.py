@@ -66,7 +66,9 @@ class ControllerConfig:
     noise_variance : read sigma_v as a variance (the paper's N(0, sigma_v I)); default: std
     sda_iters : SDA doublings (dmac.md §6.3: 30)
     gain : 'hewer' (warm Hewer steps with a Lyapunov certificate, SDA-30 fallback, dmac.md §11;
-        the default) or 'sda' (SDA-30 with the acceptance test at every step: the reference)
+        the default), 'sda' (SDA-30 with the acceptance test at every step: the reference) or
+        'none' (no gain is ever computed: K stays at its initial value; the benchmark's floor,
+        plant + table + RLS without the gain)
     pi_kp, pi_ki : the PI baseline's gains on the normalized error (kind == 'pi')
     """
 
@@ -88,8 +90,8 @@ class ControllerConfig:
             raise ValueError(f"controller kind must be 'dmac' or 'pi', got {self.kind!r}")
         if self.timing not in ("paper", "delayed"):
             raise ValueError(f"timing must be 'paper' or 'delayed', got {self.timing!r}")
-        if self.gain not in ("hewer", "sda"):
-            raise ValueError(f"gain must be 'hewer' or 'sda', got {self.gain!r}")
+        if self.gain not in ("hewer", "sda", "none"):
+            raise ValueError(f"gain must be 'hewer', 'sda' or 'none', got {self.gain!r}")
 
 
 #: The PI baseline, tuned once at the nominal 30 km point (benchmarks/tune_pi.py): the plant is
@@ -359,7 +361,7 @@ def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     def step(c: Carry, inp):
         k, cmd, v = inp
         m = measure(k, cst, c, cmd)
-        if ccfg.kind == "dmac":
+        if ccfg.kind == "dmac" and ccfg.gain != "none":
             K_next, accepted, dcg, g_ref = _gain(cst, c, m.Theta, cfg)
         else:
             n = cmd.shape[0]
