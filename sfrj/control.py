@@ -664,18 +664,15 @@ def _bl_dc_gain(A, B, C):
     return jnp.where(den == 0.0, jnp.nan, num / safe)
 
 
-def _compact_map(mask, fn, size, args, out, batch_last: bool = False):
+def _compact_map(mask, fn, size, args, out):
     """Apply batched ``fn`` to the cases where ``mask`` holds, ``size`` at a time.
 
     A ``lax.while_loop`` over fixed-size compacted chunks (``jnp.nonzero(size=...)``): the work
     is proportional to the number of masked cases, not the batch, and shapes stay static, so it
     runs inside ``lax.scan``. ``out`` (a pytree) holds the defaults; the batch is every leaf's
-    first axis, or its last with ``batch_last``.
+    first axis.
     """
     N = mask.shape[0]
-
-    def at(i):
-        return (Ellipsis, i) if batch_last else (i,)
 
     def cond(state):
         return jnp.any(state[0])
@@ -684,10 +681,10 @@ def _compact_map(mask, fn, size, args, out, batch_last: bool = False):
         remaining, out = state
         idx = jnp.nonzero(remaining, size=size, fill_value=N)[0]
         valid = idx < N
-        sub = jax.tree_util.tree_map(lambda a: a[at(jnp.where(valid, idx, 0))], args)
+        sub = jax.tree_util.tree_map(lambda a: a[jnp.where(valid, idx, 0)], args)
         res = fn(*sub)
         dst = jnp.where(valid, idx, N)  # out of range: dropped
-        out = jax.tree_util.tree_map(lambda o, r: o.at[at(dst)].set(r, mode="drop"), out, res)
+        out = jax.tree_util.tree_map(lambda o, r: o.at[dst].set(r, mode="drop"), out, res)
         remaining = remaining.at[dst].set(False, mode="drop")
         return remaining, out
 
@@ -737,7 +734,8 @@ def hewer_gain(
     Theta : array, shape (N, n_xi, n_reg)
         RLS estimates.
     C : array
-        As in :func:`dmac_gain` (shared by the batch).
+        As in :func:`dmac_gain` (shared by the batch); concrete (not traced): its entries are
+        built into the kernels as constants.
     Q, R : arrays
         As in :func:`dmac_gain`, shared by the batch, or per case with a leading batch axis
         (Q: (N, n_xi + 1, n_xi + 1), R: (N, 1, 1)).
