@@ -2,6 +2,10 @@
 
 import sfrj  # noqa: F401  (float64 JAX)
 
-from .api import load, run  # noqa: E402  (the notebook API, product.md §3)
+from . import jaxcache
+
+jaxcache.enable()  # the persistent compilation cache (campaigns/jaxcache.py)
+
+from .api import load, run  # noqa: E402, I001  (the notebook API, product.md §3)
 
 __all__ = ["load", "run"]

@@ -88,7 +88,20 @@ def _stats(runs, case_steps: int) -> dict:
 
 
 def batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool = True) -> dict:
-    """Compile time and medians of the batched loop (dmac, pi floor, optionally SDA-30)."""
+    """Compile time and medians of the batched loop: batch, floor, one device, optionally SDA-30."""
+    import jax
+
+
+    # real compilations, not loads from the persistent cache (campaigns/jaxcache.py)
+    cache_was = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        return _batch_benchmarks(n_cases, n_steps, repeats, sda)
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cache_was)
+
+
+def _batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool) -> dict:
     import jax
 
     from sfrj import loop

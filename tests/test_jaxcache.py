@@ -1,0 +1,41 @@
+"""The persistent compilation cache of the campaign layer (campaigns/jaxcache.py): a second
+process finds the compiled loop on disk, and the numbers do not depend on where the executable
+came from. Real processes, a real cache directory."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+SCRIPT = """
+import json, sys, time
+t0 = time.perf_counter()
+import campaigns, jax
+c = campaigns.run("mc-alpha-eta", out=sys.argv[1], cases=8, chunk=8, steps=80, progress=False)
+print(json.dumps({"dir": jax.config.jax_compilation_cache_dir,
+                  "numbers": c.cases[["final_abs_error_N", "max_plant_residual",
+                                      "bound_lo_thrust_N"]].to_numpy().tolist(),
+                  "wall": time.perf_counter() - t0}))
+"""
+
+
+def _run(tmp_path, name, **env):
+    e = dict(os.environ, **env)
+    p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / name)], env=e,
+                       capture_output=True, text=True, check=True, timeout=600)
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_second_process_loads_the_compiled_loop(tmp_path):
+    cache = tmp_path / "cache"
+    first = _run(tmp_path, "a", SFRJ_CACHE_DIR=str(cache))
+    assert first["dir"] == str(cache)
+    entries = sorted(p.name for p in cache.iterdir())
+    assert entries, "the first process stored nothing"
+    second = _run(tmp_path, "b", SFRJ_CACHE_DIR=str(cache))
+    assert second["numbers"] == first["numbers"]  # bitwise: same executable either way
+    off = _run(tmp_path, "c", SFRJ_CACHE_DIR=str(tmp_path / "unused"), SFRJ_JAX_CACHE="off")
+    assert not off["dir"] and not (tmp_path / "unused").exists()
+    assert off["numbers"] == first["numbers"]
