@@ -594,7 +594,7 @@ def _lqi_lists(A, B, C):
     n_xi = A.shape[0]
     c = np.asarray(C, dtype=float).reshape(n_xi)
     Aa = [[A[i, j] for j in range(n_xi)] + [0.0] for i in range(n_xi)]
-    Aa.append([-float(v) + 0.0 for v in c] + [1.0])
+    Aa.append([-float(v) for v in c] + [1.0])
     return Aa, [B[i] for i in range(n_xi)] + [0.0]
 
 

@@ -6,6 +6,14 @@ import jax
 import jax.numpy as jnp
 
 
+def _static_int(x):
+    """``x`` as an int where it is a static (Python) number that is one to round-off, else
+    None (a traced value, or not an integer)."""
+    if isinstance(x, (int, float)) and abs(x - round(x)) < 1e-12:
+        return int(round(x))
+    return None
+
+
 def flow_exponent(gamma):
     """e = (gamma + 1) / (2 (gamma - 1)), exactly an integer where one is meant.
 
@@ -13,10 +21,9 @@ def flow_exponent(gamma):
     e = 3), the integer is returned, so powers become multiplications (``lax.integer_pow``)
     instead of ``exp(e log s)``: exact for gamma = 7/5 and ~30x cheaper on the CPU.
     """
-    if isinstance(gamma, (int, float)):
-        e = (gamma + 1.0) / (2.0 * (gamma - 1.0))
-        return int(round(e)) if abs(e - round(e)) < 1e-12 else e
-    return (gamma + 1.0) / (2.0 * (gamma - 1.0))
+    e = (gamma + 1.0) / (2.0 * (gamma - 1.0))
+    n = _static_int(e)
+    return e if n is None else n
 
 
 def flow_function(M, gamma):
@@ -39,7 +46,8 @@ def subsonic_mach(g_target, gamma, n_iter: int = 8, M_init=None):
 
     Each iteration costs one power ``s^-e`` (``s^(-e-1) = s^-e / s``); for a static gamma with
     an integer exponent (air) none (see :func:`flow_exponent`). Warm-started from the
-    previous fixed-point pass (the plant does, physics.md §6.1), 3 iterations reach round-off.
+    previous fixed-point pass (the plant does, physics.md §6.1), 2 iterations per pass
+    reach round-off (tests/test_plant.py).
     """
     shape = jnp.broadcast_shapes(jnp.shape(g_target), jnp.shape(gamma))
     g_target = jnp.broadcast_to(g_target, shape)
@@ -76,10 +84,8 @@ def static_to_total_p(k, gamma):
     For a static gamma whose exponent is a half-integer to round-off (air: 3.5) this is
     ``k^-3 / sqrt(k)`` (multiplications and one square root instead of ``exp(3.5 log k)``).
     """
-    if isinstance(gamma, (int, float)):
-        x = gamma / (gamma - 1.0)
-        if abs(2.0 * x - round(2.0 * x)) < 1e-12:
-            n2 = int(round(2.0 * x))
-            return k ** (-(n2 // 2)) / jnp.sqrt(k) if n2 % 2 else k ** (-(n2 // 2))
+    x = gamma / (gamma - 1.0)
+    n = _static_int(2.0 * x)  # x = n / 2
+    if n is None:
         return k ** (-x)
-    return k ** (-gamma / (gamma - 1.0))
+    return k ** (-(n // 2)) / jnp.sqrt(k) if n % 2 else k ** (-(n // 2))

@@ -23,9 +23,14 @@ def regression_coefficient(alpha, G_a, T_t2):
     return alpha * G_a**REG_A * T_t2**REG_C
 
 
+def regression_from_coefficient(coef, p_4):
+    """rdot [m/s] from :func:`regression_coefficient` and p_4 [Pa] (in MPa, physics.md §4)."""
+    return coef * (p_4 / 1e6) ** REG_B
+
+
 def regression_rate(alpha, G_a, p_4, T_t2):
     """Fuel regression rate rdot [m/s] (paper Eq. 4; p_4 [Pa] enters in MPa, physics.md §4)."""
-    return regression_coefficient(alpha, G_a, T_t2) * (p_4 / 1e6) ** REG_B
+    return regression_from_coefficient(regression_coefficient(alpha, G_a, T_t2), p_4)
 
 
 def fuel_flow(rdot, r_3):

@@ -31,7 +31,6 @@ from .params import (
     R3_INITIAL,
     R3_MAX,
     R_2,
-    REG_B,
     PlantConfig,
     PlantParams,
 )
@@ -134,7 +133,7 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
     def evaluate(g: PlantGuess):
         # every Newton inversion is warm-started from the previous pass (or step): g.M_*
         p_4, T_2, p_t2 = g.p_4, g.T_2, g.p_t2
-        rdot = rdot_coef * (p_4 / 1e6) ** REG_B
+        rdot = grain.regression_from_coefficient(rdot_coef, p_4)
         mdot_f = grain.fuel_flow(rdot, r_3)
         f = mdot_f / mdot_a
         phi_G = f / eq.f_stoich
