@@ -91,7 +91,6 @@ def batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool = True)
     """Compile time and medians of the batched loop: batch, floor, one device, optionally SDA-30."""
     import jax
 
-
     # real compilations, not loads from the persistent cache (campaigns/jaxcache.py)
     cache_was = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
@@ -236,7 +235,7 @@ def reference_rate_subprocess(n_cases: int, n_steps: int) -> dict:
     return out
 
 
-def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=30, sda=True) -> dict:
+def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=100, sda=True) -> dict:
     """Everything ``sfrj bench --json`` reports (see the module docstring)."""
     import jax
 
