@@ -12,12 +12,21 @@ import campaigns
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("seed, margin", [(0, 0.0), (1, 0.02)])
-def test_mc_alpha_eta(tmp_path, seed, margin):
-    c = campaigns.run("mc-alpha-eta", out=tmp_path / "mc1", seed=seed, histories="none",
-                      chunk=200, progress=False)
+SEEDS = pytest.mark.parametrize("seed, margin", [(0, 0.0), (1, 0.02)])
+
+
+def _run_full(tmp_path, name, seed):
+    """The built-in campaign at its full size (200 cases, one chunk, no histories)."""
+    c = campaigns.run(name, out=tmp_path / name, seed=seed, histories="none", chunk=200,
+                      progress=False)
     s = c.summary()
     assert s["cases"] == 200
+    return c, s
+
+
+@SEEDS
+def test_mc_alpha_eta(tmp_path, seed, margin):
+    c, s = _run_full(tmp_path, "mc-alpha-eta", seed)
     assert s["rate"] >= 0.975 - margin
     assert s["rate_feasible"] >= 1.0 - margin
     if margin == 0.0:
@@ -25,10 +34,7 @@ def test_mc_alpha_eta(tmp_path, seed, margin):
         assert cases.loc[cases.feasible, "converged"].all()
 
 
-@pytest.mark.parametrize("seed, margin", [(0, 0.0), (1, 0.02)])
+@SEEDS
 def test_mc_altitude_thrust(tmp_path, seed, margin):
-    c = campaigns.run("mc-altitude-thrust", out=tmp_path / "mc2", seed=seed, histories="none",
-                      chunk=200, progress=False)
-    s = c.summary()
-    assert s["cases"] == 200
+    _, s = _run_full(tmp_path, "mc-altitude-thrust", seed)
     assert s["rate"] >= 0.98 - margin
