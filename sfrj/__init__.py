@@ -10,6 +10,7 @@ equilibrium model as an argument (see :mod:`sfrj.equilibrium`).
 """
 
 import os
+import warnings
 
 import jax
 
@@ -30,11 +31,21 @@ def _configure_cpu_devices() -> None:
     """
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return
-    env = os.environ.get("SFRJ_CPU_DEVICES")
     try:
-        n = int(env) if env else len(os.sched_getaffinity(0))
-    except (ValueError, AttributeError):
-        n = os.cpu_count() or 1
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    env = os.environ.get("SFRJ_CPU_DEVICES", "").strip()
+    n = cores
+    if env:
+        try:
+            n = int(env)
+        except ValueError:
+            n = 0
+        if not 1 <= n <= 64:
+            warnings.warn(f"SFRJ_CPU_DEVICES={env!r} ignored: allowed an integer in [1, 64]; "
+                          f"using {min(cores, 64)} (the available cores)", stacklevel=2)
+            n = cores
     n = max(1, min(n, 64))
     try:
         jax.config.update("jax_num_cpu_devices", n)

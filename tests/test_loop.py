@@ -102,3 +102,17 @@ def test_burnout_masked(table):
     assert 1500 < b < 1900
     assert np.all(np.isnan(hist.thrust[0, b:])) and np.all(np.isfinite(hist.thrust[0, :b]))
     assert hist.r_3[0, -1] == pytest.approx(P.R3_MAX)
+
+
+def test_gain_none_runs_rls_but_never_a_gain(table):
+    """``gain='none'`` (the benchmark's floor): the RLS still identifies (Theta moves), no gain
+    is ever accepted and K stays at its initial value [0, 0, 0, K_q0]; an unknown gain is
+    refused."""
+    ccfg = loop.replace(loop.PRESETS["dmac"], gain="none")
+    hist, _ = _run(table, ccfg, np.full(40, 100.0), 40, eta_c=[0.7, 0.75, 0.8, 0.85])
+    assert not hist.gain_accepted.any()
+    np.testing.assert_array_equal(hist.K, np.broadcast_to([0.0, 0.0, 0.0, -1.0], hist.K.shape))
+    assert np.abs(hist.Theta[:, -1]).max() > 0.0  # identified
+    assert np.all(np.isfinite(hist.thrust))
+    with pytest.raises(ValueError, match="gain must be"):
+        loop.ControllerConfig(gain="bogus")

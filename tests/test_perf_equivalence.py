@@ -89,3 +89,23 @@ def test_split_over_devices_is_bitwise_one_device(table):
     d = jax.device_count()
     assert loop.preferred_batch(loop.MIN_SHARD * d + 1) % d == 0  # padded to use every device
     assert loop.preferred_batch(1) == loop.MIN_SHARD
+
+
+def test_cpu_device_count_from_the_environment():
+    """``SFRJ_CPU_DEVICES``: 1 turns the split off; a bad value is refused with a warning naming
+    the variable and its range, and the core count is used (real interpreter processes)."""
+    import os
+    import subprocess
+    import sys
+
+    def devices(value):
+        env = dict(os.environ, SFRJ_CPU_DEVICES=value)
+        env.pop("XLA_FLAGS", None)
+        p = subprocess.run([sys.executable, "-c", "import sfrj, jax; print(jax.device_count())"],
+                           env=env, capture_output=True, text=True, check=True, timeout=120)
+        return int(p.stdout.strip()), p.stderr
+
+    assert devices("1") == (1, "")
+    n, err = devices("two")
+    assert n == min(len(os.sched_getaffinity(0)), 64)
+    assert "SFRJ_CPU_DEVICES='two' ignored: allowed an integer in [1, 64]" in err
