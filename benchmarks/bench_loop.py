@@ -1,6 +1,6 @@
 """Benchmark: the closed loop on the mc-alpha-eta shape (issue "Performance", product.md §6).
 
-Thin wrapper of ``sfrj bench`` (campaigns/cli_bench.py): the batch (controller ``dmac``, fast
+Thin wrapper of ``sfrj bench`` (campaigns/cli/bench.py): the batch (controller ``dmac``, fast
 gain), its floor (preset ``pi``: plant + table + control law, no gain), SDA-30 at every step (the
 gain the fast path replaces) and the reference loop (Cantera + scipy, case by case), median of
 ``--repeats`` runs after compilation, in one process. Prints a table and one JSON line.

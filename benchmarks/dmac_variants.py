@@ -20,8 +20,9 @@ import numpy as np
 from campaigns import analysis, engine, sampling
 from campaigns import spec as specmod
 from sfrj import loop
+from sfrj.control import dmac
 
-BASE = loop.ControllerConfig(kind="dmac")
+BASE = dmac.Config()
 VARIANTS = {
     "paper (dmac-paper)": BASE,
     "+ guard": replace(BASE, sign_guard=True),

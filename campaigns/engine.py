@@ -15,10 +15,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from sfrj import commands, loop, plant
-from sfrj import params as P
+from sfrj import commands, loop
+from sfrj.physics import params as P
+from sfrj.physics import plant
 
-from .models import equilibrium_model
+from .plant_inputs import equilibrium_model
 
 #: smallest batch handed to the compiled loop (see run_chunk)
 MIN_BATCH = loop.MIN_SHARD
@@ -59,6 +60,17 @@ def case_inputs(spec: dict, cases: pd.DataFrame) -> loop.CaseInputs:
         R_2=cases["R_2"].to_numpy(float), sigma_v=cases["sigma_v"].to_numpy(float),
         seed=cases["seed"].to_numpy(np.int64), case_id=cases["case_id"].to_numpy(np.int64),
     )
+
+
+def builtin_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
+    """The loop inputs of the first ``n_cases`` cases of a built-in campaign (its sampling)."""
+    from . import spec as specmod
+    from .sampling import ENGINE_COLUMNS, sample_cases
+
+    spec = specmod.load(name, {"cases": n_cases})
+    table = sample_cases(spec, np.arange(n_cases))[list(ENGINE_COLUMNS)].reset_index(drop=True)
+    spec = dict(spec, steps=int(n_steps))  # the command profile cut (or held) to n_steps
+    return spec, table, case_inputs(spec, table)
 
 
 @jax.jit

@@ -69,16 +69,16 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from . import models
+from . import plant_inputs
 from .errors import BadInput
 
 #: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
-#: ranges are the model's validated ones (campaigns.models, product.md §7): the plant and the
+#: ranges are the model's validated ones (campaigns.plant_inputs, product.md §7): the plant and the
 #: shipped table hold over 20-40 km at Mach 2.5-3.8 (the paper's envelope is 23-36 km).
 PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
-    "alpha": (4.44e-7, models.ALPHA[0], models.ALPHA[1], True, ""),
-    "eta_c": (0.75, models.ETA_C[0], models.ETA_C[1], True, ""),
-    "altitude_m": (30000.0, models.ALTITUDE_KM[0] * 1e3, models.ALTITUDE_KM[1] * 1e3, False, "m"),
+    "alpha": (4.44e-7, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, ""),
+    "eta_c": (0.75, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, ""),
+    "altitude_m": (30000.0, plant_inputs.ALTITUDE_KM[0] * 1e3, plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m"),
     "lam": (0.999, 0.0, 1.0, True, ""),
     "R_theta": (1e2, 0.0, None, True, ""),
     "R_1": (1.0, 0.0, None, True, ""),
@@ -382,8 +382,8 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
         spec["chunk"] = _int_at_least("chunk", spec["chunk"], 1)
     if not 0 < spec["dt_s"] <= 10.0:
         raise BadInput("dt_s", spec["dt_s"], "(0, 10] s")
-    if not models.MACH[0] <= spec["mach"] <= models.MACH[1]:
-        raise BadInput("mach", spec["mach"], f"[{models.MACH[0]:g}, {models.MACH[1]:g}]")
+    if not plant_inputs.MACH[0] <= spec["mach"] <= plant_inputs.MACH[1]:
+        raise BadInput("mach", spec["mach"], f"[{plant_inputs.MACH[0]:g}, {plant_inputs.MACH[1]:g}]")
     for key, allowed in (("controller", CONTROLLERS), ("equilibrium", EQUILIBRIA),
                          ("histories", HISTORIES)):
         if spec[key] not in allowed:

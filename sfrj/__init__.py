@@ -1,12 +1,20 @@
 """sfrj: the physics and control core of sfrj-mc, in pure JAX (float64).
 
-Modules: ``atmosphere`` (US76), ``inlet``, ``grain`` (regression, friction), ``combustor``,
-``nozzle``, ``plant`` (quasi-static solve), ``equilibrium`` (the chemistry protocol),
-``control`` (RLS, LQI/DARE, DMAC, PI), ``loop`` (closed loop: ``lax.scan`` + ``vmap``),
-``commands`` (command profiles).
+Packages and modules (docs/architecture.md):
+
+- ``sfrj.physics``: the plant: ``atmosphere`` (US76), ``gasdyn``, ``inlet``, ``grain``
+  (regression), ``combustor``, ``nozzle``, ``plant`` (the quasi-static solve), ``params``
+  (geometry, constants, ``PlantParams``), ``equilibrium`` (the chemistry protocol);
+- ``sfrj.control``: ``rls``, ``lqi`` (LQI/DARE/acceptance on one system), ``_hewer`` (the
+  batched fast gain), ``base`` (the controller interface), the controllers ``dmac`` and ``pi``,
+  and ``PRESETS``;
+- ``sfrj.loop``: the closed loop (``lax.scan`` over steps, ``vmap`` over cases, split over
+  devices), above both halves;
+- ``sfrj.reference``: the loop's slow twin, case by case in NumPy/SciPy;
+- ``sfrj.commands``: command profiles.
 
 ``sfrj`` never imports Cantera, pandas, pyarrow, joblib or dask: the plant receives an
-equilibrium model as an argument (see :mod:`sfrj.equilibrium`).
+equilibrium model as an argument (see :mod:`sfrj.physics.equilibrium`).
 """
 
 import os

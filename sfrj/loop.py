@@ -1,20 +1,20 @@
-"""The closed loop: quasi-static plant + controller, ``lax.scan`` over steps, ``vmap`` over cases.
+"""The closed loop: plant + controller, ``lax.scan`` over steps, ``vmap`` over cases.
 
-Per step k (dmac.md §3, Variant A; product.md §4: dt = 0.05 s):
+Per step k (docs/controller.md §3, Variant A; docs/contracts.md §4: dt = 0.05 s):
 
-1. the cowl is at r_0 = r̄_0 - 0.001 m * u_{k-1} (u_{-1} = 0); the plant is solved at (r_0, r_3)
-   (warm-started from the previous step's fixed point);
-2. xi_k = normalized [p_t4, X_CO, thrust] (symmetric min-max with fixed bounds);
-3. k >= 1: RLS update with the regressor [xi_{k-1}; u_{k-1} (applied); (1 if affine)];
-4. LQI gain from the identified (A, B) with the acceptance test (keep the last gain): warm
-   Hewer steps certified by a Lyapunov test, SDA-30 where no certificate holds (dmac.md §11);
-5. u_k = K_xi xi_k + K_q q_k + v_k, clipped to the cowl travel; q_{k+1} = q_k + (r_k - y_k);
-6. the port grows, r_3 += rdot dt (the paper's Eq. 3 has '-': sign erratum), until burnout at
-   r_3,max, after which the case's outputs are masked (NaN thrust).
+1. plant: the cowl is at r_0 = r̄_0 - 0.001 m * u_{k-1} (u_{-1} = 0); the quasi-static plant is
+   solved at (r_0, r_3), warm-started from the previous step's fixed point; the controller
+   measures y_k = [p_t4, X_CO, thrust];
+2. controller (:mod:`sfrj.control.base`): ``observe`` (per case), ``design`` (the whole batch,
+   e.g. the DMAC gain) and ``act`` (per case) give u_k in the cowl travel;
+3. plant: the port grows, r_3 += rdot dt (the paper's Eq. 3 has '-': sign erratum), until
+   burnout at r_3,max, after which the case's outputs are masked (NaN thrust).
 
-Every per-case quantity (plant parameters, command profile, hyperparameters, key) is a batched
-leaf of :class:`CaseInputs`; every shape- or branch-setting option is a static field of
-:class:`LoopConfig`.
+The scan carries the plant's state (:class:`PlantState`) and the controller's opaque state side
+by side; the loop never names a controller (it looks its functions up once, at trace time,
+with :func:`sfrj.control.controller_of`). Every per-case quantity (plant parameters, command
+profile, hyperparameters, key) is a batched leaf of :class:`CaseInputs`; every shape- or
+branch-setting option is a static field of :class:`LoopConfig`.
 """
 
 from __future__ import annotations
@@ -27,88 +27,30 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import control, plant
-from .params import (
+from . import control
+from .control import PRESETS, Bounds, ControllerConfig, controller_of
+from .physics import plant
+from .physics.params import (
+    ALPHA_NOMINAL,
+    ALTITUDE_NOMINAL_M,
+    ETA_C_NOMINAL,
+    MACH_0,
     R0_MAX,
     R0_MIN,
     R0_NOMINAL,
     R3_INITIAL,
     R3_MAX,
-    U_MAX,
-    U_MIN,
     U_SCALE,
     PlantConfig,
     PlantParams,
     make_params,
 )
 
-#: output map: y = C xi is the (normalized) thrust, the third measured state [paper]
-C_OUT = jnp.array([[0.0, 0.0, 1.0]])
-N_XI = 3
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    """Static controller options (presets in :data:`PRESETS`).
-
-    Attributes
-    ----------
-    kind : 'dmac' or 'pi'
-    sign_guard : accept a DMAC gain only if the identified DC gain is negative (dT/du < 0 is
-        known a priori: a larger u closes the cowl) [ours, dmac.md §5]
-    centred_bounds : centre the min-max normalization on the first measurement (k = 0, cowl at
-        nominal), keeping the envelope's widths [ours, dmac.md §10]; else the envelope's range
-    affine : regressor [xi; u; 1] instead of the paper's [xi; u] [ours]
-    kq_init : initial integral gain K_q (the paper: 0, i.e. K = 0 before the first model)
-    anti_windup : conditional integration while u saturates [ours]
-    timing : 'paper' (Variant A: the gain from data through k is used at k) or 'delayed'
-        (Variant B, the group's code v11: the gain used at k is from data through k-1)
-    noise_variance : read sigma_v as a variance (the paper's N(0, sigma_v I)); default: std
-    sda_iters : SDA doublings (dmac.md §6.3: 30)
-    gain : 'hewer' (warm Hewer steps with a Lyapunov certificate, SDA-30 fallback, dmac.md §11;
-        the default), 'sda' (SDA-30 with the acceptance test at every step: the reference) or
-        'none' (no gain is ever computed: K stays at its initial value; the benchmark's floor,
-        plant + table + RLS without the gain)
-    pi_kp, pi_ki : the PI baseline's gains on the normalized error (kind == 'pi')
-    """
-
-    kind: str = "dmac"
-    sign_guard: bool = False
-    centred_bounds: bool = False
-    affine: bool = False
-    kq_init: float = 0.0
-    anti_windup: bool = False
-    timing: str = "paper"
-    noise_variance: bool = False
-    sda_iters: int = 30
-    gain: str = "hewer"
-    pi_kp: float = 0.0
-    pi_ki: float = 0.0
-
-    def __post_init__(self):
-        if self.kind not in ("dmac", "pi"):
-            raise ValueError(f"controller kind must be 'dmac' or 'pi', got {self.kind!r}")
-        if self.timing not in ("paper", "delayed"):
-            raise ValueError(f"timing must be 'paper' or 'delayed', got {self.timing!r}")
-        if self.gain not in ("hewer", "sda", "none"):
-            raise ValueError(f"gain must be 'hewer', 'sda' or 'none', got {self.gain!r}")
-
-
-#: The PI baseline, tuned once at the nominal 30 km point (benchmarks/tune_pi.py): the plant is
-#: quasi-static with normalized slope g ~ -0.17 per unit u, so u_k = kp e_k + ki q_{k+1} with
-#: these gains places the loop's poles near 0.4 (about 6 steps to 1 %).
-PI_KP, PI_KI = -1.5, -2.0
-
-PRESETS: dict[str, ControllerConfig] = {
-    # exactly the paper (dmac.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
-    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6)
-    "dmac-paper": ControllerConfig(kind="dmac"),
-    # the project's default: guard + known-sign starting integral gain + centred bounds +
-    # anti-windup (evidence: dmac.md §10 and the rates in the campaigns' notes)
-    "dmac": ControllerConfig(kind="dmac", sign_guard=True, centred_bounds=True, kq_init=-1.0,
-                             anti_windup=True),
-    "pi": ControllerConfig(kind="pi", anti_windup=True, pi_kp=PI_KP, pi_ki=PI_KI),
-}
+__all__ = [
+    "PRESETS", "Bounds", "CaseInputs", "ControllerConfig", "LoopConfig", "PlantState",
+    "RunSummary", "StepOut", "envelope_bounds", "excitation", "make_cases", "preferred_batch",
+    "replace", "shard_count", "simulate",
+]
 
 
 @dataclass(frozen=True)
@@ -122,6 +64,7 @@ class LoopConfig:
     warm_iters: int = 5  # p_4 fixed-point passes per step, warm-started (test_plant: 1e-8)
 
     def with_controller(self, name_or_cfg) -> LoopConfig:
+        """This config with the controller ``name_or_cfg`` (a :data:`PRESETS` name or a config)."""
         cfg = PRESETS[name_or_cfg] if isinstance(name_or_cfg, str) else name_or_cfg
         return replace(self, controller=cfg)
 
@@ -142,7 +85,8 @@ class CaseInputs:
     case_id: jax.Array  # case id: the excitation key derives from (seed, case_id) alone
 
 
-def make_cases(*, command, altitude=30e3, mach=3.25, alpha=4.44e-7, eta_c=0.75, lam=0.999,
+def make_cases(*, command, altitude=ALTITUDE_NOMINAL_M, mach=MACH_0, alpha=ALPHA_NOMINAL,
+               eta_c=ETA_C_NOMINAL, lam=0.999,
                R_theta=1e2, R_1=1.0, R_2=1.0, sigma_v=1e-3, seed=0, case_id=None) -> CaseInputs:
     """A batch of cases from broadcastable per-case values; ``command`` is [n_cases, n_steps]
     (or [n_steps], shared)."""
@@ -160,16 +104,12 @@ def make_cases(*, command, altitude=30e3, mach=3.25, alpha=4.44e-7, eta_c=0.75, 
                       jnp.asarray(case_id, jnp.uint32))
 
 
-class Bounds(NamedTuple):
-    lo: jax.Array  # [3] p_t4 [Pa], X_CO, thrust [N]
-    hi: jax.Array
-
-
 def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
     """Fixed a-priori min-max bounds of [p_t4, X_CO, thrust]: the plant at the case's altitude
     and Mach with *nominal* alpha and eta_c (the controller does not know the true values), over
     the cowl travel x burn corners (dmac.md §2: never running min/max)."""
-    nominal = make_params(params.altitude, params.mach, 4.44e-7, 0.75, params.T_t0_override)
+    nominal = make_params(params.altitude, params.mach, ALPHA_NOMINAL, ETA_C_NOMINAL,
+                          params.T_t0_override)
     r0 = jnp.array([R0_MIN, R0_MIN, R0_MAX, R0_MAX])
     r3 = jnp.array([R3_INITIAL, R3_MAX, R3_INITIAL, R3_MAX])
     o = plant.solve(nominal, r0, r3, eq, pcfg)
@@ -177,26 +117,9 @@ def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
     return Bounds(y.min(axis=1), y.max(axis=1))
 
 
-def normalize(y, b: Bounds):
-    """Symmetric min-max to [-1, 1] [paper]."""
-    return 2.0 * (y - b.lo) / (b.hi - b.lo) - 1.0
-
-
-class Carry(NamedTuple):
-    guess: plant.PlantGuess
-    r_3: jax.Array
-    burnt: jax.Array
-    Theta: jax.Array
-    P: jax.Array
-    K: jax.Array  # [1, 4]
-    q: jax.Array
-    xi_prev: jax.Array
-    u_prev: jax.Array
-    g_ref: jax.Array  # DC gain at which K was last accepted (NaN before): Hewer's warm start
-
-
 class StepOut(NamedTuple):
-    """Per-step outputs (the histories of product.md §5)."""
+    """Per-step outputs (the histories of product.md §5): the plant's, and the controller's
+    :class:`~sfrj.control.ControlOut`."""
 
     thrust: jax.Array
     command: jax.Array
@@ -224,123 +147,63 @@ class RunSummary(NamedTuple):
     burnout_step: jax.Array  # -1 if none
 
 
-class _Const(NamedTuple):
-    """Per-case constants of a run (a leading case axis inside :func:`simulate`)."""
+class PlantState(NamedTuple):
+    """The plant's part of the loop's carry (one case)."""
 
-    params: PlantParams
-    bounds: Bounds
-    lam: jax.Array
-    Q: jax.Array  # [4, 4] LQI state weight R_1 I
-    R: jax.Array  # [1, 1] LQI input weight R_2
+    guess: plant.PlantGuess  # the last fixed point (warm start)
+    r_3: jax.Array  # fuel-port radius [m]
+    burnt: jax.Array  # r_3 reached r_3,max
+    u: jax.Array  # the input applied at the last step, u_{k-1}: the cowl is at r̄_0 - U_SCALE u
+
+
+def measured(o: plant.PlantOutput):
+    """What a controller measures: y = [p_t4 [Pa], X_CO [-], thrust [N]]."""
+    return jnp.stack([o.p_t4, o.X_CO, o.thrust])
+
+
+def excitation(case: CaseInputs, n_steps: int, noise_variance: bool):
+    """The excitation v_k of one case, k < ``n_steps``: N(0, sigma_v^2) (or N(0, sigma_v) when
+    ``noise_variance``), from a key that depends on (seed, case id) alone."""
+    key = jax.random.fold_in(jax.random.PRNGKey(case.seed), case.case_id)
+    std = jnp.sqrt(case.sigma_v) if noise_variance else case.sigma_v
+    return std * jax.random.normal(key, (n_steps,))
 
 
 def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
-    """Bounds, cold start at k = 0, excitation stream and initial carry of ONE case."""
-    ccfg, pcfg = cfg.controller, cfg.plant
-    n_reg = N_XI + 1 + int(ccfg.affine)
+    """The envelope, the cold start at k = 0, the controller's start, the excitation and the
+    initial carry of ONE case."""
     pr = case.params
-    bounds = envelope_bounds(pr, eq, pcfg)
-    first = plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, pcfg)  # cold start at k = 0
-    if ccfg.centred_bounds:
-        x0 = jnp.stack([first.p_t4, first.X_CO, first.thrust])
-        half = 0.5 * (bounds.hi - bounds.lo)
-        bounds = Bounds(x0 - half, x0 + half)
-    key = jax.random.fold_in(jax.random.PRNGKey(case.seed), case.case_id)
-    std = jnp.sqrt(case.sigma_v) if ccfg.noise_variance else case.sigma_v
-    noise = std * jax.random.normal(key, (cfg.n_steps,))
-    Theta0, P0 = control.rls_init(N_XI, n_reg, case.R_theta)
-    Q = case.R_1 * jnp.eye(N_XI + 1)
-    R = jnp.reshape(case.R_2, (1, 1))
-    K0 = jnp.zeros((1, N_XI + 1)).at[0, N_XI].set(ccfg.kq_init)
-    carry0 = Carry(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False), Theta0, P0, K0,
-                   jnp.asarray(0.0), jnp.zeros(N_XI), jnp.asarray(0.0), jnp.asarray(jnp.nan))
-    return _Const(pr, bounds, case.lam, Q, R), carry0, noise
+    envelope = envelope_bounds(pr, eq, cfg.plant)
+    first = plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)  # cold start at k = 0
+    consts, cstate, bounds = controller_of(cfg.controller).init(case, measured(first), envelope,
+                                                                cfg.controller)
+    noise = excitation(case, cfg.n_steps, cfg.controller.noise_variance)
+    pstate = PlantState(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False),
+                        jnp.asarray(0.0))
+    return (pr, consts, bounds), (pstate, cstate), noise
 
 
-class _Measured(NamedTuple):
-    o: plant.PlantOutput
-    r_0: jax.Array
-    xi: jax.Array
-    e: jax.Array
-    Theta: jax.Array
-    P: jax.Array
+def _plant_solve(pr: PlantParams, ps: PlantState, cfg: LoopConfig, eq):
+    """Step 1 of ONE case: the plant at the applied cowl radius."""
+    r_0 = R0_NOMINAL - U_SCALE * ps.u
+    o = plant.solve(pr, r_0, ps.r_3, eq, cfg.plant, guess=ps.guess, n_iter=cfg.warm_iters)
+    return o, r_0
 
 
-def _measure(k, cst: _Const, c: Carry, cmd, cfg: LoopConfig, eq) -> _Measured:
-    """Steps 1-3 of ONE case: plant at the applied cowl, normalized state, RLS update."""
-    ccfg = cfg.controller
-    r_0 = R0_NOMINAL - U_SCALE * c.u_prev
-    o = plant.solve(cst.params, r_0, c.r_3, eq, cfg.plant, guess=c.guess, n_iter=cfg.warm_iters)
-    y = jnp.stack([o.p_t4, o.X_CO, o.thrust])
-    xi = normalize(y, cst.bounds)
-    t_lo, t_hi = cst.bounds.lo[2], cst.bounds.hi[2]
-    r_n = 2.0 * (cmd - t_lo) / (t_hi - t_lo) - 1.0
-    e = r_n - xi[2]  # z_k = r_k - y_k
-    Theta, P = c.Theta, c.P
-    if ccfg.kind == "dmac":
-        parts = [c.xi_prev, jnp.reshape(c.u_prev, (1,))] + ([jnp.ones(1)] if ccfg.affine else [])
-        Th_new, P_new = control.rls_update(c.Theta, c.P, jnp.concatenate(parts), xi, cst.lam)
-        upd = k >= 1
-        Theta = jnp.where(upd, Th_new, c.Theta)
-        P = jnp.where(upd, P_new, c.P)
-    return _Measured(o, r_0, xi, e, Theta, P)
+def _plant_advance(ps: PlantState, o: plant.PlantOutput, u, cfg: LoopConfig) -> PlantState:
+    """Step 3 of ONE case: port growth (Eq. 3 with the sign erratum fixed), burnout at r_3,max."""
+    grown = ps.r_3 + o.rdot * cfg.dt
+    return PlantState(o.guess, jnp.minimum(grown, R3_MAX), ps.burnt | (grown >= R3_MAX), u)
 
 
-def _act(cst: _Const, c: Carry, m: _Measured, K_next, accepted, dcg, g_ref, cmd, v,
-         cfg: LoopConfig):
-    """Steps 5-6 of ONE case: control law, integrator, port growth; the step's outputs."""
-    ccfg = cfg.controller
-    o, xi, e = m.o, m.xi, m.e
-    if ccfg.kind == "dmac":
-        # Variant A uses the fresh gain now; Variant B uses the carried one (from k-1)
-        K_use = K_next if ccfg.timing == "paper" else c.K
-        u_raw = K_use[0, :N_XI] @ xi + K_use[0, N_XI] * c.q + v
-        kq = K_use[0, N_XI]
-        K_out = K_use[0]
-    else:
-        u_raw = ccfg.pi_kp * e + ccfg.pi_ki * (c.q + e) + v
-        kq = jnp.asarray(ccfg.pi_ki)
-        K_out = jnp.array([0.0, 0.0, 0.0, ccfg.pi_ki])
-    u = jnp.clip(u_raw, U_MIN, U_MAX)
-    if ccfg.anti_windup:
-        # conditional integration: freeze q while saturated and the error would push further
-        # into the limit (u moves by kq * e when q grows by e)
-        windup = (u != u_raw) & ((u_raw - u) * kq * e > 0)
-        q_next = jnp.where(windup, c.q, c.q + e)
-    else:
-        q_next = c.q + e
-    # port growth (Eq. 3 with the sign erratum fixed), burnout at r_3,max
-    r_3_next = jnp.minimum(c.r_3 + o.rdot * cfg.dt, R3_MAX)
-    burnt_now = c.burnt
-    burnt_next = c.burnt | (c.r_3 + o.rdot * cfg.dt >= R3_MAX)
-    nan = jnp.nan
-    out = StepOut(
-        thrust=jnp.where(burnt_now, nan, o.thrust), command=cmd, u=u, r_0=m.r_0, r_3=c.r_3,
-        p_t4=o.p_t4, X_CO=o.X_CO, phi_G=o.phi_G, gain_accepted=accepted, z=e, K=K_out,
-        Theta=m.Theta, dc_gain=dcg, clamped=o.clamped & ~burnt_now,
-        residual=jnp.where(burnt_now, 0.0, o.residual), burnt=burnt_now,
+def _step_out(ps: PlantState, o, r_0, cmd, u, co: control.ControlOut) -> StepOut:
+    burnt = ps.burnt
+    return StepOut(
+        thrust=jnp.where(burnt, jnp.nan, o.thrust), command=cmd, u=u, r_0=r_0, r_3=ps.r_3,
+        p_t4=o.p_t4, X_CO=o.X_CO, phi_G=o.phi_G, gain_accepted=co.gain_accepted, z=co.z,
+        K=co.K, Theta=co.Theta, dc_gain=co.dc_gain, clamped=o.clamped & ~burnt,
+        residual=jnp.where(burnt, 0.0, o.residual), burnt=burnt,
     )
-    c_next = Carry(o.guess, r_3_next, burnt_next, m.Theta, m.P, K_next, q_next, xi, u, g_ref)
-    return c_next, out
-
-
-def _gain(cst: _Const, c: Carry, Theta, cfg: LoopConfig):
-    """Step 4 for the whole BATCH: ``(K_next, accepted, dc_gain, g_ref)`` per case.
-
-    ``gain='hewer'`` (default): :func:`sfrj.control.hewer_gain`, warm Hewer steps with a
-    Lyapunov certificate and an SDA-30 fallback (dmac.md §11); ``gain='sda'``: SDA-30 with the
-    acceptance test for every case at every step (dmac.md §5-6, the reference).
-    """
-    ccfg = cfg.controller
-    if ccfg.gain == "sda":
-        g = jax.vmap(lambda th, q, r, k: control.dmac_gain(
-            th, C_OUT, q, r, k, n_xi=N_XI, sign_guard=ccfg.sign_guard, iters=ccfg.sda_iters))(
-            Theta, cst.Q, cst.R, c.K)
-        g_ref = jnp.where(g.accepted, g.dc_gain, c.g_ref)
-    else:
-        g, g_ref = control.hewer_gain(Theta, C_OUT, cst.Q, cst.R, c.K, c.g_ref, n_xi=N_XI,
-                                      sign_guard=ccfg.sign_guard, iters=ccfg.sda_iters)
-    return g.K, g.accepted, g.dc_gain, g_ref
 
 
 def _summary(hist: StepOut, bounds: Bounds) -> RunSummary:
@@ -353,25 +216,30 @@ def _summary(hist: StepOut, bounds: Bounds) -> RunSummary:
 
 def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     ccfg = cfg.controller
-    cst, carry0, noise = jax.vmap(_init_case, in_axes=(0, None, None))(cases, cfg, eq)
-    measure = jax.vmap(lambda k, s, c, cmd: _measure(k, s, c, cmd, cfg, eq),
-                       in_axes=(None, 0, 0, 0))
-    act = jax.vmap(lambda s, c, m, K, a, d, g, cmd, v: _act(s, c, m, K, a, d, g, cmd, v, cfg))
+    ctrl = controller_of(ccfg)
+    (pr, consts, bounds), carry0, noise = jax.vmap(_init_case, in_axes=(0, None, None))(
+        cases, cfg, eq)
+    solve = jax.vmap(lambda p, s: _plant_solve(p, s, cfg, eq))
+    observe = jax.vmap(lambda k, c, s, y, r: ctrl.observe(k, c, s, y, r, ccfg),
+                       in_axes=(None, 0, 0, 0, 0))
+    act = jax.vmap(lambda c, s, ob, v: ctrl.act(c, s, ob, v, ccfg))
+    advance = jax.vmap(lambda s, o, u: _plant_advance(s, o, u, cfg))
+    out = jax.vmap(_step_out)
 
-    def step(c: Carry, inp):
+    def step(carry, inp):
         k, cmd, v = inp
-        m = measure(k, cst, c, cmd)
-        if ccfg.kind == "dmac" and ccfg.gain != "none":
-            K_next, accepted, dcg, g_ref = _gain(cst, c, m.Theta, cfg)
-        else:
-            n = cmd.shape[0]
-            K_next, accepted, dcg, g_ref = c.K, jnp.zeros(n, bool), jnp.full(n, jnp.nan), c.g_ref
-        return act(cst, c, m, K_next, accepted, dcg, g_ref, cmd, v)
+        ps, cs = carry
+        o, r_0 = solve(pr, ps)
+        cs, ob = observe(k, consts, cs, jax.vmap(measured)(o), cmd)
+        if ctrl.design is not None:
+            cs, ob = ctrl.design(consts, cs, ob, ccfg)
+        u, cs, co = act(consts, cs, ob, v)
+        return (advance(ps, o, u), cs), out(ps, o, r_0, cmd, u, co)
 
     ks = jnp.arange(cfg.n_steps)
     _, hist = jax.lax.scan(step, carry0, (ks, cases.command.T, noise.T))
     hist = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)  # [case, step, ...]
-    return hist, jax.vmap(_summary)(hist, cst.bounds)
+    return hist, jax.vmap(_summary)(hist, bounds)
 
 
 #: smallest batch per device: XLA rounds batches of 1-2 cases differently (at 1e-13 N), so a
@@ -403,8 +271,8 @@ def preferred_batch(n_cases: int) -> int:
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     """Run a batch of cases (every leaf of ``cases`` with a leading case axis) in one compiled
-    call: a ``lax.scan`` over steps whose body works on the whole batch (the plant, RLS and
-    control law ``vmap``-ped over cases; the gain batched, see :func:`_gain`).
+    call: a ``lax.scan`` over steps whose body works on the whole batch (the plant and the
+    controller's ``observe`` and ``act`` ``vmap``-ped over cases, its ``design`` on the batch).
 
     The batch is split over the default backend's devices where it divides evenly
     (:func:`shard_count`; ``shard_map``, each device an independent copy of the loop on its
@@ -424,11 +292,3 @@ def simulate(cases: CaseInputs, cfg: LoopConfig, eq):
                         in_specs=(split, PartitionSpec()), out_specs=PartitionSpec("cases"),
                         check_vma=False)
     return run(cases, eq)
-
-
-def simulate_one(case: CaseInputs, cfg: LoopConfig, eq):
-    """Run one case (leaves without the case axis); returns (StepOut with a leading step axis,
-    RunSummary)."""
-    batch = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], case)
-    hist, summ = simulate(batch, cfg, eq)
-    return jax.tree_util.tree_map(lambda a: a[0], (hist, summ))

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sfrj.equilibrium import EquilibriumState
+from sfrj.physics.equilibrium import EquilibriumState
 
 from . import chemistry
 

@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sfrj.equilibrium import EquilibriumState
+from sfrj.physics.equilibrium import EquilibriumState
 
 #: Version of the file layout; a file with another version is refused.
 SCHEMA_VERSION = 1
@@ -228,7 +228,7 @@ class Table:
     def lookup(self, phi_G, T_2, p_4) -> EquilibriumState:
         """HP equilibrium at (phi_G [-], T_2 [K], p_4 [Pa]), interpolated; broadcasts.
 
-        Returns an :class:`~sfrj.equilibrium.EquilibriumState` (T_eq [K], gamma [-],
+        Returns an :class:`~sfrj.physics.equilibrium.EquilibriumState` (T_eq [K], gamma [-],
         R [J/(kg K)], X_CO [-], clamped). Queries outside the grid are clamped onto it and
         flagged with ``clamped=True``. jit-, vmap- and grad-able.
         """

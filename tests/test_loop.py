@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from sfrj import commands, loop
-from sfrj import params as P
+from sfrj.control import dmac
+from sfrj.physics import params as P
 
 
 @pytest.fixture(scope="module")
@@ -115,4 +116,4 @@ def test_gain_none_runs_rls_but_never_a_gain(table):
     assert np.abs(hist.Theta[:, -1]).max() > 0.0  # identified
     assert np.all(np.isfinite(hist.thrust))
     with pytest.raises(ValueError, match="gain must be"):
-        loop.ControllerConfig(gain="bogus")
+        dmac.Config(gain="bogus")

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from campaigns.cli_bench import campaign_inputs
+from campaigns.engine import builtin_inputs
 from sfrj import loop
 
 
@@ -35,7 +35,7 @@ def _run(cases, table, n_steps, **ctrl):
 
 @pytest.mark.slow
 def test_fast_gain_matches_sda30_on_mc_alpha_eta(table):
-    spec, _, cases = campaign_inputs(200, 1000)
+    spec, _, cases = builtin_inputs(200, 1000)
     fast, _ = _run(cases, table, 1000)
     ref, _ = _run(cases, table, 1000, gain="sda")
     agree = np.mean(fast.gain_accepted == ref.gain_accepted)
@@ -52,7 +52,7 @@ def test_fast_gain_matches_sda30_on_mc_alpha_eta(table):
 @pytest.mark.parametrize("preset", ["dmac", "dmac-paper"])
 def test_case_results_do_not_depend_on_peers(table, preset):
     n_steps = 60
-    _, _, cases = campaign_inputs(12, n_steps)
+    _, _, cases = builtin_inputs(12, n_steps)
     big, big_s = _run(cases, table, n_steps, preset=preset)
     assert big.gain_accepted.any()
     take = lambda idx: jax.tree_util.tree_map(lambda a: a[np.asarray(idx)], cases)  # noqa: E731
@@ -78,7 +78,7 @@ def test_split_over_devices_is_bitwise_one_device(table):
     if jax.device_count() < 2:
         pytest.skip("one device only (SFRJ_CPU_DEVICES=1 or a single-core machine)")
     n_steps = 40
-    _, _, cases = campaign_inputs(16, n_steps)
+    _, _, cases = builtin_inputs(16, n_steps)
     cfg = loop.LoopConfig(n_steps=n_steps)
     assert loop.shard_count(16) >= 2
     split = loop.simulate(cases, cfg, table)

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sfrj import atmosphere, plant
-from sfrj import params as P
+from sfrj.physics import atmosphere, plant
+from sfrj.physics import params as P
 
 
 @pytest.mark.parametrize(
@@ -203,7 +203,7 @@ def test_warm_started_newton_equals_newton_to_round_off():
 def test_static_gamma_powers_equal_generic_pow():
     """Air's exponents are integers (g(M): 3) or half-integers (p/p_t: 3.5): the static-gamma
     path multiplies; the traced-gamma path calls pow. Same numbers to round-off."""
-    from sfrj import gasdyn
+    from sfrj.physics import gasdyn
 
     M = jnp.linspace(0.01, 0.99, 50)
     gam = jnp.asarray(1.4)  # an array: the generic path

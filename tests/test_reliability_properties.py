@@ -26,8 +26,9 @@ import surrogate
 from campaigns import spec as S
 from campaigns.cli import main
 from campaigns.errors import BadInput
-from sfrj import loop, plant
-from sfrj import params as P
+from sfrj import loop
+from sfrj.physics import params as P
+from sfrj.physics import plant
 
 ALT = (23e3, 36e3)
 ALPHA = (P.ALPHA_NOMINAL * 0.7, P.ALPHA_NOMINAL * 1.3)  # +-3 sigma, sigma = 10 %
@@ -159,7 +160,7 @@ def test_loop_finite_bounded_converged(table, batch):
 
 
 # --- bad input: CLI ---------------------------------------------------------------------------
-#: CLI flag -> (lo, hi) of `sfrj plant` (campaigns.models)
+#: CLI flag -> (lo, hi) of `sfrj plant` (campaigns.plant_inputs)
 PLANT_FLAGS = {"--altitude-km": (20.0, 40.0), "--mach": (2.5, 3.8), "--r0-mm": (47.88, 59.28),
                "--r3-mm": (59.2, 68.6), "--alpha": (0.0, 4.44e-6), "--eta-c": (0.0, 1.0)}
 

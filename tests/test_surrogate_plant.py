@@ -8,8 +8,8 @@ gamma/R 2e-6) predicts ~1e-5, so a broken lookup fails by far.
 import jax.numpy as jnp
 import numpy as np
 
-from sfrj import params as P
-from sfrj import plant
+from sfrj.physics import params as P
+from sfrj.physics import plant
 
 
 def test_plant_table_vs_cantera_50_points(cantera_eq):

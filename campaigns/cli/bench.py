@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from .errors import BadInput
+from ..errors import BadInput
 
 
 def register(sub) -> None:
@@ -50,18 +50,6 @@ def _check(args) -> None:
         v = getattr(args, name)
         if v < 1:
             raise BadInput(f"--{name.replace('_', '-')}", v, "integers >= 1")
-
-
-def campaign_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
-    """The loop inputs of the first ``n_cases`` cases of a built-in campaign (its sampling)."""
-    from . import engine
-    from . import spec as specmod
-    from .sampling import ENGINE_COLUMNS, sample_cases
-
-    spec = specmod.load(name, {"cases": n_cases})
-    table = sample_cases(spec, np.arange(n_cases))[list(ENGINE_COLUMNS)].reset_index(drop=True)
-    spec = dict(spec, steps=int(n_steps))  # the command profile cut (or held) to n_steps
-    return spec, table, engine.case_inputs(spec, table)
 
 
 def _timed(fn, repeats: int):
@@ -106,8 +94,10 @@ def _batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool) -> di
     from sfrj import loop
     from surrogate import default_table
 
+    from .. import engine
+
     eq = default_table()
-    _, _, cases = campaign_inputs(n_cases, n_steps)
+    _, _, cases = engine.builtin_inputs(n_cases, n_steps)
     case_steps = n_cases * n_steps
     dmac = loop.PRESETS["dmac"]
     one_device = jax.jit(loop._simulate, static_argnames="cfg")  # the loop without the split
@@ -132,95 +122,28 @@ def _batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool) -> di
     return out
 
 
-# --- the reference: case by case in Python, Cantera and scipy ----------------------------------
-
-
-def _reference_gain(Theta, Q, R, K_prev, sign_guard):
-    """scipy DARE on the LQI augmentation with the acceptance test of dmac.md §5."""
-    import scipy.linalg as sla
-
-    from sfrj.control import K_MAX_CAP, RESIDUAL_TOL, X_NORM_CAP
-
-    A, B = Theta[:, :3], Theta[:, 3:4]
-    Aa = np.block([[A, np.zeros((3, 1))], [-np.array([[0.0, 0.0, 1.0]]), np.ones((1, 1))]])
-    Ba = np.vstack([B, np.zeros((1, 1))])
-    M = np.eye(3) - A
-    den = np.linalg.det(M)
-    g = -np.linalg.det(np.block([[M, B], [np.array([[0.0, 0.0, 1.0]]), np.zeros((1, 1))]])) / den \
-        if den != 0.0 else np.nan
-    try:
-        X = sla.solve_discrete_are(Aa, Ba, Q, R)
-    except (np.linalg.LinAlgError, ValueError):
-        return K_prev, False, g
-    S = R + Ba.T @ X @ Ba
-    K = -np.linalg.solve(S, Ba.T @ X @ Aa)
-    BtXA = Ba.T @ X @ Aa
-    AtXA = Aa.T @ X @ Aa
-    corr = BtXA.T @ np.linalg.solve(S, BtXA)
-    res = np.linalg.norm(AtXA - X - corr + Q) / (
-        np.linalg.norm(AtXA) + np.linalg.norm(X) + np.linalg.norm(corr) + np.linalg.norm(Q))
-    rho = np.max(np.abs(np.linalg.eigvals(Aa + Ba @ K)))
-    ok = (np.all(np.isfinite(X)) and np.all(np.isfinite(K)) and rho < 1.0 and res < RESIDUAL_TOL
-          and np.linalg.norm(X) < X_NORM_CAP and np.max(np.abs(K)) < K_MAX_CAP)
-    if sign_guard:
-        ok = ok and np.isfinite(g) and g < 0.0
-    return (K if ok else K_prev), bool(ok), g
+# --- the reference: case by case in Python, Cantera and scipy (sfrj.reference) ---------------
 
 
 def reference_rate(n_cases: int = 2, n_steps: int = 30) -> dict:
-    """Case-steps per second of the reference loop (Cantera plant, scipy gains), and its
-    thrust next to the batched loop's on the same cases (a sanity check, not a tolerance)."""
-    import jax
-    import jax.numpy as jnp
-
-    from sfrj import loop, plant
-    from sfrj.params import R0_NOMINAL, U_MAX, U_MIN, U_SCALE
+    """Case-steps per second of the reference loop (:func:`sfrj.reference.simulate_reference`:
+    Cantera plant, scipy gains), and its thrust next to the batched loop's on the same cases (a
+    sanity check, not a tolerance)."""
+    from sfrj import loop
+    from sfrj.reference import simulate_reference
     from surrogate import CanteraModel
 
+    from .. import engine
+
     eq = CanteraModel()
-    _, _, cases = campaign_inputs(n_cases, n_steps)
+    _, _, cases = engine.builtin_inputs(n_cases, n_steps)
     cfg = loop.LoopConfig(n_steps=n_steps).with_controller("dmac")
-    ccfg = cfg.controller
-    init = jax.jit(lambda c: loop._init_case(c, cfg, eq))
-    solve = jax.jit(lambda pr, r0, r3, g: plant.solve(pr, r0, r3, eq, cfg.plant, guess=g,
-                                                      n_iter=cfg.warm_iters))
-    thrust = np.full((n_cases, n_steps), np.nan)
-    elapsed = 0.0
-    for i in range(n_cases):
-        case = jax.tree_util.tree_map(lambda a, i=i: a[i], cases)
-        cst, c, noise = init(case)
-        pr = cst.params
-        lo, hi = np.asarray(cst.bounds.lo), np.asarray(cst.bounds.hi)
-        Q, R, lam = np.asarray(cst.Q), np.asarray(cst.R), float(cst.lam)
-        Theta, P, K = np.asarray(c.Theta), np.asarray(c.P), np.asarray(c.K)
-        guess, r_3, q, xi_prev, u_prev = c.guess, float(c.r_3), 0.0, np.zeros(3), 0.0
-        cmd, noise = np.asarray(case.command), np.asarray(noise)
-        jax.block_until_ready(solve(pr, R0_NOMINAL, r_3, guess))  # compile outside the clock
-        t0 = time.perf_counter()
-        for k in range(n_steps):
-            o = solve(pr, R0_NOMINAL - U_SCALE * u_prev, r_3, guess)
-            y = np.array([float(o.p_t4), float(o.X_CO), float(o.thrust)])
-            xi = 2.0 * (y - lo) / (hi - lo) - 1.0
-            e = 2.0 * (cmd[k] - lo[2]) / (hi[2] - lo[2]) - 1.0 - xi[2]
-            if k >= 1:
-                phi = np.append(xi_prev, u_prev)
-                Pphi = P @ phi
-                P = (P - np.outer(Pphi, Pphi) / (lam + phi @ Pphi)) / lam
-                P = 0.5 * (P + P.T)
-                Theta = Theta + np.outer(xi - Theta @ phi, phi @ P)
-            K, _, _ = _reference_gain(Theta, Q, R, K, ccfg.sign_guard)
-            u_raw = K[0, :3] @ xi + K[0, 3] * q + noise[k]
-            u = float(np.clip(u_raw, U_MIN, U_MAX))
-            windup = ccfg.anti_windup and u != u_raw and (u_raw - u) * K[0, 3] * e > 0
-            q = q if windup else q + e
-            r_3 = float(jnp.minimum(r_3 + o.rdot * cfg.dt, plant.R3_MAX))
-            guess, xi_prev, u_prev = o.guess, xi, u
-            thrust[i, k] = y[2]
-        elapsed += time.perf_counter() - t0
+    ref = simulate_reference(cases, cfg, eq)
     fast = np.asarray(loop.simulate(cases, cfg, eq)[0].thrust)
-    return {"case_steps_per_s": n_cases * n_steps / elapsed, "cases": n_cases,
-            "steps": n_steps, "elapsed_s": elapsed,
-            "max_rel_thrust_vs_batch_cantera": float(np.max(np.abs(fast - thrust) / thrust))}
+    return {"case_steps_per_s": n_cases * n_steps / ref.elapsed_s, "cases": n_cases,
+            "steps": n_steps, "elapsed_s": ref.elapsed_s,
+            "max_rel_thrust_vs_batch_cantera": float(np.max(np.abs(fast - ref.thrust)
+                                                            / ref.thrust))}
 
 
 def reference_rate_subprocess(n_cases: int, n_steps: int) -> dict:
@@ -228,7 +151,7 @@ def reference_rate_subprocess(n_cases: int, n_steps: int) -> dict:
     machine multithreaded OpenBLAS makes each 4x4 scipy DARE several times slower
     (benchmarks/bench_dare.py), which would flatter the speedup."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    p = subprocess.run([sys.executable, "-m", "campaigns.cli_bench", str(n_cases), str(n_steps)],
+    p = subprocess.run([sys.executable, "-m", "campaigns.cli.bench", str(n_cases), str(n_steps)],
                        env=env, capture_output=True, text=True, check=True)
     out = json.loads(p.stdout.strip().splitlines()[-1])
     out["blas_threads"] = 1
@@ -289,7 +212,7 @@ def _table(r: dict) -> str:
 
 
 def run(args) -> int:
-    from .cli import emit_json
+    from ._output import emit_json
 
     _check(args)
     r = bench(args.cases, args.steps, args.repeats, args.ref_cases, args.ref_steps,

@@ -5,7 +5,7 @@ Kept at the edge (campaigns), so ``sfrj`` stays free of Cantera and file I/O.
 
 from __future__ import annotations
 
-from sfrj import params as P
+from sfrj.physics import params as P
 
 from .errors import BadInput, check_range
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from .errors import BadInput
+from ..errors import BadInput
 
 _GRID = (  # (flag, GridSpec field, type, scale to SI, help)
     ("--phi-min", "phi_min", float, 1.0, "lowest phi_G"),
@@ -116,7 +116,7 @@ def _build(args) -> int:
     from surrogate.build import TableBuildError, build_table
     from surrogate.table import default_table_path
 
-    from .cli import emit_json
+    from ._output import emit_json
 
     if args.jobs < 1:
         raise BadInput("--jobs", args.jobs, "an integer >= 1")
@@ -188,7 +188,7 @@ def _print_certificate(cert: dict, tol: dict) -> None:
 def _check(args) -> int:
     from surrogate.certificate import certify, tolerance_of, violations
 
-    from .cli import emit_json
+    from ._output import emit_json
 
     if args.points < 1:
         raise BadInput("--points", args.points, "an integer >= 1")
@@ -205,7 +205,7 @@ def _check(args) -> int:
 
 
 def _info(args) -> int:
-    from .cli import emit_json
+    from ._output import emit_json
 
     table, path = _load(args.table)
     prov = table.provenance

@@ -2,7 +2,7 @@
 
 ``solve(params, r_0, r_3, eq, config, guess)`` returns every station quantity and the residual of
 the p_4 fixed point. Pure JAX: jit-able and vmap-able over params, r_0, r_3 and the guess; the
-equilibrium model ``eq`` (protocol of :mod:`sfrj.equilibrium`) is passed in, so the same code runs
+equilibrium model ``eq`` (protocol of :mod:`sfrj.physics.equilibrium`) is passed in, so the same code runs
 on the tabulated surrogate and on direct Cantera.
 
 Choked closure (default, §6.1): fixed point on the scalar p_4 (T_2 and p_t2 carried along):

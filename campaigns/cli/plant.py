@@ -6,10 +6,10 @@ import argparse
 
 import numpy as np
 
-from sfrj import params as P
+from sfrj.physics import params as P
 
-from .cli import emit_json
-from .models import EQUILIBRIA, check_plant_inputs, equilibrium_model
+from ..plant_inputs import EQUILIBRIA, check_plant_inputs, equilibrium_model
+from ._output import emit_json
 
 #: JSON keys of ``sfrj plant`` (product.md §2) -> PlantOutput field
 PLANT_KEYS = {
@@ -65,10 +65,10 @@ def _setup(args, **extra):
                            mach=args.mach, alpha=args.alpha, eta_c=args.eta_c, **extra)
     T_t0 = np.nan
     if args.T_t0_K is not None:
-        from .errors import check_range
+        from ..errors import check_range
 
         T_t0 = check_range("--T-t0-K", args.T_t0_K, 300.0, 1500.0, "K")
-    from sfrj.params import PlantConfig, make_params
+    from sfrj.physics.params import PlantConfig, make_params
 
     pr = make_params(altitude=v["altitude_km"] * 1e3, mach=v["mach"], alpha=v["alpha"],
                      eta_c=v["eta_c"], T_t0_override=T_t0)
@@ -78,7 +78,7 @@ def _setup(args, **extra):
 
 def cmd_plant(args) -> int:
     v, pr, cfg, eq = _setup(args, r0_mm=args.r0_mm, r3_mm=args.r3_mm)
-    from sfrj import plant
+    from sfrj.physics import plant
 
     out = plant.solve(pr, v["r0_mm"] * 1e-3, v["r3_mm"] * 1e-3, eq, cfg)
     res = {"altitude_km": v["altitude_km"], "mach": v["mach"], "r0_mm": v["r0_mm"],
@@ -96,8 +96,8 @@ def cmd_plant(args) -> int:
 
 
 def cmd_envelope(args) -> int:
-    from sfrj import plant
-    from sfrj.params import make_params
+    from sfrj.physics import plant
+    from sfrj.physics.params import make_params
 
     altitudes = None if args.altitude_km is not None else np.arange(23.0, 36.5, 1.0)
     v, pr, cfg, eq = _setup(args)

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import sys
-
-from .runner import BACKENDS
-from .spec import CONTROLLERS, EQUILIBRIA, HISTORIES
+from ..runner import BACKENDS
+from ..spec import CONTROLLERS, EQUILIBRIA, HISTORIES
 
 
 def _list(args) -> int:
-    from .cli import emit_json
-    from .spec import builtin_names, load
+    from ..spec import builtin_names, load
+    from ._output import emit_json
 
     rows = []
     for name in builtin_names():
@@ -27,7 +25,7 @@ def _list(args) -> int:
 
 
 def _backend(args) -> str:
-    from .errors import BadInput
+    from ..errors import BadInput
 
     if args.backend is None:
         return "dask" if args.scheduler else "local"
@@ -37,8 +35,8 @@ def _backend(args) -> str:
 
 
 def _finish(args, c, out_dir) -> int:
-    from .cli import emit_json
-    from .cli_results import check_min_rate, print_summary
+    from ._output import emit_json
+    from .results import check_min_rate, print_summary
 
     s = c.summary()
     if args.json:
@@ -52,10 +50,10 @@ def _finish(args, c, out_dir) -> int:
 def _run(args) -> int:
     from pathlib import Path
 
-    from .api import load
-    from .runner import run_spec
-    from .spec import load as load_spec
-    from .spec import parse_set
+    from ..api import load
+    from ..runner import run_spec
+    from ..spec import load as load_spec
+    from ..spec import parse_set
 
     overrides = dict(parse_set(item) for item in args.set or [])
     for flag in ("cases", "seed", "controller", "chunk", "equilibrium", "histories"):
@@ -70,7 +68,7 @@ def _run(args) -> int:
 
 
 def _resume(args) -> int:
-    from .api import resume
+    from ..api import resume
 
     c = resume(args.dir, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
                progress=not args.no_progress)
@@ -78,7 +76,7 @@ def _resume(args) -> int:
 
 
 def _positive_int(text: str) -> int:
-    from .errors import BadInput
+    from ..errors import BadInput
 
     try:
         v = int(text)
@@ -90,7 +88,7 @@ def _positive_int(text: str) -> int:
 
 
 def _min_rate(text: str) -> float:
-    from .errors import check_range
+    from ..errors import check_range
 
     return check_range("--min-rate", text, 0.0, 1.0)
 
@@ -147,9 +145,3 @@ def register(sub) -> None:
     rs.add_argument("dir", metavar="DIR")
     _exec_options(rs)
     rs.set_defaults(func=_resume)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from .cli import main
-
-    sys.exit(main(["campaign", *sys.argv[1:]]))

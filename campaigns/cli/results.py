@@ -39,14 +39,14 @@ def check_min_rate(s: dict, min_rate) -> int:
 
 
 def _min_rate(text: str) -> float:
-    from .errors import check_range
+    from ..errors import check_range
 
     return check_range("--min-rate", text, 0.0, 1.0)
 
 
 def _summary(args) -> int:
-    from .api import load
-    from .cli import emit_json
+    from ..api import load
+    from ._output import emit_json
 
     s = load(args.dir).summary()
     if args.json:
@@ -59,7 +59,7 @@ def _summary(args) -> int:
 def _emit_frame(df, fmt: str, as_json: bool) -> None:
     import json
 
-    from .cli import emit_json
+    from ._output import emit_json
 
     if as_json:
         emit_json({"count": int(len(df)), "rows": json.loads(df.to_json(orient="records"))})
@@ -78,8 +78,8 @@ def _emit_frame(df, fmt: str, as_json: bool) -> None:
 def _query(args) -> int:
     import duckdb
 
-    from .api import load
-    from .errors import BadInput
+    from ..api import load
+    from ..errors import BadInput
 
     c = load(args.dir)
     con = c.connect()
@@ -114,8 +114,8 @@ def _query(args) -> int:
 def _sql(args) -> int:
     import duckdb
 
-    from .api import load
-    from .errors import BadInput
+    from ..api import load
+    from ..errors import BadInput
 
     c = load(args.dir)
     try:

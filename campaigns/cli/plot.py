@@ -6,10 +6,10 @@ from pathlib import Path
 
 
 def _plot(args) -> int:
-    from .api import load
-    from .cli import emit_json
-    from .errors import BadInput
-    from .figures import KINDS, kinds_for, render
+    from ..api import load
+    from ..errors import BadInput
+    from ..figures import KINDS, kinds_for, render
+    from ._output import emit_json
 
     c = load(args.dir)
     kinds = kinds_for(c) if args.kind == "auto" else [args.kind]

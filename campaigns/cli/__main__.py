@@ -1,0 +1,7 @@
+"""``python -m campaigns.cli`` = ``sfrj``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

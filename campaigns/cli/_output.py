@@ -1,0 +1,42 @@
+"""The CLI's output contract: one JSON line for ``--json``, and exit codes (contracts §2).
+
+Its own module, so that the command modules and the dispatcher (``campaigns.cli``) import it
+and not each other.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from ..errors import BadInput
+
+
+def emit_json(obj) -> None:
+    """Print ``obj`` as one JSON line (the ``--json`` contract)."""
+    print(json.dumps(obj, default=_default))
+
+
+def _default(x):
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(type(x))
+
+
+def exit_code(exc: BaseException) -> int | None:
+    """2 for bad input (a damaged table file included); 1 for a failed write (disk full,
+    unwritable file) or a run that lost its workers; None for a bug (the traceback shows)."""
+    if isinstance(exc, BadInput):
+        return 2
+    # these modules are imported only by the commands that can raise their errors
+    table = sys.modules.get("surrogate.table")
+    if table is not None and isinstance(exc, table.TableError):
+        return 2
+    runner = sys.modules.get("campaigns.runner")
+    if isinstance(exc, OSError) or (runner is not None and isinstance(exc, runner.RunError)):
+        return 1
+    return None

@@ -1,0 +1,68 @@
+"""The control half of the core: identification, LQI design, the controllers and their presets.
+
+=================  ================================================================  ========
+module             what it holds                                                     works on
+=================  ================================================================  ========
+``rls``            matrix RLS with forgetting, its state a pytree (:class:`RLSState`)  one case
+``lqi``            LQI augmentation, DARE by SDA, residual, DC gain, acceptance test,  one case
+                   the safe DMAC gain :func:`dmac_gain` (all ``vmap``-able)
+``_hewer``         :func:`hewer_gain`, the batched fast gain (warm Hewer + Lyapunov     a batch
+                   certificate + compacted SDA fallback) in entry-list algebra
+``base``           the controller interface (:class:`Controller`), normalization       --
+``dmac``, ``pi``   the controllers                                                     --
+=================  ================================================================  ========
+
+Public API (contracts §3): ``sfrj.control.lqi_gain(A, B, C, Q, R)`` and the names below.
+Adding a controller: a module with ``Config`` and ``CONTROLLER``, an entry in :data:`REGISTRY`,
+and optionally a preset in :data:`PRESETS` (docs/architecture.md).
+"""
+
+from . import dmac, pi
+from ._hewer import hewer_gain
+from .base import Bounds, Controller, ControllerConfig, ControlOut, normalize
+from .lqi import (
+    CERT_TOL,
+    K_MAX_CAP,
+    RESIDUAL_TOL,
+    X_NORM_CAP,
+    GainResult,
+    dare_residual,
+    dc_gain,
+    dmac_gain,
+    lqi_augment,
+    lqi_gain,
+    lqr_gain_from_X,
+    sda_dare,
+)
+from .rls import RLSState, rls_init, rls_update
+
+#: controller kind -> its functions (the loop looks a config's controller up here)
+REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.kind: pi.CONTROLLER}
+
+#: named controller configurations (``--controller NAME``)
+PRESETS: dict[str, ControllerConfig] = {
+    # exactly the paper (dmac.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
+    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6)
+    "dmac-paper": dmac.Config(),
+    # the project's default: guard + known-sign starting integral gain + centred bounds +
+    # anti-windup (evidence: dmac.md §10 and the rates in the campaigns' notes)
+    "dmac": dmac.Config(sign_guard=True, centred_bounds=True, kq_init=-1.0, anti_windup=True),
+    "pi": pi.Config(anti_windup=True),
+}
+
+
+def controller_of(cfg: ControllerConfig) -> Controller:
+    """The functions of the controller configured by ``cfg`` (a :data:`REGISTRY` lookup)."""
+    try:
+        return REGISTRY[cfg.kind]
+    except KeyError:
+        raise ValueError(f"no controller of kind {cfg.kind!r} is registered; known: "
+                         + ", ".join(sorted(REGISTRY))) from None
+
+
+__all__ = [
+    "CERT_TOL", "K_MAX_CAP", "PRESETS", "REGISTRY", "RESIDUAL_TOL", "X_NORM_CAP", "Bounds",
+    "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "controller_of",
+    "dare_residual", "dc_gain", "dmac", "dmac_gain", "hewer_gain", "lqi_augment", "lqi_gain",
+    "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
+]

@@ -1,0 +1,121 @@
+"""The controller interface: the pure functions the closed loop calls, and nothing else.
+
+A controller is a :class:`Controller` of four functions and a frozen config dataclass (a
+subclass of :class:`ControllerConfig`, static under ``jit``). One control step is
+``observe`` (per case) -> ``design`` (the whole batch, optional) -> ``act`` (per case):
+
+============  ===========  ===================================================================
+function      works on     what it does
+============  ===========  ===================================================================
+``init``      one case     ``(case, y0, envelope, cfg) -> (consts, state, bounds)``: per-case
+                           constants (not carried), the initial state (a pytree, carried by
+                           the loop's scan) and the normalization bounds it uses (reported)
+``observe``   one case     ``(k, consts, state, y, command, cfg) -> (state, obs)``: learn from
+                           the measurement ``y`` of step k; ``obs`` is this step's private
+                           intermediate (e.g. the normalized state and error)
+``design``    the batch    ``(consts, state, obs, cfg) -> (state, obs)`` or None: a stage that
+                           needs the whole batch at once (the DMAC gain: its SDA fallback is
+                           compacted across cases)
+``act``       one case     ``(consts, state, obs, v, cfg) -> (u, state, ControlOut)``: the
+                           control law with excitation ``v``, ``u`` clipped to the cowl travel
+============  ===========  ===================================================================
+
+``y`` is what the controller measures, ``[p_t4 [Pa], X_CO [-], thrust [N]]``; it never sees the
+plant's internal state. ``envelope`` is the designer's a-priori [lo, hi] of ``y`` (the nominal
+model over the cowl travel and the burn, :func:`sfrj.loop.envelope_bounds`). The loop
+(:mod:`sfrj.loop`) never names a controller: it looks the functions up once, at trace time, with
+:func:`sfrj.control.controller_of`. Adding a controller is one module exposing a ``CONTROLLER``
+and a ``Config``, one entry in :data:`sfrj.control.REGISTRY` and, optionally, a preset
+(docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+#: measured channels: y = [p_t4, X_CO, thrust] (xi is y normalized) [paper]
+N_XI = 3
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Static options every controller has (subclasses add their own).
+
+    Attributes
+    ----------
+    noise_variance : read the case's ``sigma_v`` as a variance (the paper's N(0, sigma_v I));
+        default: a standard deviation (dmac.md §9)
+    anti_windup : conditional integration while u saturates [ours]
+    centred_bounds : centre the min-max normalization on the first measurement (k = 0, cowl at
+        nominal), keeping the envelope's widths [ours, dmac.md §10]; else the envelope's range
+    """
+
+    kind: ClassVar[str] = ""
+    noise_variance: bool = False
+    anti_windup: bool = False
+    centred_bounds: bool = False
+
+
+def initial_bounds(y0, envelope: Bounds, cfg: ControllerConfig) -> Bounds:
+    """The normalization a controller uses: the a-priori ``envelope``, or (``centred_bounds``)
+    its widths centred on the first measurement ``y0``."""
+    if not cfg.centred_bounds:
+        return envelope
+    half = 0.5 * (envelope.hi - envelope.lo)
+    return Bounds(y0 - half, y0 + half)
+
+
+class Bounds(NamedTuple):
+    """Min-max normalization bounds of ``y = [p_t4 [Pa], X_CO, thrust [N]]``."""
+
+    lo: jax.Array  # [3]
+    hi: jax.Array
+
+
+def normalize(y, b: Bounds):
+    """Symmetric min-max to [-1, 1] [paper]."""
+    return 2.0 * (y - b.lo) / (b.hi - b.lo) - 1.0
+
+
+def normalized_error(y, command, b: Bounds):
+    """``(xi, e)``: the normalized measurement and the normalized tracking error
+    ``z = r_n - y_n`` of the thrust, both on the bounds ``b`` [-]."""
+    xi = normalize(y, b)
+    t_lo, t_hi = b.lo[2], b.hi[2]
+    r_n = 2.0 * (command - t_lo) / (t_hi - t_lo) - 1.0
+    return xi, r_n - xi[2]
+
+
+class ControlOut(NamedTuple):
+    """Per-step outputs every controller reports (history columns, contracts §5). A controller
+    without an identified model reports ``Theta`` = 0, ``dc_gain`` = NaN, ``gain_accepted`` =
+    False, and its fixed gains in ``K`` (paper layout [K_xi, K_q])."""
+
+    z: jax.Array  # normalized tracking error r_n - y_n
+    gain_accepted: jax.Array
+    dc_gain: jax.Array
+    K: jax.Array  # [N_XI + 1]
+    Theta: jax.Array  # [N_XI, n_reg]
+
+
+class Controller(NamedTuple):
+    """A controller's functions (see the module docstring for their signatures)."""
+
+    init: Callable
+    observe: Callable
+    design: Callable | None
+    act: Callable
+
+
+def integrate(q, e, u, u_raw, kq, anti_windup: bool):
+    """The integrator q_{k+1} = q_k + e_k, frozen (conditional integration) while u saturates
+    and the error would push further into the limit (u moves by ``kq * e`` when q grows by e)."""
+    if anti_windup:
+        windup = (u != u_raw) & ((u_raw - u) * kq * e > 0)
+        return jnp.where(windup, q, q + e)
+    return q + e

@@ -1,0 +1,87 @@
+"""The fixed-gain PI baseline on the envelope-normalized thrust error (controller interface of
+:mod:`sfrj.control.base`).
+
+u_k = kp e_k + ki (q_k + e_k) + v_k, clipped to the cowl travel, q_{k+1} = q_k + e_k (frozen
+while saturated with ``anti_windup``), where e_k = r_n - y_n is the normalized tracking error on
+the same min-max bounds as DMAC's. No identification, no batch stage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..physics.params import U_MAX, U_MIN
+from .base import (
+    N_XI,
+    Bounds,
+    Controller,
+    ControllerConfig,
+    ControlOut,
+    initial_bounds,
+    integrate,
+    normalized_error,
+)
+
+#: Gains tuned once at the nominal 30 km point: the plant is quasi-static with normalized slope
+#: g ~ -0.17 per unit u, so u_k = kp e_k + ki q_{k+1} with these gains places the loop's poles
+#: near 0.4 (about 6 steps to 1 %) (docs/controller.md §10).
+KP, KI = -1.5, -2.0
+
+
+@dataclass(frozen=True)
+class Config(ControllerConfig):
+    """Static PI options.
+
+    Attributes
+    ----------
+    kp, ki : proportional and integral gains on the normalized error [-]
+    (and ``noise_variance``, ``anti_windup``, ``centred_bounds`` of
+    :class:`~sfrj.control.base.ControllerConfig`)
+    """
+
+    kind: ClassVar[str] = "pi"
+    kp: float = KP
+    ki: float = KI
+
+
+class Consts(NamedTuple):
+    bounds: Bounds
+
+
+class State(NamedTuple):
+    q: jax.Array  # integrator
+
+
+class Obs(NamedTuple):
+    e: jax.Array
+
+
+#: a PI identifies nothing: the Theta history is zeros of the paper's [A B] shape
+_THETA = jnp.zeros((N_XI, N_XI + 1))
+
+
+def init(case, y0, envelope: Bounds, cfg: Config):
+    bounds = initial_bounds(y0, envelope, cfg)
+    return Consts(bounds), State(jnp.asarray(0.0)), bounds
+
+
+def observe(k, consts: Consts, state: State, y, command, cfg: Config):
+    _, e = normalized_error(y, command, consts.bounds)
+    return state, Obs(e)
+
+
+def act(consts: Consts, state: State, obs: Obs, v, cfg: Config):
+    e = obs.e
+    u_raw = cfg.kp * e + cfg.ki * (state.q + e) + v
+    u = jnp.clip(u_raw, U_MIN, U_MAX)
+    q_next = integrate(state.q, e, u, u_raw, jnp.asarray(cfg.ki), cfg.anti_windup)
+    out = ControlOut(z=e, gain_accepted=jnp.asarray(False), dc_gain=jnp.asarray(jnp.nan),
+                     K=jnp.array([0.0, 0.0, 0.0, cfg.ki]), Theta=_THETA)
+    return u, State(q_next), out
+
+
+CONTROLLER = Controller(init=init, observe=observe, design=None, act=act)

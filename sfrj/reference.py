@@ -1,0 +1,146 @@
+"""The batched loop's slow twin: the same closed loop, case by case and step by step in Python.
+
+Each step solves the plant for ONE case (a jitted :func:`sfrj.physics.plant.solve`, on whatever
+equilibrium model is passed: direct Cantera for ``sfrj bench``), then runs the controller in
+NumPy: the RLS recursion written out, and the DMAC gain from ``scipy.linalg.solve_discrete_are``
+on the LQI augmentation with the acceptance test of docs/controller.md §5 (closed-loop spectral
+radius < 1 from the eigenvalues instead of the SDA certificate). Nothing of
+:mod:`sfrj.control`'s RLS, SDA, Hewer or law code is used, so an agreement with
+:func:`sfrj.loop.simulate` checks those (tests/test_reference.py). The envelope bounds and the
+excitation are inputs, shared with the batched loop (:func:`sfrj.loop.envelope_bounds`,
+:func:`sfrj.loop.excitation`).
+
+Supported controllers: ``dmac`` configs (any options; ``gain`` is ignored, the gain is always
+SciPy's) and ``pi``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from . import loop
+from .control import K_MAX_CAP, RESIDUAL_TOL, X_NORM_CAP
+from .control.base import N_XI
+from .physics import plant
+from .physics.params import R0_NOMINAL, R3_INITIAL, R3_MAX, U_MAX, U_MIN, U_SCALE
+
+_C = np.array([[0.0, 0.0, 1.0]])
+
+
+class ReferenceRun(NamedTuple):
+    """Histories [case, step] of the reference loop, and its stepping time."""
+
+    thrust: np.ndarray  # [N], NaN after burnout
+    u: np.ndarray
+    K: np.ndarray  # [case, step, 4], the gain applied
+    gain_accepted: np.ndarray
+    elapsed_s: float  # wall time of the steps (the per-case compilations excluded)
+
+
+def scipy_gain(Theta, Q, R, K_prev, sign_guard: bool):
+    """``(K, accepted, dc_gain)``: the LQI gain of Theta's (A, B) from SciPy's DARE with the
+    acceptance test of docs/controller.md §5; ``K_prev`` where it fails."""
+    import scipy.linalg as sla
+
+    A, B = Theta[:, :N_XI], Theta[:, N_XI:N_XI + 1]
+    Aa = np.block([[A, np.zeros((N_XI, 1))], [-_C, np.ones((1, 1))]])
+    Ba = np.vstack([B, np.zeros((1, 1))])
+    M = np.eye(N_XI) - A
+    den = np.linalg.det(M)
+    g = (-np.linalg.det(np.block([[M, B], [_C, np.zeros((1, 1))]])) / den
+         if den != 0.0 else np.nan)
+    try:
+        X = sla.solve_discrete_are(Aa, Ba, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        return K_prev, False, g
+    S = R + Ba.T @ X @ Ba
+    BtXA = Ba.T @ X @ Aa
+    K = -np.linalg.solve(S, BtXA)
+    AtXA = Aa.T @ X @ Aa
+    corr = BtXA.T @ np.linalg.solve(S, BtXA)
+    res = np.linalg.norm(AtXA - X - corr + Q) / (
+        np.linalg.norm(AtXA) + np.linalg.norm(X) + np.linalg.norm(corr) + np.linalg.norm(Q))
+    rho = np.max(np.abs(np.linalg.eigvals(Aa + Ba @ K)))
+    ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(K)) and rho < 1.0
+              and res < RESIDUAL_TOL and np.linalg.norm(X) < X_NORM_CAP
+              and np.max(np.abs(K)) < K_MAX_CAP)
+    if sign_guard:
+        ok = ok and bool(np.isfinite(g) and g < 0.0)
+    return (K if ok else K_prev), ok, g
+
+
+def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> ReferenceRun:
+    """Run every case of the batch ``cases`` on its own, step by step (see the module)."""
+    ccfg = cfg.controller
+    if ccfg.kind not in ("dmac", "pi"):
+        raise ValueError(f"the reference loop knows 'dmac' and 'pi', not {ccfg.kind!r}")
+    solve = jax.jit(lambda pr, r0, r3, g: plant.solve(pr, r0, r3, eq, cfg.plant, guess=g,
+                                                      n_iter=cfg.warm_iters))
+    cold = jax.jit(lambda pr: plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant))
+    env = jax.jit(lambda pr: loop.envelope_bounds(pr, eq, cfg.plant))
+    n_cases, n_steps = cases.command.shape
+    thrust = np.full((n_cases, n_steps), np.nan)
+    u_hist = np.zeros((n_cases, n_steps))
+    K_hist = np.zeros((n_cases, n_steps, N_XI + 1))
+    acc_hist = np.zeros((n_cases, n_steps), bool)
+    elapsed = 0.0
+    for i in range(n_cases):
+        case = jax.tree_util.tree_map(lambda a, i=i: a[i], cases)
+        pr = case.params
+        first = cold(pr)
+        y0 = np.array([float(first.p_t4), float(first.X_CO), float(first.thrust)])
+        b = env(pr)
+        lo, hi = np.asarray(b.lo, float), np.asarray(b.hi, float)
+        if ccfg.centred_bounds:
+            half = 0.5 * (hi - lo)
+            lo, hi = y0 - half, y0 + half
+        noise = np.asarray(loop.excitation(case, n_steps, ccfg.noise_variance))
+        cmd = np.asarray(case.command, float)
+        dmac = ccfg.kind == "dmac"
+        n_reg = N_XI + 1 + int(dmac and ccfg.affine)
+        Theta, P = np.zeros((N_XI, n_reg)), np.eye(n_reg) / float(case.R_theta)
+        lam = float(case.lam)
+        Q, R = float(case.R_1) * np.eye(N_XI + 1), np.array([[float(case.R_2)]])
+        K = np.zeros((1, N_XI + 1))
+        if dmac:
+            K[0, N_XI] = ccfg.kq_init
+        guess, r_3, burnt, q, xi_prev, u_prev = first.guess, R3_INITIAL, False, 0.0, None, 0.0
+        jax.block_until_ready(solve(pr, R0_NOMINAL, r_3, guess))  # compile outside the clock
+        t0 = time.perf_counter()
+        for k in range(n_steps):
+            o = solve(pr, R0_NOMINAL - U_SCALE * u_prev, r_3, guess)
+            y = np.array([float(o.p_t4), float(o.X_CO), float(o.thrust)])
+            xi = 2.0 * (y - lo) / (hi - lo) - 1.0
+            e = 2.0 * (cmd[k] - lo[2]) / (hi[2] - lo[2]) - 1.0 - xi[2]
+            if dmac:
+                if k >= 1:  # RLS with forgetting (docs/controller.md §3 step 2)
+                    phi = np.concatenate([xi_prev, [u_prev], [1.0] * (n_reg - N_XI - 1)])
+                    Pphi = P @ phi
+                    P = (P - np.outer(Pphi, Pphi) / (lam + phi @ Pphi)) / lam
+                    P = 0.5 * (P + P.T)
+                    Theta = Theta + np.outer(xi - Theta @ phi, phi @ P)
+                K_old = K
+                if ccfg.gain != "none":
+                    K, acc_hist[i, k], _ = scipy_gain(Theta, Q, R, K, ccfg.sign_guard)
+                K_use = K if ccfg.timing == "paper" else K_old
+                u_raw = K_use[0, :N_XI] @ xi + K_use[0, N_XI] * q + noise[k]
+                kq = K_use[0, N_XI]
+            else:
+                K_use = np.array([[0.0, 0.0, 0.0, ccfg.ki]])
+                u_raw = ccfg.kp * e + ccfg.ki * (q + e) + noise[k]
+                kq = ccfg.ki
+            u = float(np.clip(u_raw, U_MIN, U_MAX))
+            windup = ccfg.anti_windup and u != u_raw and (u_raw - u) * kq * e > 0
+            q = q if windup else q + e
+            thrust[i, k] = np.nan if burnt else y[2]
+            u_hist[i, k], K_hist[i, k] = u, K_use[0]
+            grown = r_3 + float(o.rdot) * cfg.dt
+            burnt = burnt or grown >= R3_MAX
+            r_3 = min(grown, R3_MAX)
+            guess, xi_prev, u_prev = o.guess, xi, u
+        elapsed += time.perf_counter() - t0
+    return ReferenceRun(thrust, u_hist, K_hist, acc_hist, elapsed)
