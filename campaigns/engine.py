@@ -21,9 +21,6 @@ from sfrj.physics import plant
 
 from .plant_inputs import equilibrium_model
 
-#: smallest batch handed to the compiled loop (see run_chunk)
-MIN_BATCH = loop.MIN_SHARD
-
 
 class ChunkResult(NamedTuple):
     cases: pd.DataFrame
@@ -114,11 +111,9 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
     hist_parts = []
     for ctrl, idx in cases.groupby("controller", sort=False).indices.items():
         sub = cases.iloc[idx]
-        # XLA's CPU code for batches of 1 or 2 rounds differently (1e-13 N) from larger ones,
-        # where a case's numbers are bitwise independent of the batch size and of its peers
-        # (tests/test_reliability_campaign.py): pad tiny batches by repeating the last row so
-        # that results never depend on the chunk size; and to a multiple of the device count,
-        # so that the loop is split over every device (loop.preferred_batch).
+        # pad by repeating the last row to loop.preferred_batch: at least loop.MIN_SHARD cases
+        # (below it a case's numbers would depend on the batch size) and a multiple of the
+        # device count, so that the loop is split over every device
         n_pad = loop.preferred_batch(len(sub)) - len(sub)
         padded = sub.iloc[np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]]
         ci = case_inputs(spec, padded)

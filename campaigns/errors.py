@@ -17,20 +17,34 @@ class BadInput(ValueError):
         super().__init__(f"invalid {field}={value!r}: allowed {allowed}")
 
 
+def interval(lo: float | None, hi: float | None, lo_open: bool = False, unit: str = "") -> str:
+    """The range as users read it: ``[lo, hi]``, ``(lo, hi]`` with ``lo_open``, None as -inf or
+    inf, then the unit."""
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"{'(' if lo_open else '['}{lo_s}, {hi_s}]" + (f" {unit}" if unit else "")
+
+
+def in_range(x, lo: float | None, hi: float | None, lo_open: bool = False):
+    """Whether ``x`` (a number or a NumPy array, elementwise) lies in :func:`interval`'s range."""
+    ok = x == x  # True, or an all-True array of x's shape (NaN is never in range)
+    if lo is not None:
+        ok = ok & ((x > lo) if lo_open else (x >= lo))
+    if hi is not None:
+        ok = ok & (x <= hi)
+    return ok
+
+
 def check_range(field: str, value, lo: float | None = None, hi: float | None = None,
                 unit: str = "", lo_open: bool = False) -> float:
     """Return ``value`` as a finite float inside [lo, hi] (or (lo, hi] with ``lo_open``)."""
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    allowed = f"{'(' if lo_open else '['}{lo_s}, {hi_s}]{(' ' + unit) if unit else ''}"
+    allowed = interval(lo, hi, lo_open, unit)
     try:
         x = float(value)
     except (TypeError, ValueError):
         raise BadInput(field, value, f"a number in {allowed}") from None
     if isinstance(value, bool) or not math.isfinite(x):
         raise BadInput(field, value, f"a finite number in {allowed}")
-    if lo is not None and (x < lo or (lo_open and x == lo)):
-        raise BadInput(field, value, allowed)
-    if hi is not None and x > hi:
+    if not in_range(x, lo, hi, lo_open):
         raise BadInput(field, value, allowed)
     return x

@@ -78,20 +78,10 @@ def _engine():
     return engine
 
 
-def table_hash(spec: dict) -> str | None:
-    """The equilibrium table's hash: as the engine reports it, else the SHA-256 of the shipped
-    table file (so that resume always notices a changed table); None without a table."""
-    h = getattr(_engine(), "table_hash", lambda: None)()
-    if h:
-        return str(h)
-    try:
-        import hashlib
-
-        from surrogate.table import default_table_path
-
-        return "file-sha256:" + hashlib.sha256(default_table_path().read_bytes()).hexdigest()
-    except (ImportError, OSError):
-        return None
+def table_hash(spec: dict) -> str:
+    """The equilibrium table's hash (:func:`campaigns.engine.table_hash`), recorded in the
+    manifest so that resume notices a changed table."""
+    return _engine().table_hash()
 
 
 def compute_chunk(spec: dict, index: int, pad: bool = True):
@@ -109,8 +99,7 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
 
     def reachable(alt, **kw):
         alt = np.asarray(alt, float)
-        if _accepts(engine.reachable_range, "duration_s"):
-            kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
+        kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
         lo, hi = engine.reachable_range(np.pad(alt, (0, n_pad), mode="edge") if n_pad else alt,
                                         **kw)
         return np.asarray(lo)[:n], np.asarray(hi)[:n]
@@ -142,15 +131,6 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
         h = res.histories
         hist = h[h["case_id"].isin(ids)].reset_index(drop=True)
     return index, cases, hist
-
-
-def _accepts(fn, name: str) -> bool:
-    import inspect
-
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
 
 
 def _concat(frames):

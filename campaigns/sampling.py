@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .errors import BadInput
+from .errors import BadInput, in_range, interval
 from .spec import PARAMS, sweep_points
 
 #: fixed stream number of every random quantity (never renumber: it would change old campaigns)
@@ -66,18 +66,12 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     out = np.array([law.rvs(random_state=case_rng(spec["seed"], c, STREAMS[name]))
                     for c in case_ids], dtype=float)
     _, lo, hi, lo_open, unit = PARAMS[name]
-    bad = np.zeros(out.shape, bool)
-    if lo is not None:
-        bad |= (out <= lo) if lo_open else (out < lo)
-    if hi is not None:
-        bad |= out > hi
+    bad = ~in_range(out, lo, hi, lo_open)
     if bad.any():
         i = int(np.argmax(bad))
-        lo_s = "-inf" if lo is None else f"{lo:g}"
-        hi_s = "inf" if hi is None else f"{hi:g}"
         raise BadInput(f"params.{name}", f"draw {out[i]:.6g} for case {case_ids[i]}",
-                       f"draws inside {'(' if lo_open else '['}{lo_s}, {hi_s}]"
-                       f"{' ' + unit if unit else ''} (bound the law with dist = \"truncnorm\")")
+                       f"draws inside {interval(lo, hi, lo_open, unit)}"
+                       f" (bound the law with dist = \"truncnorm\")")
     return out
 
 

@@ -69,16 +69,20 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
+from sfrj.control import PRESETS
+from sfrj.physics.params import ALPHA_NOMINAL, ALTITUDE_NOMINAL_M, ETA_C_NOMINAL, MACH_0
+
 from . import plant_inputs
-from .errors import BadInput
+from .errors import BadInput, in_range, interval
 
 #: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
 #: ranges are the model's validated ones (campaigns.plant_inputs, product.md §7): the plant and the
 #: shipped table hold over 20-40 km at Mach 2.5-3.8 (the paper's envelope is 23-36 km).
 PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
-    "alpha": (4.44e-7, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, ""),
-    "eta_c": (0.75, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, ""),
-    "altitude_m": (30000.0, plant_inputs.ALTITUDE_KM[0] * 1e3, plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m"),
+    "alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, ""),
+    "eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, ""),
+    "altitude_m": (ALTITUDE_NOMINAL_M, plant_inputs.ALTITUDE_KM[0] * 1e3,
+                   plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m"),
     "lam": (0.999, 0.0, 1.0, True, ""),
     "R_theta": (1e2, 0.0, None, True, ""),
     "R_1": (1.0, 0.0, None, True, ""),
@@ -88,7 +92,8 @@ PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
 #: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
 SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
 
-CONTROLLERS = ("dmac", "dmac-paper", "pi")
+#: the controller presets (sfrj.control.PRESETS)
+CONTROLLERS = tuple(PRESETS)
 EQUILIBRIA = ("table", "cantera")
 HISTORIES = ("all", "none")
 DISTS = ("normal", "truncnorm", "uniform", "fixed")
@@ -116,7 +121,7 @@ DEFAULTS = {
     "seed": 0,
     "steps": 1000,
     "dt_s": 0.05,
-    "mach": 3.25,
+    "mach": MACH_0,
     "controller": "dmac",
     "equilibrium": "table",
     "histories": "all",
@@ -231,22 +236,10 @@ def _unknown(field_prefix: str, table: dict, allowed) -> None:
             raise BadInput(name, table[key], "one of the keys " + ", ".join(sorted(allowed)))
 
 
-def _interval(lo, hi, lo_open, unit="") -> str:
-    lo_s = "-inf" if lo is None else f"{lo:g}"
-    hi_s = "inf" if hi is None else f"{hi:g}"
-    return f"{'(' if lo_open else '['}{lo_s}, {hi_s}]" + (f" {unit}" if unit else "")
-
-
-def _in_range(x: float, lo, hi, lo_open) -> bool:
-    if lo is not None and (x < lo or (lo_open and x == lo)):
-        return False
-    return not (hi is not None and x > hi)
-
-
 def _check_value(field: str, x: float, name: str) -> float:
     _, lo, hi, lo_open, unit = PARAMS[name]
-    if not _in_range(x, lo, hi, lo_open):
-        raise BadInput(field, x, _interval(lo, hi, lo_open, unit))
+    if not in_range(x, lo, hi, lo_open):
+        raise BadInput(field, x, interval(lo, hi, lo_open, unit))
     return x
 
 

@@ -326,7 +326,3 @@ class Store:
                     p.unlink(missing_ok=True)
                     n += 1
         return n
-
-    def chunk_files(self, kind: str) -> list[Path]:
-        base = self.cases_dir if kind == "cases" else self.hist_dir
-        return sorted(base.glob("chunk-*.parquet")) if base.is_dir() else []

@@ -22,8 +22,3 @@ def piecewise(commands_N, segment_steps, n_steps: int | None = None) -> np.ndarr
             prof = np.concatenate([prof, np.full(n_steps - prof.size, commands_N[-1])])
         prof = prof[:n_steps]
     return prof
-
-
-def segment_ends(segment_steps) -> np.ndarray:
-    """Exclusive end step of each segment."""
-    return np.cumsum(np.asarray(segment_steps, int))

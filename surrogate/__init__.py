@@ -4,13 +4,27 @@
 - :class:`CanteraModel` -- the same, callable from JAX (``jax.pure_callback``);
 - :func:`default_table` -- the shipped interpolation table (pure JAX lookup);
   :class:`Table`, :func:`load_table` -- any table file.
+
+The table and its lookup import without Cantera; the Cantera names (``CanteraModel``,
+``cantera_equilibrium``, ``SKEL20``, ``f_stoich``, ``make_phase``) import it on first use.
 """
+
+import importlib
 
 import sfrj  # noqa: F401  (enables float64 in JAX before any array is made)
 
-from .cantera_model import CanteraModel
-from .chemistry import SKEL20, cantera_equilibrium, f_stoich, make_phase
 from .table import Table, TableError, default_table, load_table
+
+#: the names that need Cantera, and their modules (imported on first access, PEP 562)
+_LAZY = {"CanteraModel": "cantera_model", "SKEL20": "chemistry",
+         "cantera_equilibrium": "chemistry", "f_stoich": "chemistry", "make_phase": "chemistry"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "CanteraModel",

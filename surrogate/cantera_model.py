@@ -28,7 +28,6 @@ class CanteraModel:
     """Equilibrium model calling Cantera for every query (no clamping: every query is exact)."""
 
     f_stoich: float = field(default_factory=chemistry.f_stoich, metadata=dict(static=True))
-    name: str = field(default="cantera", metadata=dict(static=True))
 
     def lookup(self, phi_G, T_2, p_4) -> EquilibriumState:
         phi_G, T_2, p_4 = jnp.broadcast_arrays(

@@ -44,7 +44,7 @@ def _source_species() -> dict:
 def make_phase(species: tuple[str, ...] | None = None) -> ct.Solution:
     """A new ideal-gas phase (no kinetics) holding ``species`` (default SKEL20).
 
-    ``species="full"`` is accepted through :func:`full_species_names` for the NO test.
+    For the full C/H/O/N set (the NO test) pass ``species=full_species_names()``.
     """
     names = SKEL20 if species is None else species
     src = _source_species()

@@ -1,8 +1,10 @@
 """Shared fixtures. JAX runs in float64 (enabled by importing sfrj)."""
 
+import json
 import os
 import shutil
 import subprocess
+import sys
 
 import pytest
 
@@ -50,3 +52,74 @@ def fill_disk(mnt, leave: int = 0) -> None:
         except OSError as exc:
             assert exc.errno == 28, exc
     os.truncate(path, max(os.path.getsize(path) - leave, 0))
+
+
+# --- the shipped table -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def table():
+    """The shipped equilibrium table (``surrogate.default_table()``, cached by the package)."""
+    from surrogate import default_table
+
+    return default_table()
+
+
+# --- the CLI, in process and as a subprocess ---------------------------------------------------
+#: the documented fault hook of campaigns/runner.py; never inherited by a test's subprocesses
+KILL = "SFRJ_FAULT_KILL_CHUNK"
+
+
+def main_rc(argv) -> int:
+    """``campaigns.cli.main(argv)``, with argparse's own usage errors (SystemExit) turned into
+    their exit code."""
+    from campaigns.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+def last_json(out: str) -> dict:
+    """The JSON object on the last line of a command's stdout."""
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="session")
+def env(tmp_path_factory):
+    """The environment of every ``sfrj`` subprocess: one persistent JAX compilation cache for the
+    session (each batch shape compiles once; results are bitwise the same with or without it),
+    storing every program, and no fault hook."""
+    cache = tmp_path_factory.mktemp("jax-cache")
+    e = {k: v for k, v in os.environ.items() if k != KILL}
+    e.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+             JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    return e
+
+
+def sfrj(env, *args, rc=0, timeout=300, preexec_fn=None, extra_env=None):
+    """Run ``sfrj ARGS...`` (``python -m campaigns.cli``) in ``env`` (+ ``extra_env``); assert its
+    exit status is ``rc`` (a negative one: killed by that signal) and return the completed
+    process."""
+    p = subprocess.run([sys.executable, "-m", "campaigns.cli", *args],
+                       env={**env, **(extra_env or {})}, capture_output=True, text=True,
+                       timeout=timeout, preexec_fn=preexec_fn)
+    assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
+    return p
+
+
+def assert_same_results(a, b):
+    """The campaigns in directories ``a`` and ``b`` are complete and bit-identical, and ``b``
+    holds every case of its spec once (with its whole history, where histories are kept)."""
+    import pandas as pd
+
+    from campaigns.api import load
+
+    ca, cb = load(a), load(b)
+    assert ca.complete and cb.complete
+    n = cb.spec["cases"]
+    assert cb.cases["case_id"].tolist() == list(range(n))            # every case, once
+    pd.testing.assert_frame_equal(ca.cases, cb.cases, check_exact=True)
+    if cb.spec["histories"] == "all":
+        h = cb.histories()
+        assert not h.duplicated(["case_id", "k"]).any() and len(h) == n * cb.spec["steps"]
+        pd.testing.assert_frame_equal(ca.histories(), h, check_exact=True)

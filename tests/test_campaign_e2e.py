@@ -1,21 +1,17 @@
 """End to end with the real engine: chunking, backends, kill + resume, refusals, figures.
 
-Every engine run happens in a ``sfrj`` subprocess (as a user runs it). They share a persistent
-JAX compilation cache in a temporary directory, so the batch shape (7 cases x 60 steps) compiles
-once for the whole module; results are bitwise the same with or without it. The pytest process
-itself only reads the results.
+Every engine run happens in a ``sfrj`` subprocess (as a user runs it). They share the session's
+persistent JAX compilation cache (tests/conftest.py ``env``), so the batch shape (7 cases x 60
+steps) compiles once; results are bitwise the same with or without it. The pytest process itself
+only reads the results.
 """
 
 import json
 import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
-import pandas as pd
 import pytest
+from conftest import KILL, assert_same_results, last_json, sfrj
 
 from campaigns.api import load
 from campaigns.cli import main
@@ -25,36 +21,13 @@ BASE = ["mc-alpha-eta", "--cases", str(N), "--set", "steps=60", "--no-progress"]
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("jax-cache")
-    e = dict(os.environ)
-    e.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-             JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    return e
-
-
-def sfrj(env, *args, rc=0, timeout=300):
-    p = subprocess.run([sys.executable, "-m", "campaigns.cli", *args], env=env,
-                       capture_output=True, text=True, timeout=timeout)
-    assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
-    return p
-
-
-@pytest.fixture(scope="module")
 def ref(env, tmp_path_factory):
     """The reference: chunks of 7 cases, in-process backend."""
     out = tmp_path_factory.mktemp("runs") / "ref"
     p = sfrj(env, "campaign", "run", *BASE, "--chunk", "7", "--out", str(out), "--json")
-    s = json.loads(p.stdout.strip().splitlines()[-1])
+    s = last_json(p.stdout)
     assert s["cases"] == N and s["complete"] is True and s["out"] == str(out)
     return out
-
-
-def assert_same_results(a, b):
-    ca, cb = load(a), load(b)
-    assert ca.complete and cb.complete
-    pd.testing.assert_frame_equal(ca.cases, cb.cases, check_exact=True)
-    pd.testing.assert_frame_equal(ca.histories(), cb.histories(), check_exact=True)
 
 
 def test_reference_layout_and_manifest(ref):
@@ -118,39 +91,35 @@ def test_dask_scheduler_address(ref, env, tmp_path):
 
 
 def test_sigkill_then_resume_on_joblib_holds_every_case_once(ref, env, tmp_path):
-    """Killed (local backend) after its first chunk, that chunk then torn: the resume on the
-    joblib backend (2 loky processes) recomputes every chunk, so this is also the joblib run
-    compared with the reference."""
+    """SIGKILLed (local backend) at the start of its second chunk, through the documented hook
+    ``SFRJ_FAULT_KILL_CHUNK=1`` (campaigns/runner.py: the process computing chunk 1 kills
+    itself, so the kill lands at the same point on a loaded machine too), then its one written
+    chunk torn: the resume on the joblib backend (2 loky processes) reruns every chunk, so this
+    is also the joblib run compared with the reference."""
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "campaigns.cli", "campaign", "run", *BASE,
-                             "--chunk", "7", "--out", str(out)], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    first = out / "cases" / "chunk-00000.parquet"
-    t0 = time.monotonic()
-    while not first.exists() and proc.poll() is None and time.monotonic() - t0 < 240:
-        time.sleep(0.001)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
+    sfrj(env, "campaign", "run", *BASE, "--chunk", "7", "--out", str(out), rc=-9,
+         extra_env={KILL: "1"})
+    # killed after chunk 0 was written and recorded, before anything of chunk 1
     m = json.loads((out / "manifest.json").read_text())
-    done = len(list((out / "cases").glob("chunk-*.parquet")))
-    assert 1 <= done and not (m["complete"] and done < 4)
-    interrupted = done < 4
+    assert m["chunks_done"] == [0] and m["complete"] is False
+    assert [r["backend"] for r in m["runs"]] == ["local"] and "finished" not in m["runs"][0]
+    first = out / "cases" / "chunk-00000.parquet"
+    assert [p.name for p in (out / "cases").glob("chunk-*.parquet")] == [first.name]
+    assert not list(out.rglob(".tmp-*"))
     # a torn chunk file (as after a crash of a non-atomic writer) is detected and rerun
     first.write_bytes(first.read_bytes()[:100])
     p = sfrj(env, "campaign", "resume", str(out), "--backend", "joblib", "--jobs", "2", "--json")
     assert "chunk 00000" in p.stderr and "rerunning" in p.stderr
-    s = json.loads(p.stdout.strip().splitlines()[-1])
+    s = last_json(p.stdout)
     assert s["cases"] == N and s["complete"] is True
     c = load(out)
     assert c.cases["case_id"].tolist() == list(range(N))          # each case exactly once
     h = c.histories(columns=["case_id", "k"])
     assert not h.duplicated().any() and len(h) == N * 60
     assert_same_results(ref, out)
-    runs = json.loads((out / "manifest.json").read_text())["runs"]
-    assert [r["backend"] for r in runs] == ["local", "joblib"]
-    # the kill lands within ~1 ms of the first chunk, long before the next one (~0.1 s); if a
-    # loaded machine let the run outpace it, the resume still had the torn chunk to redo
-    assert interrupted or done == 4
+    m = json.loads((out / "manifest.json").read_text())
+    assert [r["backend"] for r in m["runs"]] == ["local", "joblib"]
+    assert m["runs"][1]["chunks_missing"] == 4 and m["runs"][1]["finished"]
 
 
 def test_run_into_existing_dir_continues_or_refuses(ref, env, tmp_path, capsys):
@@ -189,7 +158,7 @@ def test_resume_refuses_changed_spec_or_table(ref, tmp_path, capsys):
 
 def test_results_cli(ref, capsys):
     assert main(["results", "summary", str(ref), "--json"]) == 0
-    s = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    s = last_json(capsys.readouterr().out)
     for key in ("campaign", "cases", "converged", "rate", "ci95", "feasible_cases",
                 "rate_feasible", "settle_step_median"):
         assert key in s
@@ -203,7 +172,7 @@ def test_results_cli(ref, capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0] == "case_id,status,settle_step" and len(lines) == 1 + s["converged"]
     assert main(["results", "query", str(ref), "--where", "eta_c > 0.75", "--json"]) == 0
-    q = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    q = last_json(capsys.readouterr().out)
     assert q["count"] == int((cases["eta_c"] > 0.75).sum())
     assert main(["results", "sql", str(ref),
                  "SELECT count(*) AS n FROM histories WHERE k = 59", "--json"]) == 0
@@ -220,7 +189,7 @@ def test_results_cli(ref, capsys):
 def test_plot_mc(ref, tmp_path, capsys):
     out = tmp_path / "mc.png"
     assert main(["plot", str(ref), "--out", str(out), "--json"]) == 0
-    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    r = last_json(capsys.readouterr().out)
     assert r["kinds"] == ["scatter", "histories"]
     assert [os.path.basename(f) for f in r["figures"]] == ["mc.png", "mc-histories.png"]
     assert main(["plot", str(ref), "--kind", "history", "--case", "3",

@@ -41,12 +41,13 @@ REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.
 
 #: named controller configurations (``--controller NAME``)
 PRESETS: dict[str, ControllerConfig] = {
-    # exactly the paper (dmac.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
-    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6)
-    "dmac-paper": dmac.Config(),
     # the project's default: guard + known-sign starting integral gain + centred bounds +
     # anti-windup (evidence: dmac.md §10 and the rates in the campaigns' notes)
     "dmac": dmac.Config(sign_guard=True, centred_bounds=True, kq_init=-1.0, anti_windup=True),
+    # exactly the paper (dmac.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
+    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6)
+    "dmac-paper": dmac.Config(),
+    # the fixed-gain baseline, tuned once at 30 km (sfrj.control.pi)
     "pi": pi.Config(anti_windup=True),
 }
 

@@ -22,17 +22,14 @@ def T_4_from_eta(T_2, T_eq, eta_c):
     return T_2 + eta_c * (T_eq - T_2)
 
 
-def mach_4_choked(gamma_4, n_newton=8, M_init=None):
-    """Station-4 Mach from the choked area ratio A_4/(Cd A_t): a function of gamma_4 only
-    (M_4 = 0.338 at the cruise point, physics.md §5). Computing M_4 from continuity at fixed A_4
-    inside the p_4 loop would add a P4-M4 feedback that doubles the iteration count (§6.1)."""
-    return choked_state(gamma_4, n_newton, M_init)[0]
-
-
 def choked_state(gamma_4, n_newton=8, M_init=None):
-    """(M_4, Gamma): the choked-area-ratio Mach (:func:`mach_4_choked`) and the choked-flow
-    coefficient Gamma = sqrt(g) (2/(g+1))^((g+1)/(2(g-1))) sharing one power: the throat's
-    flow function is g(1) = (2/(g+1))^((g+1)/(2(g-1)))."""
+    """(M_4, Gamma): the station-4 Mach from the choked area ratio A_4/(Cd A_t), and the
+    choked-flow coefficient Gamma = sqrt(g) (2/(g+1))^((g+1)/(2(g-1))), sharing one power (the
+    throat's flow function is g(1) = (2/(g+1))^((g+1)/(2(g-1)))).
+
+    M_4 is a function of gamma_4 only (M_4 = 0.338 at the cruise point, physics.md §5).
+    Computing M_4 from continuity at fixed A_4 inside the p_4 loop would add a p_4-M_4 feedback
+    that doubles the iteration count (§6.1)."""
     c = (2.0 / (gamma_4 + 1.0)) ** flow_exponent(gamma_4)
     M_4 = subsonic_mach(c * (CD_THROAT * A_THROAT / A_4), gamma_4, n_newton, M_init)
     return M_4, jnp.sqrt(gamma_4) * c

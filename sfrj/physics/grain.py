@@ -52,8 +52,3 @@ def port_entrance(mdot_a, T_t2, p_t2, r_3, n_newton=8, M_init=None):
     dp = (F_D / 4.0) * (L_F / (2.0 * r_3)) * 0.5 * GAMMA_AIR * p_3 * M_3**2
     return M_3, dp
 
-
-def friction_loss(mdot_a, T_t2, p_t2, r_3, n_newton=8):
-    """Port friction total-pressure loss [Pa], paper Eq. 2 implemented literally
-    (:func:`port_entrance`)."""
-    return port_entrance(mdot_a, T_t2, p_t2, r_3, n_newton)[1]
