@@ -64,7 +64,7 @@ class LoopConfig:
     warm_iters: int = 5  # p_4 fixed-point passes per step, warm-started (test_plant: 1e-8)
 
     def with_controller(self, name_or_cfg) -> LoopConfig:
-        """This config with the controller ``name_or_cfg`` (a :data:`PRESETS` name or a config)."""
+        """Return a copy with the controller ``name_or_cfg`` (a :data:`PRESETS` name or config)."""
         cfg = PRESETS[name_or_cfg] if isinstance(name_or_cfg, str) else name_or_cfg
         return replace(self, controller=cfg)
 
@@ -140,6 +140,9 @@ class StepOut(NamedTuple):
 
 
 class RunSummary(NamedTuple):
+    """Per-case summary of a run: the normalization bounds, clamped steps, the largest plant
+    residual and the burnout step (-1 if none)."""
+
     bounds_lo: jax.Array
     bounds_hi: jax.Array
     table_clamped_steps: jax.Array

@@ -52,6 +52,7 @@ class InjectedFailure:
         self.solvers = None if solvers == "all" else set(solvers)
 
     def __call__(self, gas, phi_G, T_2, p_4, solvers):
+        """Raise an injected solver failure at the listed nodes (the build's fault hook)."""
         hit = any(np.allclose((phi_G, T_2, p_4), n, rtol=1e-12, atol=0.0) for n in self.nodes)
         if hit and (self.solvers is None or solvers[0] in self.solvers):
             raise chemistry.EquilibriumError(f"injected failure ({solvers[0]}, "

@@ -30,6 +30,7 @@ class CanteraModel:
     f_stoich: float = field(default_factory=chemistry.f_stoich, metadata=dict(static=True))
 
     def lookup(self, phi_G, T_2, p_4) -> EquilibriumState:
+        """Direct Cantera HP equilibrium through ``jax.pure_callback`` (never clamped)."""
         phi_G, T_2, p_4 = jnp.broadcast_arrays(
             jnp.asarray(phi_G, jnp.float64), jnp.asarray(T_2, jnp.float64),
             jnp.asarray(p_4, jnp.float64),

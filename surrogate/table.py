@@ -118,6 +118,7 @@ class GridSpec:
 
     @property
     def orders(self) -> tuple[int, int, int]:
+        """Interpolation order per axis (phi_G, T_2, log p_4): 1 linear, 3 cubic."""
         return METHODS[self.method]
 
     @property
@@ -133,11 +134,13 @@ class GridSpec:
 
     # --- transformed coordinates (work on NumPy and JAX arrays alike) -------------------------
     def s_phi(self, phi_G, xp=np):
+        """The phi_G axis coordinate: asinh((phi_G - center) / width), or phi_G if uniform."""
         if math.isinf(self.phi_width):
             return phi_G
         return xp.arcsinh((phi_G - self.phi_center) / self.phi_width)
 
     def phi_of_s(self, s):
+        """Inverse of :meth:`s_phi`."""
         if math.isinf(self.phi_width):
             return s
         return self.phi_center + self.phi_width * np.sinh(s)
@@ -158,12 +161,14 @@ class GridSpec:
         return self.phi_of_s(out[0]), out[1], np.exp(out[2])
 
     def to_dict(self) -> dict:
+        """JSON-ready fields (an infinite ``phi_width`` as the string "inf")."""
         d = dataclasses.asdict(self)
         d["phi_width"] = "inf" if math.isinf(self.phi_width) else self.phi_width
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> GridSpec:
+        """Inverse of :meth:`to_dict`."""
         d = dict(d)
         d["phi_width"] = float(d["phi_width"])
         return cls(**d)
@@ -215,10 +220,12 @@ class Table:
 
     @property
     def provenance(self) -> dict:
+        """Species, Cantera version, build time, failed or filled nodes, certificate."""
         return json.loads(self.provenance_json)
 
     @property
     def certificate(self) -> dict | None:
+        """The stored error certificate (None if the table was built without one)."""
         return self.provenance.get("certificate")
 
     def grid_values(self) -> np.ndarray:
@@ -235,6 +242,7 @@ class Table:
         return _lookup(self, phi_G, T_2, p_4)
 
     def save(self, path) -> Path:
+        """Write the table to ``path`` atomically (:func:`save_table`)."""
         return save_table(self, path)
 
 

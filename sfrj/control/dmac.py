@@ -95,7 +95,7 @@ class State(NamedTuple):
 
 
 class Obs(NamedTuple):
-    """This step's intermediate, from ``observe`` through ``design`` to ``act``."""
+    """The step's intermediate, from ``observe`` through ``design`` to ``act``."""
 
     xi: jax.Array
     e: jax.Array
@@ -105,6 +105,8 @@ class Obs(NamedTuple):
 
 
 def init(case, y0, envelope: Bounds, cfg: Config):
+    """Bounds (centred on ``y0`` if configured), Theta_0 = 0, P_0 = I / R_theta, K_0 = [0 0 0
+    K_q0], q = 0 (one case)."""
     n_reg = N_XI + 1 + int(cfg.affine)
     bounds = initial_bounds(y0, envelope, cfg)
     Q = case.R_1 * jnp.eye(N_XI + 1)
@@ -116,6 +118,7 @@ def init(case, y0, envelope: Bounds, cfg: Config):
 
 
 def observe(k, consts: Consts, state: State, y, command, cfg: Config):
+    """Normalize ``y``; for k >= 1 the RLS update with [xi_{k-1}; u_{k-1} (; 1)] (one case)."""
     xi, e = normalized_error(y, command, consts.bounds)
     parts = [state.xi_prev, jnp.reshape(state.u_prev, (1,))] + ([jnp.ones(1)] if cfg.affine
                                                                  else [])
@@ -148,6 +151,7 @@ def design(consts: Consts, state: State, obs: Obs, cfg: Config):
 
 
 def act(consts: Consts, state: State, obs: Obs, v, cfg: Config):
+    """u = K_xi xi + K_q q + v clipped to the cowl travel; the integrator (one case)."""
     K = obs.K_use
     u_raw = K[0, :N_XI] @ obs.xi + K[0, N_XI] * state.q + v
     u = jnp.clip(u_raw, U_MIN, U_MAX)

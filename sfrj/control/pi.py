@@ -49,14 +49,20 @@ class Config(ControllerConfig):
 
 
 class Consts(NamedTuple):
+    """Per-case constants: the normalization bounds."""
+
     bounds: Bounds
 
 
 class State(NamedTuple):
+    """Carried from step to step: the integrator."""
+
     q: jax.Array  # integrator
 
 
 class Obs(NamedTuple):
+    """The step's normalized tracking error."""
+
     e: jax.Array
 
 
@@ -65,16 +71,19 @@ _THETA = jnp.zeros((N_XI, N_XI + 1))
 
 
 def init(case, y0, envelope: Bounds, cfg: Config):
+    """The bounds (centred on ``y0`` if configured) and q = 0 (one case)."""
     bounds = initial_bounds(y0, envelope, cfg)
     return Consts(bounds), State(jnp.asarray(0.0)), bounds
 
 
 def observe(k, consts: Consts, state: State, y, command, cfg: Config):
+    """The normalized tracking error (one case)."""
     _, e = normalized_error(y, command, consts.bounds)
     return state, Obs(e)
 
 
 def act(consts: Consts, state: State, obs: Obs, v, cfg: Config):
+    """u = kp e + ki (q + e) + v clipped to the cowl travel; the integrator (one case)."""
     e = obs.e
     u_raw = cfg.kp * e + cfg.ki * (state.q + e) + v
     u = jnp.clip(u_raw, U_MIN, U_MAX)

@@ -28,6 +28,8 @@ P_B = (101_325.0, 22_632.06, 5_474.889, 868.0187)
 
 
 class Atmosphere(NamedTuple):
+    """The US76 freestream at one geometric altitude."""
+
     T: jnp.ndarray  # static temperature [K]
     p: jnp.ndarray  # static pressure [Pa]
     rho: jnp.ndarray  # density [kg/m^3]

@@ -45,4 +45,5 @@ class EquilibriumModel(Protocol):
     f_stoich: float
 
     def lookup(self, phi_G, T_2, p_4) -> EquilibriumState:  # pragma: no cover - protocol
+        """HP equilibrium at (phi_G [-], T_2 [K], p_4 [Pa]), broadcasting, traceable."""
         ...
