@@ -38,6 +38,8 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ..physics.params import U_MAX, U_MIN
+
 #: measured channels: y = [p_t4, X_CO, thrust] (xi is y normalized) [paper]
 N_XI = 3
 
@@ -112,10 +114,12 @@ class Controller(NamedTuple):
     act: Callable
 
 
-def integrate(q, e, u, u_raw, kq, anti_windup: bool):
-    """The integrator q_{k+1} = q_k + e_k, frozen (conditional integration) while u saturates
-    and the error would push further into the limit (u moves by ``kq * e`` when q grows by e)."""
+def saturate(u_raw, q, e, kq, anti_windup: bool):
+    """``(u, q_next)``: u_raw clipped to the cowl travel [U_MIN, U_MAX], and the integrator
+    q_{k+1} = q_k + e_k, frozen (conditional integration, ``anti_windup``) while u saturates and
+    the error would push further into the limit (u moves by ``kq * e`` when q grows by e)."""
+    u = jnp.clip(u_raw, U_MIN, U_MAX)
     if anti_windup:
         windup = (u != u_raw) & ((u_raw - u) * kq * e > 0)
-        return jnp.where(windup, q, q + e)
-    return q + e
+        return u, jnp.where(windup, q, q + e)
+    return u, q + e

@@ -21,7 +21,6 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..physics.params import U_MAX, U_MIN
 from . import _hewer, lqi, rls
 from .base import (
     N_XI,
@@ -30,8 +29,8 @@ from .base import (
     ControllerConfig,
     ControlOut,
     initial_bounds,
-    integrate,
     normalized_error,
+    saturate,
 )
 
 #: output map: y = C xi is the (normalized) thrust, the third measured state [paper]
@@ -154,8 +153,7 @@ def act(consts: Consts, state: State, obs: Obs, v, cfg: Config):
     """u = K_xi xi + K_q q + v clipped to the cowl travel; the integrator (one case)."""
     K = obs.K_use
     u_raw = K[0, :N_XI] @ obs.xi + K[0, N_XI] * state.q + v
-    u = jnp.clip(u_raw, U_MIN, U_MAX)
-    q_next = integrate(state.q, obs.e, u, u_raw, K[0, N_XI], cfg.anti_windup)
+    u, q_next = saturate(u_raw, state.q, obs.e, K[0, N_XI], cfg.anti_windup)
     out = ControlOut(z=obs.e, gain_accepted=obs.accepted, dc_gain=obs.dc_gain, K=K[0],
                      Theta=state.rls.Theta)
     return u, state._replace(q=q_next, xi_prev=obs.xi, u_prev=u), out

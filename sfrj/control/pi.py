@@ -14,17 +14,8 @@ from typing import ClassVar, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..physics.params import U_MAX, U_MIN
-from .base import (
-    N_XI,
-    Bounds,
-    Controller,
-    ControllerConfig,
-    ControlOut,
-    initial_bounds,
-    integrate,
-    normalized_error,
-)
+from . import base
+from .base import Bounds, Controller, ControllerConfig, ControlOut
 
 #: Gains tuned once at the nominal 30 km point: the plant is quasi-static with normalized slope
 #: g ~ -0.17 per unit u, so u_k = kp e_k + ki q_{k+1} with these gains places the loop's poles
@@ -67,18 +58,18 @@ class Obs(NamedTuple):
 
 
 #: a PI identifies nothing: the Theta history is zeros of the paper's [A B] shape
-_THETA = jnp.zeros((N_XI, N_XI + 1))
+_THETA = jnp.zeros((base.N_XI, base.N_XI + 1))
 
 
 def init(case, y0, envelope: Bounds, cfg: Config):
     """The bounds (centred on ``y0`` if configured) and q = 0 (one case)."""
-    bounds = initial_bounds(y0, envelope, cfg)
+    bounds = base.initial_bounds(y0, envelope, cfg)
     return Consts(bounds), State(jnp.asarray(0.0)), bounds
 
 
 def observe(k, consts: Consts, state: State, y, command, cfg: Config):
     """The normalized tracking error (one case)."""
-    _, e = normalized_error(y, command, consts.bounds)
+    _, e = base.normalized_error(y, command, consts.bounds)
     return state, Obs(e)
 
 
@@ -86,8 +77,7 @@ def act(consts: Consts, state: State, obs: Obs, v, cfg: Config):
     """u = kp e + ki (q + e) + v clipped to the cowl travel; the integrator (one case)."""
     e = obs.e
     u_raw = cfg.kp * e + cfg.ki * (state.q + e) + v
-    u = jnp.clip(u_raw, U_MIN, U_MAX)
-    q_next = integrate(state.q, e, u, u_raw, jnp.asarray(cfg.ki), cfg.anti_windup)
+    u, q_next = base.saturate(u_raw, state.q, e, jnp.asarray(cfg.ki), cfg.anti_windup)
     out = ControlOut(z=e, gain_accepted=jnp.asarray(False), dc_gain=jnp.asarray(jnp.nan),
                      K=jnp.array([0.0, 0.0, 0.0, cfg.ki]), Theta=_THETA)
     return u, State(q_next), out
