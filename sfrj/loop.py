@@ -29,7 +29,9 @@ import numpy as np
 
 from . import control
 from .control import PRESETS, Bounds, ControllerConfig, controller_of
+from .physics import effects as fx
 from .physics import plant
+from .physics.effects import EffectParams, EffectsConfig, make_effect_params
 from .physics.params import (
     ALPHA_NOMINAL,
     ALTITUDE_NOMINAL_M,
@@ -62,6 +64,7 @@ class LoopConfig:
     controller: ControllerConfig = field(default_factory=lambda: PRESETS["dmac"])
     plant: PlantConfig = field(default_factory=PlantConfig)
     warm_iters: int = 5  # p_4 fixed-point passes per step, warm-started (test_plant: 1e-8)
+    effects: EffectsConfig = field(default_factory=EffectsConfig)  # all off: quasi-static
 
     def with_controller(self, name_or_cfg) -> LoopConfig:
         """Return a copy with the controller ``name_or_cfg`` (a :data:`PRESETS` name or config)."""
@@ -83,13 +86,20 @@ class CaseInputs:
     sigma_v: jax.Array  # excitation std (or variance, see ControllerConfig.noise_variance)
     seed: jax.Array  # campaign seed
     case_id: jax.Array  # case id: the excitation key derives from (seed, case_id) alone
+    effects: EffectParams | None = None  # per-case effect magnitudes (LoopConfig.effects)
+    altitude_profile: jax.Array | None = None  # [n_steps] altitude [m] (trajectory only)
+    mach_profile: jax.Array | None = None  # [n_steps] flight Mach (trajectory only)
 
 
 def make_cases(*, command, altitude=ALTITUDE_NOMINAL_M, mach=MACH_0, alpha=ALPHA_NOMINAL,
                eta_c=ETA_C_NOMINAL, lam=0.999,
-               R_theta=1e2, R_1=1.0, R_2=1.0, sigma_v=1e-3, seed=0, case_id=None) -> CaseInputs:
+               R_theta=1e2, R_1=1.0, R_2=1.0, sigma_v=1e-3, seed=0, case_id=None, effects=None,
+               altitude_profile=None, mach_profile=None) -> CaseInputs:
     """A batch of cases from broadcastable per-case values; ``command`` is [n_cases, n_steps]
-    (or [n_steps], shared)."""
+    (or [n_steps], shared). ``effects``: an :class:`~sfrj.physics.effects.EffectParams` with a
+    leading case axis, or a dict of its fields (broadcast); ``altitude_profile`` and
+    ``mach_profile`` [n_cases, n_steps] (or [n_steps]) for a trajectory (``altitude``/``mach``
+    are then their first values unless given)."""
     command = np.atleast_2d(np.asarray(command, float))
     scal = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, float)) for x in
                                  (altitude, mach, alpha, eta_c, lam, R_theta, R_1, R_2, sigma_v)))
@@ -99,9 +109,17 @@ def make_cases(*, command, altitude=ALTITUDE_NOMINAL_M, mach=MACH_0, alpha=ALPHA
     case_id = np.arange(n) if case_id is None else np.broadcast_to(np.asarray(case_id), (n,))
     seed = np.broadcast_to(np.asarray(seed), (n,))
     altitude, mach, alpha, eta_c, lam, R_theta, R_1, R_2, sigma_v = (jnp.asarray(x) for x in scal)
+    if isinstance(effects, dict):
+        effects = make_effect_params(n, **effects)
+    profiles = []
+    for prof in (altitude_profile, mach_profile):
+        if prof is not None:
+            prof = jnp.asarray(np.broadcast_to(np.atleast_2d(np.asarray(prof, float)),
+                                               (n, command.shape[1])))
+        profiles.append(prof)
     return CaseInputs(make_params(altitude, mach, alpha, eta_c), jnp.asarray(command), lam,
                       R_theta, R_1, R_2, sigma_v, jnp.asarray(seed, jnp.uint32),
-                      jnp.asarray(case_id, jnp.uint32))
+                      jnp.asarray(case_id, jnp.uint32), effects, *profiles)
 
 
 def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
@@ -119,12 +137,13 @@ def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
 
 class StepOut(NamedTuple):
     """Per-step outputs (the histories of product.md §5): the plant's, and the controller's
-    :class:`~sfrj.control.ControlOut`."""
+    :class:`~sfrj.control.ControlOut`; the fields after ``burnt`` are None unless their effect
+    is on."""
 
-    thrust: jax.Array
+    thrust: jax.Array  # true thrust [N] (NaN after burnout)
     command: jax.Array
     u: jax.Array
-    r_0: jax.Array
+    r_0: jax.Array  # applied cowl radius [m]
     r_3: jax.Array
     p_t4: jax.Array
     X_CO: jax.Array
@@ -137,17 +156,25 @@ class StepOut(NamedTuple):
     clamped: jax.Array
     residual: jax.Array
     burnt: jax.Array
+    inlet_margin: jax.Array  # 1 - p_t2/(pi_crit p_t0): < 0 is an unstart
+    altitude: jax.Array | None = None  # [m] (trajectory)
+    mach: jax.Array | None = None  # (trajectory)
+    r_0_cmd: jax.Array | None = None  # [m] the cowl radius the controller commanded (actuator)
+    rate_limited: jax.Array | None = None  # the actuator ran at its rate limit (actuator)
+    y_meas: jax.Array | None = None  # [3] measured p_t4, X_CO, thrust (sensors)
+    rdot_e: jax.Array | None = None  # [m/s] effective regression rate (fuel lag)
 
 
 class RunSummary(NamedTuple):
-    """Per-case summary of a run: the normalization bounds, clamped steps, the largest plant
-    residual and the burnout step (-1 if none)."""
+    """Per-case summary of a run: the normalization bounds (at step 0), clamped steps, the
+    largest plant residual, the burnout step (-1 if none) and the unstart steps."""
 
     bounds_lo: jax.Array
     bounds_hi: jax.Array
     table_clamped_steps: jax.Array
     max_residual: jax.Array
     burnout_step: jax.Array  # -1 if none
+    unstart_steps: jax.Array  # steps (before burnout) with inlet margin < 0
 
 
 class PlantState(NamedTuple):
@@ -157,6 +184,7 @@ class PlantState(NamedTuple):
     r_3: jax.Array  # fuel-port radius [m]
     burnt: jax.Array  # r_3 reached r_3,max
     u: jax.Array  # the input applied at the last step, u_{k-1}: the cowl is at r̄_0 - U_SCALE u
+    dyn: fx.DynState = fx.DynState()  # the effects' states (sfrj.physics.effects)
 
 
 def measured(o: plant.PlantOutput):
@@ -172,40 +200,102 @@ def excitation(case: CaseInputs, n_steps: int, noise_variance: bool):
     return std * jax.random.normal(key, (n_steps,))
 
 
+def sensor_noise(case: CaseInputs, n_steps: int):
+    """Standard normals [n_steps, 3] of the sensors' noise of one case: from (seed, case id),
+    independent of the excitation."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(case.seed), case.case_id), 1)
+    return jax.random.normal(key, (n_steps, fx.N_CHANNELS))
+
+
+def knot_steps(n_steps: int, knots: int) -> np.ndarray:
+    """The steps at which a trajectory's envelope is evaluated (first and last included)."""
+    return np.unique(np.round(np.linspace(0, n_steps - 1, knots)).astype(int))
+
+
+def params_at(pr: PlantParams, case: CaseInputs, k):
+    """The case's plant parameters at step(s) ``k`` of its trajectory."""
+    return replace(pr, altitude=case.altitude_profile[k], mach=case.mach_profile[k])
+
+
+def _interp_bounds(k, ks, lo, hi) -> Bounds:
+    """Bounds at step ``k``, linear between the knots ``ks`` ([K]; lo, hi [K, 3])."""
+    kf = jnp.asarray(k, jnp.float64)
+    return Bounds(jax.vmap(lambda c: jnp.interp(kf, ks, c), in_axes=1)(lo),
+                  jax.vmap(lambda c: jnp.interp(kf, ks, c), in_axes=1)(hi))
+
+
 def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
     """The envelope, the cold start at k = 0, the controller's start, the excitation and the
     initial carry of ONE case."""
+    fxc = cfg.effects
     pr = case.params
-    envelope = envelope_bounds(pr, eq, cfg.plant)
-    first = plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)  # cold start at k = 0
-    consts, cstate, bounds = controller_of(cfg.controller).init(case, measured(first), envelope,
+    knots = None
+    if fxc.trajectory:
+        ks = knot_steps(cfg.n_steps, fxc.knots)
+        env = jax.vmap(lambda k: envelope_bounds(params_at(pr, case, k), eq, cfg.plant))(ks)
+        knots = (jnp.asarray(ks, jnp.float64), env.lo, env.hi)
+        envelope = Bounds(env.lo[0], env.hi[0])
+        pr0 = params_at(pr, case, 0)
+    else:
+        envelope = envelope_bounds(pr, eq, cfg.plant)
+        pr0 = pr
+    first = plant.solve(pr0, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)  # cold start at k = 0
+    y0 = measured(first)
+    eps = sensor_noise(case, cfg.n_steps) if fxc.sensors else None
+    dyn = fx.DynState()
+    if fxc.dynamic:
+        dyn = fx.init_state(fxc, case.effects, y0, first.rdot)
+    if fxc.sensors:
+        y0 = y0 * (1.0 + case.effects.noise * eps[0])  # the controller's first reading
+    consts, cstate, bounds = controller_of(cfg.controller).init(case, y0, envelope,
                                                                 cfg.controller)
     noise = excitation(case, cfg.n_steps, cfg.controller.noise_variance)
     pstate = PlantState(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False),
-                        jnp.asarray(0.0))
-    return (pr, consts, bounds), (pstate, cstate), noise
+                        jnp.asarray(0.0), dyn)
+    return (pr, consts, bounds, knots), (pstate, cstate), (noise, eps)
 
 
-def _plant_solve(pr: PlantParams, ps: PlantState, cfg: LoopConfig, eq):
-    """Step 1 of ONE case: the plant at the applied cowl radius."""
-    r_0 = R0_NOMINAL - U_SCALE * ps.u
-    o = plant.solve(pr, r_0, ps.r_3, eq, cfg.plant, guess=ps.guess, n_iter=cfg.warm_iters)
+def _plant_solve(pr: PlantParams, ps: PlantState, k, fx_p, cfg: LoopConfig, eq):
+    """Step 1 of ONE case: the plant at the applied cowl radius (with the effects' states)."""
+    fxc = cfg.effects
+    if fxc.actuator:
+        r_0 = R0_NOMINAL - U_SCALE * fx.cowl_input(fxc, fx_p, ps.dyn, k)
+    else:
+        r_0 = R0_NOMINAL - U_SCALE * ps.u
+    mods = None
+    if fxc.fuel_lag or "throat" in fxc.faults:
+        mods = plant.PlantMods(
+            rdot_e=ps.dyn.rdot_e, beta=fx_p.beta if fxc.fuel_lag else None,
+            throat_scale=fx.throat_scale(fxc, fx_p, k))
+    o = plant.solve(pr, r_0, ps.r_3, eq, cfg.plant, guess=ps.guess, n_iter=cfg.warm_iters,
+                    mods=mods)
     return o, r_0
 
 
-def _plant_advance(ps: PlantState, o: plant.PlantOutput, u, cfg: LoopConfig) -> PlantState:
-    """Step 3 of ONE case: port growth (Eq. 3 with the sign erratum fixed), burnout at r_3,max."""
-    grown = ps.r_3 + o.rdot * cfg.dt
-    return PlantState(o.guess, jnp.minimum(grown, R3_MAX), ps.burnt | (grown >= R3_MAX), u)
+def _plant_advance(ps: PlantState, o: plant.PlantOutput, u, k, fx_p, cfg: LoopConfig):
+    """Step 3 of ONE case: the actuator and the fuel lag advance; the port grows (Eq. 3 with
+    the sign erratum fixed), burnout at r_3,max. Returns ``(state, rate_limited)``."""
+    fxc = cfg.effects
+    dyn, limited = ps.dyn, None
+    if fxc.actuator:
+        dyn, limited = fx.actuate(fxc, fx_p, dyn, u, k, cfg.dt)
+    rdot = o.rdot
+    if fxc.fuel_lag:
+        rdot = o.rdot_fuel  # the surface regresses at the rate the fuel flow used
+        dyn = fx.fuel_lag(fx_p, dyn, o.rdot, cfg.dt)
+    grown = ps.r_3 + rdot * cfg.dt
+    return PlantState(o.guess, jnp.minimum(grown, R3_MAX), ps.burnt | (grown >= R3_MAX), u,
+                      dyn), limited
 
 
-def _step_out(ps: PlantState, o, r_0, cmd, u, co: control.ControlOut) -> StepOut:
+def _step_out(ps: PlantState, o, r_0, cmd, u, co: control.ControlOut, extra: dict) -> StepOut:
     burnt = ps.burnt
     return StepOut(
         thrust=jnp.where(burnt, jnp.nan, o.thrust), command=cmd, u=u, r_0=r_0, r_3=ps.r_3,
         p_t4=o.p_t4, X_CO=o.X_CO, phi_G=o.phi_G, gain_accepted=co.gain_accepted, z=co.z,
         K=co.K, Theta=co.Theta, dc_gain=co.dc_gain, clamped=o.clamped & ~burnt,
-        residual=jnp.where(burnt, 0.0, o.residual), burnt=burnt,
+        residual=jnp.where(burnt, 0.0, o.residual), burnt=burnt, inlet_margin=o.inlet_margin,
+        **extra,
     )
 
 
@@ -214,33 +304,59 @@ def _summary(hist: StepOut, bounds: Bounds) -> RunSummary:
     return RunSummary(
         bounds.lo, bounds.hi, jnp.sum(hist.clamped), jnp.max(hist.residual),
         jnp.where(jnp.any(hist.burnt), burn_idx, -1),
+        jnp.sum((hist.inlet_margin < 0.0) & ~hist.burnt),
     )
 
 
 def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
-    ccfg = cfg.controller
+    ccfg, fxc = cfg.controller, cfg.effects
     ctrl = controller_of(ccfg)
-    (pr, consts, bounds), carry0, noise = jax.vmap(_init_case, in_axes=(0, None, None))(
-        cases, cfg, eq)
-    solve = jax.vmap(lambda p, s: _plant_solve(p, s, cfg, eq))
-    observe = jax.vmap(lambda k, c, s, y, r: ctrl.observe(k, c, s, y, r, ccfg),
-                       in_axes=(None, 0, 0, 0, 0))
+    (pr, consts, bounds, knots), carry0, (noise, eps) = jax.vmap(
+        _init_case, in_axes=(0, None, None))(cases, cfg, eq)
+    fx_p = cases.effects
+    follow = fxc.trajectory and fxc.bounds == "follow"
+    solve = jax.vmap(lambda p, s, k, e: _plant_solve(p, s, k, e, cfg, eq),
+                     in_axes=(0, 0, None, 0))
+    observe = jax.vmap(lambda k, c, s, y, r, env: ctrl.observe(k, c, s, y, r, env, ccfg),
+                       in_axes=(None, 0, 0, 0, 0, 0))
     act = jax.vmap(lambda c, s, ob, v: ctrl.act(c, s, ob, v, ccfg))
-    advance = jax.vmap(lambda s, o, u: _plant_advance(s, o, u, cfg))
+    advance = jax.vmap(lambda s, o, u, k, e: _plant_advance(s, o, u, k, e, cfg),
+                       in_axes=(0, 0, 0, None, 0))
+    sense = jax.vmap(lambda e, d, y, n: fx.sense(fxc, e, d, y, n, cfg.dt))
     out = jax.vmap(_step_out)
 
     def step(carry, inp):
-        k, cmd, v = inp
+        k, cmd, v, e_k, h_k, M_k = inp
         ps, cs = carry
-        o, r_0 = solve(pr, ps)
-        cs, ob = observe(k, consts, cs, jax.vmap(measured)(o), cmd)
+        pr_k = pr if not fxc.trajectory else replace(pr, altitude=h_k, mach=M_k)
+        o, r_0 = solve(pr_k, ps, k, fx_p)
+        y = jax.vmap(measured)(o)
+        extra = {}
+        if fxc.sensors:
+            y, dyn = sense(fx_p, ps.dyn, y, e_k)
+            ps = ps._replace(dyn=dyn)
+            extra["y_meas"] = y
+        env = (jax.vmap(_interp_bounds, in_axes=(None, 0, 0, 0))(k, *knots) if follow
+               else None)
+        cs, ob = observe(k, consts, cs, y, cmd, env)
         if ctrl.design is not None:
             cs, ob = ctrl.design(consts, cs, ob, ccfg)
         u, cs, co = act(consts, cs, ob, v)
-        return (advance(ps, o, u), cs), out(ps, o, r_0, cmd, u, co)
+        ps_next, limited = advance(ps, o, u, k, fx_p)
+        if fxc.trajectory:
+            extra.update(altitude=h_k, mach=M_k)
+        if fxc.actuator:
+            extra.update(r_0_cmd=R0_NOMINAL - U_SCALE * u, rate_limited=limited)
+        if fxc.fuel_lag:
+            extra["rdot_e"] = ps.dyn.rdot_e
+        return (ps_next, cs), out(ps, o, r_0, cmd, u, co, extra)
 
     ks = jnp.arange(cfg.n_steps)
-    _, hist = jax.lax.scan(step, carry0, (ks, cases.command.T, noise.T))
+    xs = (ks, cases.command.T, noise.T,
+          None if eps is None else jnp.swapaxes(eps, 0, 1),
+          None if not fxc.trajectory else cases.altitude_profile.T,
+          None if not fxc.trajectory else cases.mach_profile.T)
+    _, hist = jax.lax.scan(step, carry0, xs)
     hist = jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)  # [case, step, ...]
     return hist, jax.vmap(_summary)(hist, bounds)
 

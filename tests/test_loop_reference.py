@@ -33,7 +33,7 @@ def now_and_then():
 
 def test_every_variant_reproduces_the_stored_reference(now_and_then):
     now, ref = now_and_then
-    assert sorted(now) == sorted(ref)
+    assert set(ref) <= set(now), sorted(set(ref) - set(now))  # outputs added later are free
     moved = []
     for key, want in ref.items():
         got = now[key]

@@ -10,9 +10,10 @@ function      works on     what it does
 ``init``      one case     ``(case, y0, envelope, cfg) -> (consts, state, bounds)``: per-case
                            constants (not carried), the initial state (a pytree, carried by
                            the loop's scan) and the normalization bounds it uses (reported)
-``observe``   one case     ``(k, consts, state, y, command, cfg) -> (state, obs)``: learn from
-                           the measurement ``y`` of step k; ``obs`` is this step's private
-                           intermediate (e.g. the normalized state and error)
+``observe``   one case     ``(k, consts, state, y, command, envelope, cfg) -> (state, obs)``:
+                           learn from the measurement ``y`` of step k (``envelope``: the
+                           a-priori bounds at step k on a trajectory, else None); ``obs`` is
+                           this step's private intermediate (normalized state and error)
 ``design``    the batch    ``(consts, state, obs, cfg) -> (state, obs)`` or None: a stage that
                            needs the whole batch at once (the DMAC gain: its SDA fallback is
                            compacted across cases)
@@ -61,6 +62,16 @@ class ControllerConfig:
     noise_variance: bool = False
     anti_windup: bool = False
     centred_bounds: bool = False
+
+
+def following(envelope: Bounds, envelope0: Bounds, bounds0: Bounds) -> Bounds:
+    """The bounds at a step whose a-priori envelope is ``envelope`` (a trajectory), for a
+    controller that started on ``bounds0`` from ``envelope0``: the envelope, shifted by the
+    start's centring offset scaled with the envelope's width (no shift without centring)."""
+    width, width0 = envelope.hi - envelope.lo, envelope0.hi - envelope0.lo
+    shift = (0.5 * (bounds0.lo + bounds0.hi) - 0.5 * (envelope0.lo + envelope0.hi)) * (
+        width / width0)
+    return Bounds(envelope.lo + shift, envelope.hi + shift)
 
 
 def initial_bounds(y0, envelope: Bounds, cfg: ControllerConfig) -> Bounds:

@@ -28,6 +28,7 @@ from .base import (
     Controller,
     ControllerConfig,
     ControlOut,
+    following,
     initial_bounds,
     normalized_error,
     saturate,
@@ -77,6 +78,7 @@ class Consts(NamedTuple):
     """Per-case constants of a run."""
 
     bounds: Bounds
+    envelope0: Bounds  # the a-priori envelope at step 0 (for bounds that follow a trajectory)
     lam: jax.Array  # RLS forgetting factor
     Q: jax.Array  # [4, 4] LQI state weight R_1 I
     R: jax.Array  # [1, 1] LQI input weight R_2
@@ -113,12 +115,14 @@ def init(case, y0, envelope: Bounds, cfg: Config):
     K0 = jnp.zeros((1, N_XI + 1)).at[0, N_XI].set(cfg.kq_init)
     state = State(rls.rls_init(N_XI, n_reg, case.R_theta), K0, jnp.asarray(0.0),
                   jnp.zeros(N_XI), jnp.asarray(0.0), jnp.asarray(jnp.nan))
-    return Consts(bounds, case.lam, Q, R), state, bounds
+    return Consts(bounds, envelope, case.lam, Q, R), state, bounds
 
 
-def observe(k, consts: Consts, state: State, y, command, cfg: Config):
+def observe(k, consts: Consts, state: State, y, command, envelope, cfg: Config):
     """Normalize ``y``; for k >= 1 the RLS update with [xi_{k-1}; u_{k-1} (; 1)] (one case)."""
-    xi, e = normalized_error(y, command, consts.bounds)
+    bounds = (consts.bounds if envelope is None
+              else following(envelope, consts.envelope0, consts.bounds))
+    xi, e = normalized_error(y, command, bounds)
     parts = [state.xi_prev, jnp.reshape(state.u_prev, (1,))] + ([jnp.ones(1)] if cfg.affine
                                                                  else [])
     new = rls.rls_update(state.rls.Theta, state.rls.P, jnp.concatenate(parts), xi, consts.lam)

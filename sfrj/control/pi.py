@@ -40,9 +40,10 @@ class Config(ControllerConfig):
 
 
 class Consts(NamedTuple):
-    """Per-case constants: the normalization bounds."""
+    """Per-case constants: the normalization bounds (and the envelope they started from)."""
 
     bounds: Bounds
+    envelope0: Bounds
 
 
 class State(NamedTuple):
@@ -64,12 +65,14 @@ _THETA = jnp.zeros((base.N_XI, base.N_XI + 1))
 def init(case, y0, envelope: Bounds, cfg: Config):
     """The bounds (centred on ``y0`` if configured) and q = 0 (one case)."""
     bounds = base.initial_bounds(y0, envelope, cfg)
-    return Consts(bounds), State(jnp.asarray(0.0)), bounds
+    return Consts(bounds, envelope), State(jnp.asarray(0.0)), bounds
 
 
-def observe(k, consts: Consts, state: State, y, command, cfg: Config):
+def observe(k, consts: Consts, state: State, y, command, envelope, cfg: Config):
     """The normalized tracking error (one case)."""
-    _, e = base.normalized_error(y, command, consts.bounds)
+    bounds = (consts.bounds if envelope is None
+              else base.following(envelope, consts.envelope0, consts.bounds))
+    _, e = base.normalized_error(y, command, bounds)
     return state, Obs(e)
 
 

@@ -49,6 +49,22 @@ class PlantGuess(NamedTuple):
     M_3: jax.Array  # port entrance (friction loss): warm start of its Newton inversion
 
 
+class PlantMods(NamedTuple):
+    """Departures from the quasi-static plant for one call (docs/dynamics.md); None = off.
+
+    Attributes
+    ----------
+    rdot_e : effective (thermally lagged) regression rate [m/s]: the fuel flow then comes from
+        ``beta rdot_qs + (1 - beta) rdot_e`` (fuel thermal lag, E3)
+    beta : share of the regression that responds at once [-] (with ``rdot_e``)
+    throat_scale : throat-area factor [-] (a throat-area fault, E5)
+    """
+
+    rdot_e: jax.Array | None = None
+    beta: jax.Array | None = None
+    throat_scale: jax.Array | None = None
+
+
 class PlantOutput(NamedTuple):
     """One quasi-static operating point (SI units)."""
 
@@ -57,7 +73,7 @@ class PlantOutput(NamedTuple):
     mdot_f: jax.Array  # [kg/s]
     f: jax.Array  # fuel/air mass ratio [-]
     phi_G: jax.Array  # [-]
-    rdot: jax.Array  # [m/s]
+    rdot: jax.Array  # [m/s] quasi-static regression rate at this point
     p_4: jax.Array  # [Pa]
     p_t4: jax.Array  # [Pa]
     p_t2: jax.Array  # [Pa]
@@ -83,6 +99,7 @@ class PlantOutput(NamedTuple):
     residual: jax.Array  # relative change of p_4 in the last fixed-point pass
     clamped: jax.Array  # bool: the equilibrium query left the model's domain
     guess: PlantGuess  # warm start for the next call
+    rdot_fuel: jax.Array | None = None  # [m/s] the regression the fuel flow used (fuel lag only)
 
 
 def cold_guess(params: PlantParams, fs: atmosphere.Freestream | None = None) -> PlantGuess:
@@ -96,7 +113,8 @@ def cold_guess(params: PlantParams, fs: atmosphere.Freestream | None = None) -> 
 
 
 def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig(),
-          guess: PlantGuess | None = None, n_iter: int | None = None) -> PlantOutput:
+          guess: PlantGuess | None = None, n_iter: int | None = None,
+          mods: PlantMods | None = None) -> PlantOutput:
     """Solve the quasi-static plant at cowl radius ``r_0`` [m] and port radius ``r_3`` [m].
 
     Parameters
@@ -107,9 +125,13 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
     config : static options (closure, nozzle efficiency, iteration counts)
     guess : warm start (``PlantOutput.guess`` of a previous call); cold start if None
     n_iter : fixed-point passes (default ``config.n_iter``; 3-4 suffice warm-started)
+    mods : departures from the quasi-static plant (:class:`PlantMods`); None: the paper's plant
     """
     n_iter = config.n_iter if n_iter is None else n_iter
     nn = config.n_newton
+    mods = PlantMods() if mods is None else mods
+    lagged = mods.rdot_e is not None
+    ts = mods.throat_scale
     fs = atmosphere.freestream(params.altitude, params.mach, params.T_t0_override)
     T_t2 = fs.T_t0  # adiabatic inlet
     mdot_a = inlet.mdot_air(fs.rho_0, fs.u_0, r_0)
@@ -134,7 +156,9 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
         # every Newton inversion is warm-started from the previous pass (or step): g.M_*
         p_4, T_2, p_t2 = g.p_4, g.T_2, g.p_t2
         rdot = grain.regression_from_coefficient(rdot_coef, p_4)
-        mdot_f = grain.fuel_flow(rdot, r_3)
+        # fuel thermal lag (E3): only the share beta of the regression responds at once
+        rdot_fuel = mods.beta * rdot + (1.0 - mods.beta) * mods.rdot_e if lagged else rdot
+        mdot_f = grain.fuel_flow(rdot_fuel, r_3)
         f = mdot_f / mdot_a
         phi_G = f / eq.f_stoich
         st = eq.lookup(phi_G, T_2, p_4)
@@ -152,19 +176,19 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
             dp = dp_ff
             p_t2_new, M_2, T_2_new, M_3 = p_t2_ff, M_2_ff, T_2_ff, M_3_ff
         else:
-            M_4, Gamma = combustor.choked_state(st.gamma, nn, M_init=g.M_4)
+            M_4, Gamma = combustor.choked_state(st.gamma, nn, M_init=g.M_4, throat_scale=ts)
             T_t4 = T_4 * total_to_static_T(M_4, st.gamma)
-            p_t4 = combustor.p_t4_choked(mdot_4, st.R, T_t4, st.gamma, Gamma)
+            p_t4 = combustor.p_t4_choked(mdot_4, st.R, T_t4, st.gamma, Gamma, throat_scale=ts)
             M_3, dp = grain.port_entrance(mdot_a, T_t2, p_t2, r_3, nn, M_init=g.M_3)
             p_t2_new = p_t4 + dp
             M_2, T_2_new, _ = inlet.isolator_exit(mdot_a, T_t2, p_t2_new, A_2, nn, M_init=g.M_2)
         p_4_new = combustor.static_from_total_p(p_t4, M_4, st.gamma)
         new = PlantGuess(p_4_new, T_2_new, p_t2_new, M_4, M_2, M_3)
-        return new, (rdot, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp)
+        return new, (rdot, rdot_fuel, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp)
 
     # rolled fixed-point loop (fori_loop, not Python unrolling): small graph, fast compile
     g = jax.lax.fori_loop(0, n_iter - 1, lambda _, g: evaluate(g)[0], g)
-    new, (rdot, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp) = evaluate(g)
+    new, (rdot, rdot_fuel, mdot_f, f, phi_G, st, T_4, T_t4, p_t4, M_2, dp) = evaluate(g)
     residual = jnp.abs(new.p_4 - g.p_4) / g.p_4
     u_e = nozzle.exit_velocity(st.gamma, st.R, T_t4, p_t4, fs.p_0, config.nozzle_eff)
     F = nozzle.thrust(mdot_a, f, u_e, fs.u_0)
@@ -175,7 +199,7 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
         T_t4=T_t4, M_4=new.M_4, gamma_4=st.gamma, R_4=st.R, X_CO=st.X_CO, u_e=u_e,
         u_0=fs.u_0, p_0=fs.p_0, T_0=fs.T_0, rho_0=fs.rho_0, p_t0=fs.p_t0, T_t0=fs.T_t0,
         dp_t_friction=dp, inlet_margin=margin, residual=residual, clamped=st.clamped,
-        guess=new,
+        guess=new, rdot_fuel=rdot_fuel if lagged else None,
     )
 
 
