@@ -5,6 +5,8 @@ throughout and, for every command segment, ``|thrust - command| <= tol * command
 ``window`` steps of the segment. Status per case, first match wins:
 
 ``nonfinite``      a non-finite thrust before burnout (or the engine's ``nonfinite`` flag);
+``unstart``        the inlet's critical-recovery margin went below 0 at some step before
+                   burnout (the engine's ``unstart_steps``): the inlet left its operable region;
 ``burnout``        the grain burned out inside the run (unless the spec says ``stop_at_burnout``,
                    where burnout ends the last segment and is expected: the full-burn campaign);
 ``converged``      every segment in the band over its last ``window`` steps;
@@ -24,7 +26,7 @@ import pandas as pd
 #: two-sided 95 % normal quantile, Phi^-1(0.975)
 Z95 = 1.959963984540054
 
-STATUSES = ("converged", "not_converged", "nonfinite", "burnout")
+STATUSES = ("converged", "not_converged", "nonfinite", "unstart", "burnout")
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -59,7 +61,7 @@ def _settle(band: np.ndarray) -> int:
 
 def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol: float,
                  window: int, burnout_step: int = -1, nonfinite: bool = False,
-                 stop_at_burnout: bool = False) -> dict:
+                 stop_at_burnout: bool = False, unstart_steps: int = 0) -> dict:
     """Convergence metrics of one case.
 
     Parameters
@@ -76,6 +78,8 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
         The engine's non-finite flag.
     stop_at_burnout : bool
         Burnout ends the last segment instead of failing the case.
+    unstart_steps : int
+        Steps with a negative inlet margin (any: status ``unstart``).
 
     Returns
     -------
@@ -116,6 +120,8 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
         max_late = math.nan
     if nonfinite or not finite:
         status = "nonfinite"
+    elif unstart_steps > 0:
+        status = "unstart"
     elif burnt and not stop_at_burnout:
         status = "burnout"
     elif seg_ok and all(seg_ok):
@@ -146,7 +152,8 @@ def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, 
         rows.append(analyze_case(
             thrust[i], command[i], list(row.segment_steps), tol=tol, window=window,
             burnout_step=int(getattr(row, "burnout_step", -1)),
-            nonfinite=bool(getattr(row, "nonfinite", False)), stop_at_burnout=stop_at_burnout))
+            nonfinite=bool(getattr(row, "nonfinite", False)), stop_at_burnout=stop_at_burnout,
+            unstart_steps=int(getattr(row, "unstart_steps", 0))))
     out = cases.reset_index(drop=True).copy()
     metrics = pd.DataFrame(rows)
     for col in metrics.columns:
@@ -154,7 +161,9 @@ def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, 
     out["converged"] = out["converged"].astype(bool)
     out["settle_step"] = out["settle_step"].astype(np.int64)
     out["n_steps_valid"] = out["n_steps_valid"].astype(np.int64)
-    if "thrust_min_N" in out and "thrust_max_N" in out:
+    if "feasible" in cases:  # decided by the engine (a trajectory: checked along the run)
+        out["feasible"] = cases["feasible"].to_numpy(bool)
+    elif "thrust_min_N" in out and "thrust_max_N" in out:
         out["feasible"] = [
             bool(np.all((np.asarray(c) >= lo) & (np.asarray(c) <= hi)))
             for c, lo, hi in zip(out["commands_N"], out["thrust_min_N"], out["thrust_max_N"],

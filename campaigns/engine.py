@@ -18,6 +18,7 @@ import pandas as pd
 from sfrj import commands, loop
 from sfrj.physics import params as P
 from sfrj.physics import plant
+from sfrj.physics.effects import EffectsConfig, make_effect_params
 
 from .plant_inputs import equilibrium_model
 
@@ -39,24 +40,111 @@ def table_hash() -> str:
     return "file-sha256:" + hashlib.sha256(default_table_path().read_bytes()).hexdigest()
 
 
+def effects_config(spec: dict) -> EffectsConfig:
+    """The static effect switches of a resolved spec (all off without ``[effects]``)."""
+    e = spec.get("effects")
+    if not e:
+        return EffectsConfig()
+    return EffectsConfig(
+        trajectory=e["trajectory"] != "constant", bounds=e["bounds"], knots=int(e["knots"]),
+        actuator=bool(e["actuator"]), actuator_delay=int(e["actuator_delay_steps"]),
+        fuel_lag=bool(e["fuel_lag"]), sensors=bool(e["sensors"]),
+        sensor_delay=tuple(int(d) for d in e["sensor_delay_steps"]),
+        faults=tuple(e["faults"]))
+
+
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
-    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05))
-                           ).with_controller(controller)
+    """The static loop options of a resolved spec, with the controller preset ``controller``."""
+    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
+                           effects=effects_config(spec)).with_controller(controller)
 
 
-def case_inputs(spec: dict, cases: pd.DataFrame) -> loop.CaseInputs:
-    """The batched loop inputs of a case table (one row per case)."""
+def profiles(spec: dict, cases: pd.DataFrame):
+    """``(altitude_profile, mach_profile)`` [n_cases, n_steps] of the spec's trajectory (None,
+    None for a constant one): a linear ramp in time from (altitude_m, mach) to
+    (altitude_end_m, mach_end), or the ``trajectory_table`` interpolated in time (held after
+    its last row)."""
+    e = spec.get("effects") or {}
+    kind = e.get("trajectory", "constant")
+    if kind == "constant":
+        return None, None
+    n, n_steps = len(cases), int(spec["steps"])
+    if kind == "ramp":
+        w = np.linspace(0.0, 1.0, n_steps)[None, :]
+        h0, h1 = cases["altitude_m"].to_numpy(float), cases["altitude_end_m"].to_numpy(float)
+        m0 = np.full(n, float(spec["mach"]))
+        m1 = cases["mach_end"].to_numpy(float)
+        return h0[:, None] + w * (h1 - h0)[:, None], m0[:, None] + w * (m1 - m0)[:, None]
+    tab = np.asarray(e["trajectory_table"], float)
+    t = np.arange(n_steps) * float(spec["dt_s"])
+    h = np.interp(t, tab[:, 0], tab[:, 1])
+    m = np.interp(t, tab[:, 0], tab[:, 2])
+    return np.broadcast_to(h, (n, n_steps)).copy(), np.broadcast_to(m, (n, n_steps)).copy()
+
+
+#: case-table column -> EffectParams field (per channel: three columns)
+_EFFECT_COLUMNS = {"tau_a_s": "tau_a", "rate_mm_s": "rate", "k_e": "k_e",
+                   "kappa_m2_s": "kappa", "beta": "beta", "fault_step": "fault_step",
+                   "fault_ke": "fault_ke", "fault_throat": "fault_throat"}
+_CHANNEL_COLUMNS = {"noise": ("noise_p_t4", "noise_X_CO", "noise_thrust"),
+                    "tau_s": ("tau_p_t4_s", "tau_X_CO_s", "tau_thrust_s")}
+
+
+def effect_params(spec: dict, cases: pd.DataFrame):
+    """The per-case :class:`EffectParams` of a case table (None without effects)."""
+    if not effects_config(spec).dynamic:
+        return None
+    vals = {field: cases[col].to_numpy(float) for col, field in _EFFECT_COLUMNS.items()
+            if col in cases}
+    for field, cols in _CHANNEL_COLUMNS.items():
+        if cols[0] in cases:
+            vals[field] = np.stack([cases[c].to_numpy(float) for c in cols], axis=1)
+    if "fault_step" not in vals:
+        vals["fault_step"] = np.full(len(cases), np.inf)
+    return make_effect_params(len(cases), **vals)
+
+
+def case_inputs(spec: dict, cases: pd.DataFrame, command=None) -> loop.CaseInputs:
+    """The batched loop inputs of a case table (one row per case); ``command`` [n_cases,
+    n_steps] overrides the piecewise-constant profile of ``commands_N``."""
     n_steps = int(spec["steps"])
-    cmd = np.stack([commands.piecewise(c, s, n_steps)
-                    for c, s in zip(cases["commands_N"], cases["segment_steps"], strict=True)])
+    if command is None:
+        command = np.stack([commands.piecewise(c, s, n_steps) for c, s in
+                            zip(cases["commands_N"], cases["segment_steps"], strict=True)])
+    alt_prof, mach_prof = profiles(spec, cases)
     return loop.make_cases(
-        command=cmd, altitude=cases["altitude_m"].to_numpy(float),
+        command=command, altitude=cases["altitude_m"].to_numpy(float),
         mach=float(spec.get("mach", P.MACH_0)), alpha=cases["alpha"].to_numpy(float),
         eta_c=cases["eta_c"].to_numpy(float), lam=cases["lam"].to_numpy(float),
         R_theta=cases["R_theta"].to_numpy(float), R_1=cases["R_1"].to_numpy(float),
         R_2=cases["R_2"].to_numpy(float), sigma_v=cases["sigma_v"].to_numpy(float),
         seed=cases["seed"].to_numpy(np.int64), case_id=cases["case_id"].to_numpy(np.int64),
+        effects=effect_params(spec, cases), altitude_profile=alt_prof, mach_profile=mach_prof,
     )
+
+
+def fraction_commands(spec: dict, cases: pd.DataFrame, eq) -> np.ndarray:
+    """The ``reachable-fraction`` rule: command_k = F_lo + f (F_hi - F_lo) [N] at each step,
+    with (F_lo, F_hi) the reachable range at nominal alpha and eta_c along the case's
+    trajectory (throughout the run's burn, as :func:`reachable_range`), evaluated at
+    ``effects.knots`` steps and linear in between; f the segment's fraction."""
+    n_steps = int(spec["steps"])
+    alt_prof, mach_prof = profiles(spec, cases)
+    if alt_prof is None:
+        alt_prof = np.repeat(cases["altitude_m"].to_numpy(float)[:, None], n_steps, axis=1)
+        mach_prof = np.full_like(alt_prof, float(spec["mach"]))
+    knots = int((spec.get("effects") or {}).get("knots", 17))
+    ks = loop.knot_steps(n_steps, knots)
+    h, m = alt_prof[:, ks], mach_prof[:, ks]
+    lo, hi = reachable_range(h.ravel(), mach=m.ravel(), equilibrium=eq,
+                             duration_s=n_steps * float(spec["dt_s"]))
+    lo, hi = lo.reshape(h.shape), hi.reshape(h.shape)
+    k = np.arange(n_steps)
+    lo_k = np.stack([np.interp(k, ks, row) for row in lo])
+    hi_k = np.stack([np.interp(k, ks, row) for row in hi])
+    frac = np.stack([commands.piecewise(f, s, n_steps) for f, s in
+                     zip(cases["command_fractions"], cases["segment_steps"], strict=True)])
+    return lo_k + frac * (hi_k - lo_k)
 
 
 def builtin_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
@@ -79,6 +167,15 @@ def _feasible_range(params, r_3_end, eq):
     lo = plant.solve(params, P.R0_MIN, r3, eq).thrust
     hi = plant.solve(params, P.R0_MAX, r3, eq).thrust
     return lo.max(axis=0), hi.min(axis=0)
+
+
+@jax.jit
+def _range_at(params, altitude, mach, r_3, eq):
+    """Reachable thrust [N] over the cowl travel of each case at its (altitude, mach, r_3)
+    [n_cases, n_knots], with its own alpha and eta_c."""
+    pr = jax.tree_util.tree_map(lambda a: a[:, None], params)
+    pr = P.make_params(altitude, mach, pr.alpha, pr.eta_c, pr.T_t0_override)
+    return plant.solve(pr, P.R0_MIN, r_3, eq).thrust, plant.solve(pr, P.R0_MAX, r_3, eq).thrust
 
 
 def reachable_range(altitude_m, *, mach=P.MACH_0, equilibrium="table", duration_s=50.0):
@@ -105,7 +202,16 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
     extra = {k: np.empty(n, dt) for k, dt in [
         ("thrust_min_N", float), ("thrust_max_N", float), ("table_clamped_steps", np.int64),
         ("nonfinite", bool), ("burnout_step", np.int64), ("n_steps_run", np.int64),
-        ("max_plant_residual", float)]}
+        ("max_plant_residual", float), ("unstart_steps", np.int64)]}
+    fxc = effects_config(spec)
+    if fxc.trajectory:
+        extra["feasible"] = np.empty(n, bool)
+    cmd_all = None
+    if spec["commands"]["rule"] == "reachable-fraction":
+        cmd_all = fraction_commands(spec, cases, eq)
+        starts = [np.r_[0, np.cumsum(s)[:-1]] for s in cases["segment_steps"]]
+        cases = cases.assign(commands_N=[list(map(float, c[st])) for c, st in
+                                         zip(cmd_all, starts, strict=True)])
     bounds_cols = {f"bound_{s}_{name}": np.empty(n) for s in ("lo", "hi")
                    for name in ("p_t4_Pa", "X_CO", "thrust_N")}
     hist_parts = []
@@ -115,18 +221,31 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         # (below it a case's numbers would depend on the batch size) and a multiple of the
         # device count, so that the loop is split over every device
         n_pad = loop.preferred_batch(len(sub)) - len(sub)
-        padded = sub.iloc[np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]]
-        ci = case_inputs(spec, padded)
+        rows = np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]
+        padded = sub.iloc[rows]
+        ci = case_inputs(spec, padded, None if cmd_all is None else cmd_all[idx][rows])
         hist, summ = loop.simulate(ci, loop_config(spec, ctrl), eq)
         keep = slice(0, len(sub))
         hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))
         ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)
         th = hist.thrust
         thrust[idx], command[idx] = th, hist.command
-        r3_end = jnp.asarray(hist.r_3[:, -1])
-        lo, hi = _feasible_range(ci.params, r3_end, eq)
+        if fxc.trajectory:
+            # the command must be reachable all along the trajectory: checked at the knots,
+            # with the case's own alpha and eta_c and its port radius there
+            ks = loop.knot_steps(n_steps, fxc.knots)
+            lo, hi = _range_at(ci.params, ci.altitude_profile[:, ks], ci.mach_profile[:, ks],
+                               jnp.asarray(hist.r_3[:, ks]), eq)
+            lo, hi = np.asarray(lo), np.asarray(hi)
+            c = hist.command[:, ks]
+            extra["feasible"][idx] = np.all((c >= lo) & (c <= hi), axis=1)
+            lo, hi = lo[:, -1], hi[:, -1]  # reported: the range at the last step
+        else:
+            r3_end = jnp.asarray(hist.r_3[:, -1])
+            lo, hi = _feasible_range(ci.params, r3_end, eq)
         extra["thrust_min_N"][idx] = np.asarray(lo)
         extra["thrust_max_N"][idx] = np.asarray(hi)
+        extra["unstart_steps"][idx] = np.asarray(summ.unstart_steps)
         extra["table_clamped_steps"][idx] = np.asarray(summ.table_clamped_steps)
         burn = np.asarray(summ.burnout_step)
         extra["burnout_step"][idx] = burn
@@ -170,4 +289,15 @@ def _histories(case_ids: np.ndarray, h: loop.StepOut, spec: dict) -> pd.DataFram
     for i in range(h.Theta.shape[-2]):
         for j in range(h.Theta.shape[-1]):
             cols[f"Theta_{i}_{j}"] = h.Theta[..., i, j].ravel()
+    if spec.get("effects"):  # the effects' columns (docs/contracts.md §5), only when asked for
+        cols["inlet_margin"] = h.inlet_margin.ravel()
+        cols["unstart"] = (h.inlet_margin < 0.0).ravel()
+        for name, col in (("altitude", "altitude_m"), ("mach", "mach"), ("r_0_cmd", "r_0_cmd_m"),
+                          ("rate_limited", "rate_limited"), ("rdot_e", "rdot_e_m_s")):
+            a = getattr(h, name)
+            if a is not None:
+                cols[col] = a.ravel()
+        if h.y_meas is not None:
+            for j, col in enumerate(("p_t4_meas_Pa", "X_CO_meas", "thrust_meas_N")):
+                cols[col] = h.y_meas[..., j].ravel()
     return pd.DataFrame(cols)

@@ -36,7 +36,7 @@ import numpy as np
 from . import spec as specmod
 from .analysis import analyze_chunk
 from .errors import BadInput
-from .sampling import ENGINE_COLUMNS, check_draws, sample_cases
+from .sampling import check_draws, engine_columns, sample_cases
 from .store import Store, StoreError, now
 
 BACKENDS = ("local", "joblib", "dask")
@@ -106,7 +106,7 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
 
     needs_reach = spec["commands"]["rule"] == "reachable-uniform"
     inputs = sample_cases(spec, ids, reachable=reachable if needs_reach else None)
-    engine_in = inputs[list(ENGINE_COLUMNS)]
+    engine_in = inputs[list(engine_columns(spec))]
     if n_pad:
         filler = engine_in.iloc[[n - 1] * n_pad].copy()
         # spare ids beyond the campaign: never a real case, so nothing is duplicated

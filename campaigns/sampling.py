@@ -16,15 +16,29 @@ import pandas as pd
 from scipy import stats
 
 from .errors import BadInput, in_range, interval
-from .spec import PARAMS, sweep_points
+from .spec import EFFECT_PARAMS, PARAMS, active_effect_params, sweep_points
 
 #: fixed stream number of every random quantity (never renumber: it would change old campaigns)
 STREAMS = {"alpha": 1, "eta_c": 2, "altitude_m": 3, "lam": 4, "R_theta": 5, "R_1": 6, "R_2": 7,
-           "sigma_v": 8, "commands": 100}
+           "sigma_v": 8, "commands": 100,
+           # plant effects (sampled only when their effect is on: spec.active_effect_params)
+           "altitude_end_m": 9, "mach_end": 10, "tau_a_s": 11, "rate_mm_s": 12, "k_e": 13,
+           "kappa_m2_s": 14, "beta": 15, "noise_p_t4": 16, "noise_X_CO": 17, "noise_thrust": 18,
+           "tau_p_t4_s": 19, "tau_X_CO_s": 20, "tau_thrust_s": 21, "fault_step": 22,
+           "fault_ke": 23, "fault_throat": 24}
 
 #: the columns the engine's ``run_chunk`` reads, in order
 ENGINE_COLUMNS = ("case_id", "seed", "alpha", "eta_c", "altitude_m", "commands_N",
                   "segment_steps", "controller", "lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+
+def engine_columns(spec: dict) -> tuple[str, ...]:
+    """The columns ``run_chunk`` reads for ``spec``: :data:`ENGINE_COLUMNS` and the active
+    effect magnitudes (and the command fractions of the ``reachable-fraction`` rule)."""
+    extra = tuple(active_effect_params(spec))
+    if spec["commands"]["rule"] == "reachable-fraction":
+        extra += ("command_fractions",)
+    return ENGINE_COLUMNS + extra
 
 
 def case_rng(seed: int, case_id: int, stream: int) -> np.random.Generator:
@@ -65,7 +79,7 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
         return np.full(case_ids.shape, float(_constant(dist)))
     out = np.array([law.rvs(random_state=case_rng(spec["seed"], c, STREAMS[name]))
                     for c in case_ids], dtype=float)
-    _, lo, hi, lo_open, unit = PARAMS[name]
+    _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
     bad = ~in_range(out, lo, hi, lo_open)
     if bad.any():
         i = int(np.argmax(bad))
@@ -119,6 +133,10 @@ def sample_cases(spec: dict, case_ids: Iterable[int], reachable: Callable | None
     cols: dict = {"case_id": ids, "seed": np.full(ids.shape, spec["seed"], dtype=np.int64)}
     for name in PARAMS:
         cols[name] = draw_param(spec, name, ids)
+    for name in active_effect_params(spec):
+        cols[name] = draw_param(spec, name, ids)
+    if "fault_step" in cols:
+        cols["fault_step"] = np.floor(cols["fault_step"])  # a step: drawn, then floored
     points = sweep_points(spec)
     if points:
         which = [points[int(c) % len(points)] for c in ids]
@@ -129,6 +147,11 @@ def sample_cases(spec: dict, case_ids: Iterable[int], reachable: Callable | None
     cmd = spec["commands"]
     if cmd["rule"] == "fixed":
         commands = [list(cmd["values_N"]) for _ in ids]
+    elif cmd["rule"] == "reachable-fraction":
+        # the commands follow the reachable range along the run: the engine computes them
+        # (and records commands_N, the command at each segment's start)
+        commands = [[float("nan")] * len(cmd["fractions"]) for _ in ids]
+        cols["command_fractions"] = [list(cmd["fractions"]) for _ in ids]
     else:
         if reachable is None:
             raise ValueError("the reachable-uniform rule needs engine.reachable_range")

@@ -89,6 +89,33 @@ PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
     "R_2": (1.0, 0.0, None, True, ""),
     "sigma_v": (1e-3, 0.0, None, False, ""),
 }
+#: per-case magnitudes of the plant effects (docs/dynamics.md): nominal, lo, hi, lo_open, unit,
+#: and the [effects] switch that needs them. A resolved spec has them in ``params`` only when
+#: that effect is on (so specs without effects resolve, hash and sample exactly as before).
+EFFECT_PARAMS: dict[str, tuple[float, float | None, float | None, bool, str, str]] = {
+    "altitude_end_m": (ALTITUDE_NOMINAL_M, plant_inputs.ALTITUDE_KM[0] * 1e3,
+                       plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m", "ramp"),
+    "mach_end": (MACH_0, plant_inputs.MACH[0], plant_inputs.MACH[1], False, "", "ramp"),
+    "tau_a_s": (0.0, 0.0, 5.0, False, "s", "actuator"),
+    "rate_mm_s": (1e9, 0.0, 1e9, True, "mm/s", "actuator"),
+    "k_e": (1.0, 0.0, 10.0, True, "", "actuator"),
+    "kappa_m2_s": (1e-7, 0.0, 1e-4, True, "m^2/s", "fuel_lag"),
+    "beta": (0.0, 0.0, 1.0, False, "", "fuel_lag"),
+    "noise_p_t4": (0.0, 0.0, 0.5, False, "", "sensors"),
+    "noise_X_CO": (0.0, 0.0, 0.5, False, "", "sensors"),
+    "noise_thrust": (0.0, 0.0, 0.5, False, "", "sensors"),
+    "tau_p_t4_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
+    "tau_X_CO_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
+    "tau_thrust_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
+    "fault_step": (500.0, 0.0, 1e7, False, "steps", "faults"),
+    "fault_ke": (1.0, 0.0, 10.0, True, "", "effectiveness"),
+    "fault_throat": (0.0, -0.5, 0.5, False, "", "throat"),
+}
+TRAJECTORIES = ("constant", "ramp", "table")
+_EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "knots": int,
+                "actuator": bool, "actuator_delay_steps": int, "fuel_lag": bool, "sensors": bool,
+                "sensor_delay_steps": list, "faults": list}
+
 #: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
 SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
 
@@ -97,12 +124,13 @@ CONTROLLERS = tuple(PRESETS)
 EQUILIBRIA = ("table", "cantera")
 HISTORIES = ("all", "none")
 DISTS = ("normal", "truncnorm", "uniform", "fixed")
-RULES = ("fixed", "reachable-uniform")
+RULES = ("fixed", "reachable-uniform", "reachable-fraction")
 
 _TOP = {
     "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
     "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
     "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
+    "effects": dict,
 }
 _DIST_KEYS = {
     "normal": ("mean", "std"),
@@ -113,6 +141,7 @@ _DIST_KEYS = {
 _COMMAND_KEYS = {
     "fixed": {"rule": str, "values_N": list, "segment_steps": list},
     "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "segment_steps": list},
+    "reachable-fraction": {"rule": str, "fractions": list, "segment_steps": list},
 }
 
 DEFAULTS = {
@@ -237,7 +266,7 @@ def _unknown(field_prefix: str, table: dict, allowed) -> None:
 
 
 def _check_value(field: str, x: float, name: str) -> float:
-    _, lo, hi, lo_open, unit = PARAMS[name]
+    _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
     if not in_range(x, lo, hi, lo_open):
         raise BadInput(field, x, interval(lo, hi, lo_open, unit))
     return x
@@ -318,6 +347,19 @@ def _resolve_commands(raw, steps: int) -> dict:
         seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), len(vals),
                                 steps)
         return {"rule": rule, "values_N": vals, "segment_steps": seg}
+    if rule == "reachable-fraction":
+        if "fractions" not in raw:
+            raise BadInput("commands.fractions", None, "a non-empty list of fractions in [0, 1]")
+        fr = _check_type("commands.fractions", raw["fractions"], list)
+        if not fr:
+            raise BadInput("commands.fractions", fr, "a non-empty list of fractions in [0, 1]")
+        fr = [_check_type(f"commands.fractions[{i}]", v, float) for i, v in enumerate(fr)]
+        for i, v in enumerate(fr):
+            if not 0.0 <= v <= 1.0:
+                raise BadInput(f"commands.fractions[{i}]", v, "[0, 1] (of the reachable range)")
+        seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), len(fr),
+                                steps)
+        return {"rule": rule, "fractions": fr, "segment_steps": seg}
     n = _int_at_least("commands.n_commands", raw.get("n_commands", 5), 1)
     margin = _check_type("commands.margin", raw.get("margin", 0.05), float)
     if not 0 <= margin < 0.5:
@@ -341,6 +383,83 @@ def _resolve_sweep(raw) -> dict:
     if not out:
         raise BadInput("sweep", raw, "a table param -> non-empty list of values")
     return out
+
+
+def _resolve_effects(raw, steps: int) -> dict:
+    """The ``[effects]`` table, every switch filled in (docs/dynamics.md)."""
+    from sfrj.physics.effects import FAULTS
+
+    raw = _check_type("effects", raw, dict)
+    _unknown("effects.", raw, _EFFECT_KEYS)
+    val = {k: _check_type(f"effects.{k}", raw[k], t) for k, t in _EFFECT_KEYS.items() if k in raw}
+    out = {"trajectory": val.get("trajectory", "constant"), "bounds": val.get("bounds", "follow"),
+           "knots": val.get("knots", 17), "actuator": val.get("actuator", False),
+           "actuator_delay_steps": val.get("actuator_delay_steps", 0),
+           "fuel_lag": val.get("fuel_lag", False), "sensors": val.get("sensors", False),
+           "sensor_delay_steps": val.get("sensor_delay_steps", [0, 0, 0]),
+           "faults": val.get("faults", [])}
+    if out["trajectory"] not in TRAJECTORIES:
+        raise BadInput("effects.trajectory", out["trajectory"], "one of " + ", ".join(TRAJECTORIES))
+    if out["bounds"] not in ("follow", "frozen"):
+        raise BadInput("effects.bounds", out["bounds"], "one of follow, frozen")
+    if not 2 <= out["knots"] <= 1000:
+        raise BadInput("effects.knots", out["knots"], "an integer in [2, 1000]")
+    if not 0 <= out["actuator_delay_steps"] <= 100:
+        raise BadInput("effects.actuator_delay_steps", out["actuator_delay_steps"],
+                       "an integer in [0, 100] steps")
+    d = out["sensor_delay_steps"]
+    if len(d) != 3 or any(isinstance(x, bool) or not isinstance(x, int) or not 0 <= x <= 100
+                          for x in d):
+        raise BadInput("effects.sensor_delay_steps", d,
+                       "a list of 3 integers in [0, 100] steps (p_t4, X_CO, thrust)")
+    for i, f in enumerate(out["faults"]):
+        if f not in FAULTS:
+            raise BadInput(f"effects.faults[{i}]", f, "one of " + ", ".join(FAULTS))
+    out["faults"] = sorted(set(out["faults"]), key=FAULTS.index)
+    if out["trajectory"] == "table":
+        out["trajectory_table"] = _resolve_trajectory_table(val.get("trajectory_table"))
+    elif "trajectory_table" in val:
+        raise BadInput("effects.trajectory_table", "<table>", 'only with trajectory = "table"')
+    return out
+
+
+def _resolve_trajectory_table(rows) -> list[list[float]]:
+    field = "effects.trajectory_table"
+    if not rows:
+        raise BadInput(field, rows, "a list of [t_s, altitude_m, mach] rows, t_s from 0 up")
+    out = []
+    for i, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != 3:
+            raise BadInput(f"{field}[{i}]", row, "a row [t_s, altitude_m, mach]")
+        t, h, m = (_check_type(f"{field}[{i}]", x, float) for x in row)
+        lo_h, hi_h = (x * 1e3 for x in plant_inputs.ALTITUDE_KM)
+        if not lo_h <= h <= hi_h:
+            raise BadInput(f"{field}[{i}].altitude_m", h, interval(lo_h, hi_h, unit="m"))
+        if not plant_inputs.MACH[0] <= m <= plant_inputs.MACH[1]:
+            raise BadInput(f"{field}[{i}].mach", m, interval(*plant_inputs.MACH))
+        if (i == 0 and t != 0.0) or (i > 0 and t <= out[-1][0]):
+            raise BadInput(f"{field}[{i}].t_s", t, "0 for the first row, then increasing [s]")
+        out.append([t, h, m])
+    return out
+
+
+def effect_needs(effects: dict | None) -> set[str]:
+    """The switches of a resolved ``[effects]`` that need magnitudes in ``params``."""
+    if not effects:
+        return set()
+    needs = {k for k in ("actuator", "fuel_lag", "sensors") if effects[k]}
+    if effects["trajectory"] == "ramp":
+        needs.add("ramp")
+    if effects["faults"]:
+        needs.add("faults")
+        needs |= set(effects["faults"]) & {"effectiveness", "throat"}
+    return needs
+
+
+def active_effect_params(spec: dict) -> list[str]:
+    """The effect magnitudes a resolved spec samples (in :data:`EFFECT_PARAMS` order)."""
+    needs = effect_needs(spec.get("effects"))
+    return [name for name, row in EFFECT_PARAMS.items() if row[5] in needs]
 
 
 def sweep_points(spec: dict) -> list[tuple[str, float]]:
@@ -391,9 +510,22 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     spec["convergence"] = {"tol": tol, "window": window}
 
     params = _check_type("params", raw.get("params", {}), dict)
-    _unknown("params.", params, PARAMS)
+    if "effects" in raw:
+        spec["effects"] = _resolve_effects(raw["effects"], spec["steps"])
+    active = active_effect_params(spec)
+    for name in params:
+        if name in EFFECT_PARAMS and name not in active:
+            need = EFFECT_PARAMS[name][5]
+            switch = {"ramp": 'effects.trajectory = "ramp"',
+                      "effectiveness": 'effects.faults = ["effectiveness"]',
+                      "throat": 'effects.faults = ["throat"]',
+                      "faults": "effects.faults (non-empty)"}.get(need, f"effects.{need} = true")
+            raise BadInput(f"params.{name}", params[name], f"used only with {switch}")
+    _unknown("params.", params, [*PARAMS, *active])
     spec["params"] = {name: _resolve_param(name, params.get(name, PARAMS[name][0]))
                       for name in PARAMS}
+    for name in active:
+        spec["params"][name] = _resolve_param(name, params.get(name, EFFECT_PARAMS[name][0]))
 
     spec["commands"] = _resolve_commands(raw.get("commands"), spec["steps"])
     shortest = min(spec["commands"]["segment_steps"])
