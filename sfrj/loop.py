@@ -361,6 +361,64 @@ def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     return hist, jax.vmap(_summary)(hist, bounds)
 
 
+class OpenLoopOut(NamedTuple):
+    """Per-step outputs of :func:`open_loop` ([case, step]; None where the effect is off)."""
+
+    thrust: jax.Array  # true thrust [N]
+    u: jax.Array  # the input given
+    r_0: jax.Array  # applied cowl radius [m]
+    r_3: jax.Array
+    p_t4: jax.Array
+    X_CO: jax.Array
+    inlet_margin: jax.Array
+    y_meas: jax.Array | None
+    rdot_e: jax.Array | None
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def open_loop(cases: CaseInputs, u, cfg: LoopConfig, eq) -> OpenLoopOut:
+    """The plant with its effects (``cfg.effects``) driven by a given input ``u`` [n_cases,
+    n_steps] instead of a controller: e.g. the response of thrust to a cowl step through the
+    actuator, the fuel lag and the sensors (``sfrj plant --step-response``). Step k applies
+    ``u[k]`` after the plant is solved, as the closed loop does."""
+    fxc = cfg.effects
+
+    def init(case):
+        pr = case.params if not fxc.trajectory else params_at(case.params, case, 0)
+        first = plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)
+        dyn = (fx.init_state(fxc, case.effects, measured(first), first.rdot) if fxc.dynamic
+               else fx.DynState())
+        eps = sensor_noise(case, cfg.n_steps) if fxc.sensors else None
+        return PlantState(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False),
+                          jnp.asarray(0.0), dyn), eps
+
+    ps0, eps = jax.vmap(init)(cases)
+    fx_p = cases.effects
+
+    def step(ps, inp):
+        k, u_k, e_k, h_k, M_k = inp
+        pr = (cases.params if not fxc.trajectory
+              else replace(cases.params, altitude=h_k, mach=M_k))
+        o, r_0 = jax.vmap(lambda p, s, e: _plant_solve(p, s, k, e, cfg, eq))(pr, ps, fx_p)
+        y_m = None
+        if fxc.sensors:
+            y_m, dyn = jax.vmap(lambda e, d, y, n: fx.sense(fxc, e, d, y, n, cfg.dt))(
+                fx_p, ps.dyn, jax.vmap(measured)(o), e_k)
+            ps = ps._replace(dyn=dyn)
+        nxt, _ = jax.vmap(lambda s, o_, u_, e: _plant_advance(s, o_, u_, k, e, cfg))(
+            ps, o, u_k, fx_p)
+        out = OpenLoopOut(o.thrust, u_k, r_0, ps.r_3, o.p_t4, o.X_CO, o.inlet_margin, y_m,
+                          ps.dyn.rdot_e if fxc.fuel_lag else None)
+        return nxt, out
+
+    u = jnp.asarray(u, jnp.float64)
+    xs = (jnp.arange(cfg.n_steps), u.T, None if eps is None else jnp.swapaxes(eps, 0, 1),
+          None if not fxc.trajectory else cases.altitude_profile.T,
+          None if not fxc.trajectory else cases.mach_profile.T)
+    _, hist = jax.lax.scan(step, ps0, xs)
+    return jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), hist)
+
+
 #: smallest batch per device: XLA rounds batches of 1-2 cases differently (at 1e-13 N), so a
 #: case's numbers are bitwise independent of its batch only from 4 cases up (the campaign engine
 #: pads smaller batches to this size)

@@ -53,6 +53,24 @@ def register(sub):
                    help="cowl radius [mm] (47.88-59.28)")
     p.add_argument("--r3-mm", type=_num, default=P.R3_INITIAL * 1e3,
                    help="fuel-port radius [mm] (59.2-68.6)")
+    s = p.add_argument_group("dynamic response (--step-response; docs/dynamics.md)")
+    s.add_argument("--step-response", action="store_true",
+                   help="thrust after a cowl step, with the effects below, next to the "
+                        "quasi-static plant (starts at the nominal cowl, ignition)")
+    s.add_argument("--step-mm", type=_num, default=1.0,
+                   help="cowl closing step [mm] (u units; -5.7..5.7, negative opens) [1]")
+    s.add_argument("--step-at", type=_num, default=20, help="step of the cowl step [20]")
+    s.add_argument("--steps", type=_num, default=400, help="steps of 0.05 s [400]")
+    s.add_argument("--tau-a-s", type=_num, default=None, help="actuator lag [s] (0-5)")
+    s.add_argument("--rate-mm-s", type=_num, default=None, help="actuator rate limit [mm/s]")
+    s.add_argument("--delay-steps", type=_num, default=None, help="actuator delay [steps]")
+    s.add_argument("--k-e", type=_num, default=None, help="cowl effectiveness (0, 10]")
+    s.add_argument("--kappa-m2-s", type=_num, default=None,
+                   help="fuel thermal diffusivity [m^2/s]: turns the fuel lag on")
+    s.add_argument("--beta", type=_num, default=None,
+                   help="instant share of the regression [0, 1] (fuel lag) [0]")
+    s.add_argument("--every", type=_num, default=20, help="table row every N steps [20]")
+    s.add_argument("--plot", metavar="FILE.png", default=None, help="also draw the response")
     p.set_defaults(func=cmd_plant)
 
     e = sub.add_parser("envelope", help="reachable thrust range over the cowl travel and burn")
@@ -77,6 +95,8 @@ def _setup(args, **extra):
 
 
 def cmd_plant(args) -> int:
+    if args.step_response:
+        return cmd_step_response(args)
     v, pr, cfg, eq = _setup(args, r0_mm=args.r0_mm, r3_mm=args.r3_mm)
     from sfrj.physics import plant
 
@@ -118,3 +138,88 @@ def cmd_envelope(args) -> int:
         for r in rows:
             print(f"{r['altitude_km']:12.1f} {r['thrust_min_N']:13.1f} {r['thrust_max_N']:13.1f}")
     return 0
+
+
+def cmd_step_response(args) -> int:
+    """``sfrj plant --step-response``: the open-loop thrust response to a cowl step through the
+    actuator and the fuel lag (:func:`sfrj.loop.open_loop`), next to the quasi-static plant."""
+    from ..errors import BadInput, check_range
+
+    v, pr, cfg, eq = _setup(args)
+    n = int(check_range("--steps", args.steps, 2, 100000))
+    at = int(check_range("--step-at", args.step_at, 0, n - 1))
+    du = check_range("--step-mm", args.step_mm, P.U_MIN, P.U_MAX, "mm")
+    every = int(check_range("--every", args.every, 1, n))
+    for flag in ("steps", "step_at", "every", "delay_steps"):
+        x = getattr(args, flag)
+        if x is not None and float(x) != int(float(x)):
+            raise BadInput(f"--{flag.replace('_', '-')}", x, "an integer")
+    eff = {}
+    if args.tau_a_s is not None:
+        eff["tau_a"] = check_range("--tau-a-s", args.tau_a_s, 0.0, 5.0, "s")
+    if args.rate_mm_s is not None:
+        eff["rate"] = check_range("--rate-mm-s", args.rate_mm_s, 0.0, 1e9, "mm/s", lo_open=True)
+    if args.k_e is not None:
+        eff["k_e"] = check_range("--k-e", args.k_e, 0.0, 10.0, lo_open=True)
+    delay = 0 if args.delay_steps is None else int(check_range("--delay-steps",
+                                                               args.delay_steps, 0, 100))
+    lag = args.kappa_m2_s is not None or args.beta is not None
+    if args.kappa_m2_s is not None:
+        eff["kappa"] = check_range("--kappa-m2-s", args.kappa_m2_s, 0.0, 1e-4, "m^2/s",
+                                   lo_open=True)
+    if args.beta is not None:
+        eff["beta"] = check_range("--beta", args.beta, 0.0, 1.0)
+    actuator = bool(set(eff) & {"tau_a", "rate", "k_e"}) or delay > 0
+
+    from sfrj import loop
+    from sfrj.physics.effects import EffectsConfig
+
+    fxc = EffectsConfig(actuator=actuator, actuator_delay=delay, fuel_lag=lag)
+    cases = loop.make_cases(command=np.zeros(n), altitude=float(pr.altitude),
+                            mach=float(pr.mach), alpha=float(pr.alpha), eta_c=float(pr.eta_c),
+                            effects=eff or None)
+    u = np.zeros((1, n))
+    u[:, at:] = du
+    base = loop.LoopConfig(n_steps=n, plant=cfg)
+    dyn = loop.open_loop(cases, u, loop.replace(base, effects=fxc), eq)
+    qs = loop.open_loop(loop.replace(cases, effects=None), u, base, eq)
+    t = np.arange(n) * base.dt
+    res = {"altitude_km": v["altitude_km"], "mach": v["mach"], "step_mm": du, "step_at": at,
+           "effects": {"actuator": actuator, "delay_steps": delay, "fuel_lag": lag, **eff},
+           "t_s": t.tolist(), "u": u[0].tolist(),
+           "r_0_mm": (np.asarray(dyn.r_0)[0] * 1e3).tolist(),
+           "thrust_N": np.asarray(dyn.thrust)[0].tolist(),
+           "thrust_quasi_static_N": np.asarray(qs.thrust)[0].tolist()}
+    if args.plot:
+        _plot_step(res, args.plot)
+    if args.json:
+        emit_json(res)
+    else:
+        print(f"{'t_s':>7s} {'u':>6s} {'r_0_mm':>8s} {'thrust_N':>9s} {'quasi-static_N':>15s}")
+        for k in range(0, n, every):
+            print(f"{t[k]:7.2f} {res['u'][k]:6.2f} {res['r_0_mm'][k]:8.3f} "
+                  f"{res['thrust_N'][k]:9.3f} {res['thrust_quasi_static_N'][k]:15.3f}")
+    return 0
+
+
+def _plot_step(res: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..store import _atomic
+
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+    a1.plot(res["t_s"], res["thrust_quasi_static_N"], "--", label="quasi-static")
+    a1.plot(res["t_s"], res["thrust_N"], label="with effects")
+    a1.set_ylabel("thrust [N]")
+    a1.legend()
+    a2.plot(res["t_s"], res["r_0_mm"])
+    a2.set_ylabel("applied r_0 [mm]")
+    a2.set_xlabel("t [s]")
+    fig.suptitle(f"cowl step {res['step_mm']:g} mm at {res['altitude_km']:g} km, "
+                 f"M {res['mach']:g}")
+    fig.tight_layout()
+    _atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
+    plt.close(fig)
