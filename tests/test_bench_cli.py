@@ -17,9 +17,10 @@ def test_bench_tiny_reports_every_kernel(capsys):
     assert rc == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("batch_case_steps_per_s", "reference_case_steps_per_s", "speedup", "compile_s",
-                "floor_case_steps_per_s", "batch_s", "floor_s", "one_device_s", "devices"):
+                "floor_case_steps_per_s", "batch_s", "floor_s", "one_device_s", "devices",
+                "effects_s", "effects_vs_batch"):
         assert key in r and r[key] is not None, key
-    assert set(r["kernels"]) == {"batch", "floor", "one_device"}
+    assert set(r["kernels"]) == {"batch", "floor", "one_device", "effects"}
     assert r["kernels"]["floor"].get("accepted_fraction") is None  # the floor computes no gain
     assert 0.0 < r["kernels"]["batch"]["accepted_fraction"] <= 1.0
     # the reference loop (direct Cantera) and the batch agree on the same cases

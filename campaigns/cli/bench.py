@@ -106,20 +106,44 @@ def _batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool) -> di
                 "one_device": (dmac, one_device)}
     if sda:
         variants["sda"] = (loop.replace(dmac, gain="sda"), loop.simulate)
+    variants["effects"] = (dmac, loop.simulate)
+    fx_cases, fxc = _with_every_effect(cases, n_steps)
     out = {}
     for name, (ccfg, fn) in variants.items():
-        cfg = loop.LoopConfig(n_steps=n_steps, controller=ccfg)
+        c_in = fx_cases if name == "effects" else cases
+        cfg = loop.LoopConfig(n_steps=n_steps, controller=ccfg,
+                              effects=fxc if name == "effects" else loop.EffectsConfig())
         jax.clear_caches()  # each variant's compile time on its own
         t0 = time.perf_counter()
-        compiled = fn.lower(cases, cfg, eq).compile()
+        compiled = fn.lower(c_in, cfg, eq).compile()
         compile_s = time.perf_counter() - t0
-        first, runs, res = _timed(lambda c=compiled: c(cases, eq), repeats)
+        first, runs, res = _timed(lambda c=compiled, ci=c_in: c(ci, eq), repeats)
         st = _stats(runs, case_steps)
         st.update(compile_s=compile_s, first_run_s=first)
         if name != "floor":
             st["accepted_fraction"] = float(np.mean(np.asarray(res[0].gain_accepted)))
         out[name] = st
     return out
+
+
+def _with_every_effect(cases, n_steps: int):
+    """The ``effects`` kernel's inputs: the same cases with every effect on (a 23 -> 36 km
+    climb, actuator with lag, rate limit and one step of delay, fuel lag, sensors with lag,
+    delay and noise, an effectiveness and a throat fault at mid-run)."""
+    import jax.numpy as jnp
+
+    from sfrj import loop
+    from sfrj.physics.effects import EffectsConfig, make_effect_params
+
+    n = cases.command.shape[0]
+    fxc = EffectsConfig(trajectory=True, actuator=True, actuator_delay=1, fuel_lag=True,
+                        sensors=True, sensor_delay=(0, 0, 1), faults=("effectiveness", "throat"))
+    eff = make_effect_params(n, tau_a=0.1, rate=10.0, k_e=1.0, kappa=1e-7, beta=0.3,
+                             noise=[0.005, 0.02, 0.005], tau_s=[0.1, 0.0, 0.0],
+                             fault_step=n_steps // 2, fault_ke=0.7, fault_throat=0.02)
+    alt = jnp.broadcast_to(jnp.linspace(23e3, 36e3, n_steps), (n, n_steps))
+    mach = jnp.broadcast_to(cases.params.mach[:, None], (n, n_steps))
+    return loop.replace(cases, effects=eff, altitude_profile=alt, mach_profile=mach), fxc
 
 
 # --- the reference: case by case in Python, Cantera and scipy (sfrj.reference) ---------------
@@ -177,6 +201,8 @@ def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=100, sda=
         "batch_s": b["batch"]["median_s"],
         "floor_s": b["floor"]["median_s"],
         "one_device_s": b["one_device"]["median_s"],
+        "effects_s": b["effects"]["median_s"],
+        "effects_vs_batch": b["effects"]["median_s"] / b["batch"]["median_s"],
         "devices": jax.device_count(), "split": loop.shard_count(n_cases),
         "cases": n_cases, "steps": n_steps, "repeats": repeats,
         "kernels": b, "reference": ref,
