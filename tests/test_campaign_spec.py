@@ -8,7 +8,8 @@ from campaigns import spec as S
 from campaigns.errors import BadInput
 
 BUILTINS = ("step", "double-step", "sensitivity", "mc-alpha-eta", "mc-altitude-thrust",
-            "full-burn")
+            "full-burn", "climb-23-36", "mach-ramp", "actuator-lag", "fuel-lag", "sensor-noise",
+            "faults")
 
 
 def test_builtins_resolve_and_are_idempotent():
