@@ -8,6 +8,7 @@ asked, the long-format histories of product.md §5.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import jax
@@ -42,8 +43,14 @@ def table_hash() -> str:
 
 
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
-    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05))
-                           ).with_controller(controller)
+    """The loop's static options: the preset ``controller`` (``sfrj.loop.PRESETS``) with the
+    spec's ``controller_options`` (DMAC fields such as ``noise_variance``, ``gain``) over it."""
+    cfg = loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05))
+                          ).with_controller(controller)
+    options = spec.get("controller_options") or {}
+    if options and cfg.controller.kind == "dmac":
+        cfg = cfg.with_controller(replace(cfg.controller, **options))
+    return cfg
 
 
 def case_inputs(spec: dict, cases: pd.DataFrame) -> loop.CaseInputs:

@@ -5,6 +5,11 @@ Every sampled quantity of case ``i`` draws from its own generator
 (:data:`STREAMS`). So a case's inputs depend neither on the chunk it falls in, nor on the backend,
 nor on where a resume happened, nor on which *other* parameters are random.
 (The engine derives the excitation-noise key from (seed, case id) itself.)
+
+A distribution with ``group = G`` is drawn per group of ``G`` consecutive case ids instead: case
+``i`` takes the draw of ``SeedSequence([seed, i // G, stream])``, shared by its group (with
+``G = 1`` that is the per-case stream above). The paper's MC2 uses it for the altitude: five
+cases (five commands, each from its own case stream) per altitude draw.
 """
 
 from __future__ import annotations
@@ -63,8 +68,13 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     law = frozen(dist)
     if law is None:
         return np.full(case_ids.shape, float(_constant(dist)))
-    out = np.array([law.rvs(random_state=case_rng(spec["seed"], c, STREAMS[name]))
-                    for c in case_ids], dtype=float)
+    group = int(dist.get("group", 1))
+    draws: dict[int, float] = {}  # one draw per stream id (a group's cases share it)
+    for c in case_ids:
+        j = int(c) // group
+        if j not in draws:
+            draws[j] = law.rvs(random_state=case_rng(spec["seed"], j, STREAMS[name]))
+    out = np.array([draws[int(c) // group] for c in case_ids], dtype=float)
     _, lo, hi, lo_open, unit = PARAMS[name]
     bad = np.zeros(out.shape, bool)
     if lo is not None:
@@ -91,7 +101,8 @@ def check_draws(spec: dict) -> None:
 def reachable_commands(spec: dict, case_ids, altitude_m: np.ndarray,
                        reachable: Callable) -> list[list[float]]:
     """The ``reachable-uniform`` rule: ``n_commands`` uniform draws per case in the reachable
-    range at its altitude, less ``margin`` of the width at each end [N].
+    range ``[a, b]`` at its altitude less the margin ``m`` at each end [N]: ``[a + m (b - a),
+    b - m (b - a)]`` (``margin_mode = "width"``) or ``[(1 + m) a, (1 - m) b]`` (``"relative"``).
 
     ``reachable(altitude_m, mach=..., equilibrium=...) -> (thrust_min_N, thrust_max_N)``.
     """
@@ -100,10 +111,22 @@ def reachable_commands(spec: dict, case_ids, altitude_m: np.ndarray,
                        equilibrium=spec["equilibrium"])
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     m = cmd["margin"]
+    case_ids = [int(c) for c in case_ids]
+    relative = cmd.get("margin_mode", "width") == "relative"
+    if relative:
+        lo_r, hi_r = (1.0 + m) * lo, (1.0 - m) * hi
+        if np.any(lo_r > hi_r):
+            i = int(np.argmax(lo_r > hi_r))
+            raise BadInput("commands.margin", m, f"a margin that leaves a non-empty range "
+                           f"(case {case_ids[i]}: [{lo_r[i]:.4g}, {hi_r[i]:.4g}] N)")
     out = []
-    for c, a, b in zip(case_ids, lo, hi, strict=True):
+    for i, c in enumerate(case_ids):
         u = case_rng(spec["seed"], c, STREAMS["commands"]).uniform(size=cmd["n_commands"])
-        out.append([float(a + (b - a) * (m + (1.0 - 2.0 * m) * x)) for x in u])
+        if relative:
+            out.append([float(lo_r[i] + (hi_r[i] - lo_r[i]) * x) for x in u])
+        else:  # the width reading, written exactly as before margin_mode existed
+            a, b = lo[i], hi[i]
+            out.append([float(a + (b - a) * (m + (1.0 - 2.0 * m) * x)) for x in u])
     return out
 
 

@@ -37,9 +37,21 @@ Schema (every key optional unless noted; defaults in brackets)::
     R_theta = 100.0                # [1e2] RLS initial information R_Theta      (DMAC)
     R_1 = 1.0                      # [1] LQI state weight R_1 (times I)         (DMAC)
     R_2 = 1.0                      # [1] LQI input weight R_2                   (DMAC)
-    sigma_v = 1e-3                 # [1e-3] excitation standard deviation on u  (DMAC)
+    sigma_v = 1e-3                 # [1e-3] excitation sigma_v on u (DMAC): the paper's
+                                   #   v ~ N(0, sigma_v I); read as a variance by dmac-paper,
+                                   #   as a standard deviation by dmac (noise_variance below)
     # a distribution: {dist = "normal", mean, std} | {dist = "truncnorm", mean, std, lo, hi}
     #                 | {dist = "uniform", lo, hi} | {dist = "fixed", value}
+    # a random distribution may add `group = G` (integer >= 1, absent: 1): cases
+    #   G*j .. G*j+G-1 share one draw, taken from the stream of (seed, group id j = case_id // G)
+    #   instead of (seed, case_id); e.g. the paper's MC2: 40 altitudes x 5 commands
+
+    [controller_options]           # [absent: the preset as it is] DMAC options over the preset
+    noise_variance = true          #   read sigma_v as a variance (true: dmac-paper's default, the
+                                   #   paper's literal N(0, sigma_v I)) or a standard deviation
+    gain = "hewer"                 #   hewer (warm Hewer + certificate, SDA-30 fallback) | sda
+                                   #   (SDA-30 with the acceptance test at every step: the
+                                   #   reference)
 
     [commands]                     # the command profile
     rule = "fixed"                 # ["fixed"] fixed | reachable-uniform
@@ -48,15 +60,25 @@ Schema (every key optional unless noted; defaults in brackets)::
                                    #   [fixed: [steps] for one command, else an equal split;
                                    #    reachable-uniform: n_commands equal segments]
     n_commands = 5                 # reachable-uniform: commands per case
-    margin = 0.05                  # reachable-uniform: fraction cut from each end of the range
+    margin = 0.05                  # reachable-uniform: the 5 % margin, read per margin_mode
+    margin_mode = "width"          # ["width"] width: [F_min + m W, F_max - m W], W = F_max - F_min
+                                   #   (m of the range's width cut at each end) | relative:
+                                   #   [(1 + m) F_min, (1 - m) F_max]
 
     [sweep]                        # one-at-a-time sweep (sensitivity): param -> list of values;
     R_theta = [1.0, 10.0]          #   case i runs point i mod n_points of the concatenated lists,
     lam = [0.99, 1.0]              #   all other params as in [params]
 
 ``reachable-uniform`` draws each case's commands uniformly inside the reachable thrust range at that
-case's altitude (``engine.reachable_range``) less ``margin`` of its width at each end (the
-``mc-altitude-thrust`` campaign of product.md §4).
+case's altitude (``engine.reachable_range``) less the margin at each end (``margin_mode``), from
+the stream of (seed, case_id). The paper's MC2 (``mc-altitude-thrust``: 40 altitudes x 5 commands,
+one step command per case) is ``n_commands = 1`` with ``params.altitude_m.group = 5``; the
+five-command staircase per altitude (``mc-altitude-staircase``) is ``n_commands = 5`` without a
+group.
+
+Keys added after a spec format was first used (``group``, ``controller_options``) appear in the
+resolved spec only where given, so that the specs written before them keep their hash (and their
+results can still be resumed); ``margin_mode`` is always recorded for ``reachable-uniform``.
 """
 
 from __future__ import annotations
@@ -98,7 +120,11 @@ _TOP = {
     "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
     "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
     "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
+    "controller_options": dict,
 }
+#: controller_options: the ControllerConfig fields a spec may override, and their allowed values
+CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda"))}
+MARGIN_MODES = ("width", "relative")
 _DIST_KEYS = {
     "normal": ("mean", "std"),
     "truncnorm": ("mean", "std", "lo", "hi"),
@@ -107,7 +133,8 @@ _DIST_KEYS = {
 }
 _COMMAND_KEYS = {
     "fixed": {"rule": str, "values_N": list, "segment_steps": list},
-    "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "segment_steps": list},
+    "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "margin_mode": str,
+                          "segment_steps": list},
 }
 
 DEFAULTS = {
@@ -269,12 +296,14 @@ def _resolve_param(name: str, value) -> dict:
     if dist not in DISTS:
         raise BadInput(f"{field}.dist", dist, "one of " + ", ".join(DISTS))
     keys = _DIST_KEYS[dist]
-    _unknown(f"{field}.", value, ("dist", *keys))
+    _unknown(f"{field}.", value, ("dist", *keys) + (("group",) if dist != "fixed" else ()))
     out: dict = {"dist": dist}
     for k in keys:
         if k not in value:
             raise BadInput(f"{field}.{k}", None, f"a number (required by dist={dist!r})")
         out[k] = _check_type(f"{field}.{k}", value[k], float)
+    if "group" in value:  # recorded only where given (the hash of older specs is kept)
+        out["group"] = _int_at_least(f"{field}.group", value["group"], 1)
     if "std" in out and out["std"] < 0:
         raise BadInput(f"{field}.std", out["std"], "[0, inf)")
     # the support must lie inside the parameter's range: bounds are checked here, and normal
@@ -329,8 +358,26 @@ def _resolve_commands(raw, steps: int) -> dict:
     margin = _check_type("commands.margin", raw.get("margin", 0.05), float)
     if not 0 <= margin < 0.5:
         raise BadInput("commands.margin", margin, "[0, 0.5)")
+    mode = _check_type("commands.margin_mode", raw.get("margin_mode", "width"), str)
+    if mode not in MARGIN_MODES:
+        raise BadInput("commands.margin_mode", mode, "one of " + ", ".join(MARGIN_MODES))
     seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), n, steps)
-    return {"rule": rule, "n_commands": n, "margin": margin, "segment_steps": seg}
+    return {"rule": rule, "n_commands": n, "margin": margin, "margin_mode": mode,
+            "segment_steps": seg}
+
+
+def _resolve_controller_options(raw) -> dict:
+    raw = _check_type("controller_options", raw, dict)
+    _unknown("controller_options.", raw, CONTROLLER_OPTIONS)
+    out = {}
+    for key, value in raw.items():
+        t, allowed = CONTROLLER_OPTIONS[key]
+        field = f"controller_options.{key}"
+        value = _check_type(field, value, t)
+        if allowed is not None and value not in allowed:
+            raise BadInput(field, value, "one of " + ", ".join(allowed))
+        out[key] = value
+    return out
 
 
 def _resolve_sweep(raw) -> dict:
@@ -407,6 +454,9 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     if window > shortest:
         raise BadInput("convergence.window", window,
                        f"[1, {shortest}] (the shortest command segment)")
+
+    if "controller_options" in raw:  # recorded only where given (older specs keep their hash)
+        spec["controller_options"] = _resolve_controller_options(raw["controller_options"])
 
     if "sweep" in raw:
         spec["sweep"] = _resolve_sweep(raw["sweep"])

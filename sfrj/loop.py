@@ -101,8 +101,9 @@ PI_KP, PI_KI = -1.5, -2.0
 
 PRESETS: dict[str, ControllerConfig] = {
     # exactly the paper (dmac.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
-    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6)
-    "dmac-paper": ControllerConfig(kind="dmac"),
+    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6); sigma_v a variance
+    # (the paper's N(0, sigma_v I)) and the SDA-30 reference gain (README: paper vs model)
+    "dmac-paper": ControllerConfig(kind="dmac", noise_variance=True, gain="sda"),
     # the project's default: guard + known-sign starting integral gain + centred bounds +
     # anti-windup (evidence: dmac.md §10 and the rates in the campaigns' notes)
     "dmac": ControllerConfig(kind="dmac", sign_guard=True, centred_bounds=True, kq_init=-1.0,

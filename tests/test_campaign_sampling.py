@@ -86,7 +86,7 @@ def test_sweep_cases_cycle_through_points():
 
 
 def test_reachable_uniform_commands_inside_the_margin():
-    s = S.load("mc-altitude-thrust", {"cases": 40})
+    s = S.load("mc-altitude-staircase", {"cases": 40})
     df = sample_cases(s, range(40), reachable=_fake_reachable)
     lo, hi = _fake_reachable(df["altitude_m"], mach=3.25, equilibrium="table")
     for c, a, b in zip(df["commands_N"], lo, hi, strict=True):
@@ -98,3 +98,49 @@ def test_reachable_uniform_commands_inside_the_margin():
     assert one["commands_N"].iloc[0] == df["commands_N"].iloc[17]
     with pytest.raises(ValueError):
         sample_cases(s, [0])
+
+
+def test_grouped_altitude_and_per_case_commands():
+    """The paper's MC2 layout: cases 5j..5j+4 share altitude draw j (from (seed, j)), each case
+    draws its own command (from (seed, case id)); a case's inputs do not depend on its batch."""
+    s = S.load("mc-altitude-thrust", {"cases": 40})
+    df = sample_cases(s, range(40), reachable=_fake_reachable)
+    alt = df["altitude_m"].to_numpy()
+    assert np.all(alt.reshape(8, 5) == alt[::5, None])             # shared within a group
+    assert len(np.unique(alt)) == 8                                 # distinct across groups
+    assert all(len(c) == 1 for c in df["commands_N"])
+    assert len({c[0] for c in df["commands_N"]}) == 40              # a command per case
+    # group j's altitude is the draw a per-case spec makes for case id j
+    ungrouped = S.load("mc-altitude-staircase", {"cases": 40})
+    np.testing.assert_array_equal(alt[::5], draw_param(ungrouped, "altitude_m", range(8)))
+    # the same case alone (or in another batch) draws the same altitude and command
+    for c in (0, 7, 39):
+        one = sample_cases(s, [c], reachable=_fake_reachable)
+        assert one["altitude_m"].iloc[0] == alt[c]
+        assert one["commands_N"].iloc[0] == df["commands_N"].iloc[c]
+    # another seed, other draws
+    s1 = S.load("mc-altitude-thrust", {"cases": 40, "seed": 1})
+    assert not np.array_equal(draw_param(s1, "altitude_m", range(40)), alt)
+
+
+def test_margin_modes():
+    """width: [a + m w, b - m w]; relative: [(1 + m) a, (1 - m) b]; the same uniform draw."""
+    base = {"cases": 200, "commands.margin": 0.05}
+    w = sample_cases(S.load("mc-altitude-thrust", base), range(200), reachable=_fake_reachable)
+    r = sample_cases(S.load("mc-altitude-thrust", {**base, "commands.margin_mode": "relative"}),
+                     range(200), reachable=_fake_reachable)
+    a, b = _fake_reachable(w["altitude_m"], mach=3.25, equilibrium="table")
+    xw = np.array([c[0] for c in w["commands_N"]])
+    xr = np.array([c[0] for c in r["commands_N"]])
+    uw = (xw - (a + 0.05 * (b - a))) / (0.9 * (b - a))
+    ur = (xr - 1.05 * a) / (0.95 * b - 1.05 * a)
+    np.testing.assert_allclose(uw, ur, atol=1e-12)                  # the same draw, mapped
+    assert uw.min() >= 0 and uw.max() <= 1 and uw.min() < 0.05 and uw.max() > 0.95
+    # at this range (a ~ 100 N, w ~ 50 N) the relative margin (5 N low, 7.5 N high) differs
+    assert not np.allclose(xw, xr)
+    # a margin that leaves nothing is refused, naming the field
+    with pytest.raises(BadInput) as exc:
+        sample_cases(S.load("mc-altitude-thrust", {"cases": 5, "commands.margin": 0.45,
+                                                   "commands.margin_mode": "relative"}),
+                     range(5), reachable=_fake_reachable)
+    assert exc.value.field == "commands.margin"

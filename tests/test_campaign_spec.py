@@ -8,7 +8,7 @@ from campaigns import spec as S
 from campaigns.errors import BadInput
 
 BUILTINS = ("step", "double-step", "sensitivity", "mc-alpha-eta", "mc-altitude-thrust",
-            "full-burn")
+            "mc-altitude-staircase", "full-burn")
 
 
 def test_builtins_resolve_and_are_idempotent():
@@ -28,10 +28,18 @@ def test_builtin_contents_match_product_md():
     assert mc["params"]["eta_c"] == {"dist": "normal", "mean": 0.75, "std": 0.05}
     assert mc["params"]["altitude_m"] == {"dist": "fixed", "value": 30000.0}
     assert mc["convergence"] == {"tol": 0.01, "window": 50}
+    # the paper's MC2: 40 altitude draws x 5 single-step cases (groups of 5 share an altitude)
     alt = S.load("mc-altitude-thrust")
-    assert alt["params"]["altitude_m"] == {"dist": "uniform", "lo": 23000.0, "hi": 36000.0}
-    assert alt["commands"] == {"rule": "reachable-uniform", "n_commands": 5, "margin": 0.05,
-                               "segment_steps": [200] * 5}
+    assert alt["cases"] == 200 and alt["steps"] == 1000
+    assert alt["params"]["altitude_m"] == {"dist": "uniform", "lo": 23000.0, "hi": 36000.0,
+                                           "group": 5}
+    assert alt["commands"] == {"rule": "reachable-uniform", "n_commands": 1, "margin": 0.05,
+                               "margin_mode": "width", "segment_steps": [1000]}
+    # the earlier reading: 200 altitudes, a five-command staircase each
+    stair = S.load("mc-altitude-staircase")
+    assert stair["params"]["altitude_m"] == {"dist": "uniform", "lo": 23000.0, "hi": 36000.0}
+    assert stair["commands"] == {"rule": "reachable-uniform", "n_commands": 5, "margin": 0.05,
+                                 "margin_mode": "width", "segment_steps": [200] * 5}
     ds = S.load("double-step")
     assert ds["commands"]["values_N"] == [100.0, 110.0]
     assert ds["commands"]["segment_steps"] == [200, 800]
@@ -62,9 +70,24 @@ def test_overrides_dotted_and_toml_literals():
                         "params.alpha.std": 0.0})
     assert s["params"]["alpha"] == {"dist": "normal", "mean": 4.4e-7, "std": 0.0}
     # equal split by default, and a changed spec changes the hash
-    s = S.load("mc-altitude-thrust", {"steps": 60, "convergence.window": 10})
+    s = S.load("mc-altitude-staircase", {"steps": 60, "convergence.window": 10})
     assert s["commands"]["segment_steps"] == [12] * 5
-    assert S.spec_hash(s) != S.spec_hash(S.load("mc-altitude-thrust"))
+    assert S.spec_hash(s) != S.spec_hash(S.load("mc-altitude-staircase"))
+
+
+def test_keys_added_later_keep_older_specs_hash():
+    """``group`` and ``controller_options`` appear in the resolved spec only where given, so a
+    spec written before them resolves (and hashes) as it did; given, they are recorded."""
+    mc = S.load("mc-alpha-eta")
+    assert "controller_options" not in mc and "group" not in mc["params"]["alpha"]
+    s = S.load("mc-alpha-eta", {"controller_options.noise_variance": False,
+                                "controller_options.gain": "sda",
+                                "params.alpha.group": 1})
+    assert s["controller_options"] == {"noise_variance": False, "gain": "sda"}
+    assert s["params"]["alpha"]["group"] == 1
+    assert S.resolve(s) == s and S.spec_hash(s) != S.spec_hash(mc)
+    rel = S.load("mc-altitude-thrust", {"commands.margin_mode": "relative"})
+    assert rel["commands"]["margin_mode"] == "relative"
 
 
 @pytest.mark.parametrize("overrides, field", [
@@ -103,6 +126,15 @@ def test_overrides_dotted_and_toml_literals():
     ({"commands.segment_steps": [10, 20]}, "commands.segment_steps"),
     ({"commands.n_commands": 5}, "commands.n_commands"),        # not a key of the fixed rule
     ({"mach": 8.0}, "mach"),
+    ({"params.altitude_m": {"dist": "uniform", "lo": 23e3, "hi": 36e3, "group": 0}},
+     "params.altitude_m.group"),
+    ({"params.altitude_m": {"dist": "uniform", "lo": 23e3, "hi": 36e3, "group": 2.5}},
+     "params.altitude_m.group"),
+    ({"params.alpha": {"dist": "fixed", "value": 4e-7, "group": 5}}, "params.alpha.group"),
+    ({"controller_options.gain": "dare"}, "controller_options.gain"),
+    ({"controller_options.noise_variance": "yes"}, "controller_options.noise_variance"),
+    ({"controller_options.sign_guard": True}, "controller_options.sign_guard"),
+    ({"controller_options": 3}, "controller_options"),
     ({"dt_s": float("nan")}, "dt_s"),
 ])
 def test_bad_specs_name_the_field(overrides, field):
