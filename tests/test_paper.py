@@ -1,0 +1,58 @@
+"""The paper-vs-model table (campaigns/paper.py): its failure table counts right, and its
+small-size analogue, regenerated from runs of the current code, equals docs/paper-small.md (so
+the table cannot go stale silently: a change that moves a number fails here until the document
+is regenerated with ``python -m campaigns.paper --size small``)."""
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from campaigns import paper
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_failure_table_counts_by_altitude_and_level():
+    seg = pd.DataFrame({
+        "altitude_km": [23.5, 23.5, 24.0, 35.0, 35.9, 30.0],
+        "level": [0.5, 0.1, 0.55, 0.5, 0.95, 0.0],
+        "command_N": [210.0, 190.0, 205.0, 55.0, 60.0, 90.0],
+        "ok": [False, True, False, True, False, True],
+    })
+    t = paper.failure_table(seg, "level")
+    assert t.loc["23.0–25.6 km", "0.4–0.6"] == "2/2"
+    assert t.loc["23.0–25.6 km", "0–0.2"] == "0/1"
+    assert t.loc["33.4–36.0 km", "0.4–0.6"] == "0/1"
+    assert t.loc["33.4–36.0 km", "0.8–1"] == "1/1"
+    assert t.loc["28.2–30.8 km", "0–0.2"] == "0/1"        # level 0 is in the first bin
+    assert t.loc["25.6–28.2 km", "0.4–0.6"] == "·"        # no case there
+    n = pd.DataFrame(paper.failure_table(seg, "thrust"))
+    assert n.loc["23.0–25.6 km", "200–400 N"] == "2/2"
+    assert n.loc["33.4–36.0 km", "50–100 N"] == "1/2"
+
+
+def test_plan_commands_are_cli_lines():
+    runs = {r.key: r for r in paper.plan("full")}
+    assert runs["mc-altitude-thrust/pi"].cli() == "sfrj campaign run mc-altitude-thrust " \
+                                                  "--controller pi"
+    assert runs["mc-alpha-eta/dmac-paper-std"].cli().endswith(
+        "--set controller_options.noise_variance=false")
+    small = {r.key: r for r in paper.plan("small")}
+    assert "--set cases=20" in small["mc-altitude-thrust/dmac"].cli("small")
+
+
+@pytest.mark.slow
+def test_small_table_is_current(tmp_path):
+    res = paper.run_all(tmp_path / "runs", "small")
+    text = paper.render(paper.build(res, "small"), "small")
+    (tmp_path / "paper-small.md").write_text(text)
+    # every result of the paper has its row, with a number for every controller
+    for label in ("Fig. 3 step", "Fig. 4 double step", "Fig. 5 sensitivity", "Fig. 6 / MC1",
+                  "Fig. 7 / MC2", "mc-altitude-staircase"):
+        assert label in text
+    s = res["mc-altitude-thrust/dmac-paper"].summary()
+    assert f"{s['converged']}/{s['cases']} = " in text
+    assert text == (ROOT / "docs" / "paper-small.md").read_text(), (
+        "docs/paper-small.md is stale: regenerate it with `python -m campaigns.paper --size "
+        f"small --out DIR --markdown docs/paper-small.md` (new text in {tmp_path})")
