@@ -269,7 +269,8 @@ def _fmt_mc2(c) -> str:
     text = _rate(c)
     if bad.empty:
         return f"{text}; no failure"
-    where = (f"failed segments: {len(bad)}, at {bad['altitude_km'].min():.1f}–"
+    what = "failed segments" if seg["segment"].max() > 0 else "failures"
+    where = (f"{what}: {len(bad)}, at {bad['altitude_km'].min():.1f}–"
              f"{bad['altitude_km'].max():.1f} km, commands {bad['command_N'].min():.0f}–"
              f"{bad['command_N'].max():.0f} N at level {bad['level'].min():.2f}–"
              f"{bad['level'].max():.2f} of the reachable range")
@@ -289,9 +290,12 @@ def _md(rows: list[list[str]], header: list[str]) -> str:
 
 
 WHY = {
-    "step": "All three follow the step. PI settles fastest: the plant is quasi-static and "
-            "monotone, so a fixed gain tuned once at 30 km is enough.",
-    "double-step": "As the step: the model does not separate the controllers here.",
+    "step": "All three follow the step. dmac-paper's larger overshoot and final error are its "
+            "excitation: σ_v read as a variance (std 0.032 on u) jitters the thrust by about "
+            "0.2 N (with the std reading: 0.002 N, see the σ_v table). PI settles fastest: the "
+            "plant is quasi-static and monotone, so a fixed gain tuned once at 30 km is enough.",
+    "double-step": "As the step: all three follow both steps; dmac-paper carries its excitation "
+                   "jitter, PI is fastest.",
     "sensitivity": "λ and R_Θ change little; R_1, R_2 change the speed (only R_2/R_1 matters, "
                    "notebook 02). PI has none of these hyperparameters.",
     "mc-alpha-eta": "dmac-paper fails where the bias-free model's secant DC gain has the wrong "
