@@ -47,7 +47,8 @@ def run(name_or_spec, out=None, *, backend: str = "local", jobs: int | None = No
     ----------
     name_or_spec : str, path or dict
         A built-in name (``step``, ``double-step``, ``sensitivity``, ``mc-alpha-eta``,
-        ``mc-altitude-thrust``, ``full-burn``), a TOML spec file or a spec dict.
+        ``mc-altitude-thrust``, ``mc-altitude-staircase``, ``full-burn``), a TOML spec file or
+        a spec dict.
     out : path, optional
         Results directory [default ``results/<name>``]. An existing one holding the same spec
         is continued (its missing chunks run); another spec there is refused.

@@ -65,7 +65,10 @@ def test_campaign_list(capsys):
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["campaigns"]
     assert [r["name"] for r in rows] == sorted(["step", "double-step", "sensitivity",
                                                 "mc-alpha-eta", "mc-altitude-thrust",
-                                                "full-burn"])
+                                                "mc-altitude-staircase", "full-burn"])
+    desc = {r["name"]: r["description"] for r in rows}
+    assert "40 altitudes" in desc["mc-altitude-thrust"] and "x 5" in desc["mc-altitude-thrust"]
+    assert "staircase" in desc["mc-altitude-staircase"]
     assert main(["campaign", "list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 6 and all(line.split()[0] for line in lines)
+    assert len(lines) == 7 and all(line.split()[0] for line in lines)

@@ -232,7 +232,7 @@ def test_plot_mc(ref, tmp_path, capsys):
 def test_altitude_campaign_commands_in_the_reachable_range(env, tmp_path):
     # a one-at-a-time sweep rides along: its columns must survive the engine
     alt = tmp_path / "alt"
-    sfrj(env, "campaign", "run", "mc-altitude-thrust", "--cases", "7", "--chunk", "7",
+    sfrj(env, "campaign", "run", "mc-altitude-staircase", "--cases", "7", "--chunk", "7",
          "--set", "steps=60", "--set", "convergence.window=10", "--no-progress",
          "--set", "sweep={lam=[0.99, 1.0]}", "--out", str(alt))
     cases = load(alt).cases

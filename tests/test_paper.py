@@ -5,12 +5,46 @@ is regenerated with ``python -m campaigns.paper --size small``)."""
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from campaigns import paper
+from campaigns import engine, paper
+from campaigns import spec as S
+from sfrj import loop
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_dmac_paper_reads_sigma_v_as_a_variance_and_options_override_it():
+    """dmac-paper: the paper's v ~ N(0, sigma_v I) (a variance) and the SDA-30 reference gain;
+    ``controller_options`` switch either back; at k = 0 (K = 0) u is the excitation alone, so
+    the two readings differ by exactly sqrt(sigma_v) / sigma_v there."""
+    assert loop.PRESETS["dmac-paper"].noise_variance and loop.PRESETS["dmac-paper"].gain == "sda"
+    assert not loop.PRESETS["dmac"].noise_variance and loop.PRESETS["dmac"].gain == "hewer"
+    base = S.load("step", {"steps": 20, "convergence.window": 5})
+    assert engine.loop_config(base, "dmac-paper").controller == loop.PRESETS["dmac-paper"]
+    std = S.load("step", {"steps": 20, "convergence.window": 5,
+                          "controller_options.noise_variance": False,
+                          "controller_options.gain": "hewer"})
+    cfg = engine.loop_config(std, "dmac-paper").controller
+    assert cfg.noise_variance is False and cfg.gain == "hewer" and not cfg.sign_guard
+    assert engine.loop_config(std, "pi").controller == loop.PRESETS["pi"]   # DMAC options only
+    from surrogate import default_table
+
+    cases = loop.make_cases(command=np.full(20, 100.0), case_id=np.arange(3))
+    u = [np.asarray(loop.simulate(cases, engine.loop_config(s, "dmac-paper"),
+                                  default_table())[0].u) for s in (base, std)]
+    np.testing.assert_allclose(u[0][:, 0] / u[1][:, 0], np.sqrt(1e-3) / 1e-3, rtol=1e-12)
+
+
+def test_readme_carries_the_generated_table():
+    """The README's "Paper vs model" table is the one generated in docs/paper.md."""
+    doc = (ROOT / "docs" / "paper.md").read_text()
+    i = doc.index("### Paper vs model")
+    table = doc[doc.index("| result |", i):doc.index("\n\n", doc.index("| result |", i))]
+    assert table.count("\n") == 7                       # header, rule, six results
+    assert table in (ROOT / "README.md").read_text()
 
 
 def test_failure_table_counts_by_altitude_and_level():

@@ -1,8 +1,9 @@
 """The paper's two Monte Carlo tests at full size (200 cases x 1000 steps), controller ``dmac``.
 
 Thresholds (issue "Campaigns"): mc-alpha-eta: every feasible case converges and the overall rate
-is >= the paper's 0.975; mc-altitude-thrust: rate >= 0.98 (paper: 0.885). At a second seed the
-same thresholds less 2 points must hold (nothing is tuned to seed 0).
+is >= the paper's 0.975; mc-altitude-thrust (the paper's layout) and mc-altitude-staircase (the
+earlier reading): rate >= 0.98 (paper: 0.885). At a second seed the same thresholds less 2
+points must hold (nothing is tuned to seed 0).
 """
 
 import pytest
@@ -35,6 +36,7 @@ def test_mc_alpha_eta(tmp_path, seed, margin):
 
 
 @SEEDS
-def test_mc_altitude_thrust(tmp_path, seed, margin):
-    _, s = _run_full(tmp_path, "mc-altitude-thrust", seed)
+@pytest.mark.parametrize("name", ["mc-altitude-thrust", "mc-altitude-staircase"])
+def test_mc_altitude_thrust(tmp_path, seed, margin, name):
+    _, s = _run_full(tmp_path, name, seed)
     assert s["rate"] >= 0.98 - margin
