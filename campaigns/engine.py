@@ -8,6 +8,7 @@ asked, the long-format histories of product.md §5.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import jax
@@ -54,9 +55,15 @@ def effects_config(spec: dict) -> EffectsConfig:
 
 
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
-    """The static loop options of a resolved spec, with the controller preset ``controller``."""
-    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
-                           effects=effects_config(spec)).with_controller(controller)
+    """The loop's static options: the spec's effects, and the preset ``controller``
+    (``sfrj.control.PRESETS``) with the spec's ``controller_options`` (DMAC fields such as
+    ``noise_variance``, ``gain``) over it."""
+    cfg = loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
+                          effects=effects_config(spec)).with_controller(controller)
+    options = spec.get("controller_options") or {}
+    if options and cfg.controller.kind == "dmac":
+        cfg = cfg.with_controller(replace(cfg.controller, **options))
+    return cfg
 
 
 def profiles(spec: dict, cases: pd.DataFrame):

@@ -34,9 +34,9 @@ def run():
     eq, c = default_table(), cases()
     out = {}
     for name, gain in VARIANTS:
-        ccfg = loop.PRESETS[name]
-        if gain != "hewer":
-            ccfg = loop.replace(ccfg, gain=gain)
+        # explicit options, not just the preset: a preset may change on purpose (dmac-paper now
+        # reads sigma_v as a variance and uses SDA-30), the reference pins the code paths
+        ccfg = loop.replace(loop.PRESETS[name], gain=gain, noise_variance=False)
         hist, summ = loop.simulate(c, loop.LoopConfig(n_steps=200, controller=ccfg), eq)
         for f in FIELDS:
             out[f"{name}/{gain}/{f}"] = np.asarray(getattr(hist, f))
