@@ -63,7 +63,9 @@ class LoopConfig:
     dt: float = 0.05  # [s] controller sample time
     controller: ControllerConfig = field(default_factory=lambda: PRESETS["dmac"])
     plant: PlantConfig = field(default_factory=PlantConfig)
-    warm_iters: int = 5  # p_4 fixed-point passes per step, warm-started (test_plant: 1e-8)
+    # p_4 fixed-point passes per step, warm-started: 1e-8 relative while the operating point
+    # moves slowly (test_plant); up to ~1e-6 at a fault or on a fast trajectory (test_effects)
+    warm_iters: int = 5
     effects: EffectsConfig = field(default_factory=EffectsConfig)  # all off: quasi-static
 
     def with_controller(self, name_or_cfg) -> LoopConfig:
@@ -91,7 +93,7 @@ class CaseInputs:
     mach_profile: jax.Array | None = None  # [n_steps] flight Mach (trajectory only)
 
 
-def make_cases(*, command, altitude=ALTITUDE_NOMINAL_M, mach=MACH_0, alpha=ALPHA_NOMINAL,
+def make_cases(*, command, altitude=None, mach=None, alpha=ALPHA_NOMINAL,
                eta_c=ETA_C_NOMINAL, lam=0.999,
                R_theta=1e2, R_1=1.0, R_2=1.0, sigma_v=1e-3, seed=0, case_id=None, effects=None,
                altitude_profile=None, mach_profile=None) -> CaseInputs:
@@ -99,11 +101,22 @@ def make_cases(*, command, altitude=ALTITUDE_NOMINAL_M, mach=MACH_0, alpha=ALPHA
     (or [n_steps], shared). ``effects``: an :class:`~sfrj.physics.effects.EffectParams` with a
     leading case axis, or a dict of its fields (broadcast); ``altitude_profile`` and
     ``mach_profile`` [n_cases, n_steps] (or [n_steps]) for a trajectory (``altitude``/``mach``
-    are then their first values unless given)."""
+    are then their first values unless given; otherwise 30 km and Mach 3.25)."""
     command = np.atleast_2d(np.asarray(command, float))
+    profs = [None if p is None else np.atleast_2d(np.asarray(p, float))
+             for p in (altitude_profile, mach_profile)]
+    if altitude is None:
+        altitude = ALTITUDE_NOMINAL_M if profs[0] is None else profs[0][:, 0]
+    if mach is None:
+        mach = MACH_0 if profs[1] is None else profs[1][:, 0]
     scal = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, float)) for x in
                                  (altitude, mach, alpha, eta_c, lam, R_theta, R_1, R_2, sigma_v)))
-    n = max(command.shape[0], scal[0].shape[0], 0 if case_id is None else np.size(case_id))
+    sizes = [command.shape[0], scal[0].shape[0], 0 if case_id is None else np.size(case_id)]
+    sizes += [p.shape[0] for p in profs if p is not None]
+    if isinstance(effects, dict):
+        sizes += [np.shape(v)[0] for k, v in effects.items()
+                  if np.ndim(v) >= (2 if k in ("noise", "tau_s") else 1)]
+    n = max(sizes)
     scal = [np.broadcast_to(x, (n,)) for x in scal]
     command = np.broadcast_to(command, (n, command.shape[1]))
     case_id = np.arange(n) if case_id is None else np.broadcast_to(np.asarray(case_id), (n,))
@@ -111,12 +124,8 @@ def make_cases(*, command, altitude=ALTITUDE_NOMINAL_M, mach=MACH_0, alpha=ALPHA
     altitude, mach, alpha, eta_c, lam, R_theta, R_1, R_2, sigma_v = (jnp.asarray(x) for x in scal)
     if isinstance(effects, dict):
         effects = make_effect_params(n, **effects)
-    profiles = []
-    for prof in (altitude_profile, mach_profile):
-        if prof is not None:
-            prof = jnp.asarray(np.broadcast_to(np.atleast_2d(np.asarray(prof, float)),
-                                               (n, command.shape[1])))
-        profiles.append(prof)
+    profiles = [None if p is None else jnp.asarray(np.broadcast_to(p, (n, command.shape[1])))
+                for p in profs]
     return CaseInputs(make_params(altitude, mach, alpha, eta_c), jnp.asarray(command), lam,
                       R_theta, R_1, R_2, sigma_v, jnp.asarray(seed, jnp.uint32),
                       jnp.asarray(case_id, jnp.uint32), effects, *profiles)
@@ -311,6 +320,12 @@ def _summary(hist: StepOut, bounds: Bounds) -> RunSummary:
 def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     ccfg, fxc = cfg.controller, cfg.effects
     ctrl = controller_of(ccfg)
+    if fxc.dynamic and cases.effects is None:
+        raise ValueError("LoopConfig.effects turns an effect on, but the cases carry no effect "
+                         "magnitudes: make_cases(..., effects=dict(...))")
+    if fxc.trajectory and cases.altitude_profile is None:
+        raise ValueError("LoopConfig.effects.trajectory needs make_cases(..., altitude_profile="
+                         "..., mach_profile=...)")
     (pr, consts, bounds, knots), carry0, (noise, eps) = jax.vmap(
         _init_case, in_axes=(0, None, None))(cases, cfg, eq)
     fx_p = cases.effects

@@ -63,14 +63,18 @@ class EffectsConfig:
     faults: tuple[str, ...] = ()
 
     def __post_init__(self):
+        if len(self.sensor_delay) != N_CHANNELS:
+            raise ValueError("sensor_delay needs one delay per channel (p_t4, X_CO, thrust)")
         if self.bounds not in ("follow", "frozen"):
             raise ValueError(f"bounds must be 'follow' or 'frozen', got {self.bounds!r}")
         if self.knots < 2:
             raise ValueError(f"knots must be >= 2, got {self.knots}")
-        if self.actuator_delay < 0 or min(self.sensor_delay) < 0:
-            raise ValueError("delays must be >= 0 steps")
-        if len(self.sensor_delay) != N_CHANNELS:
-            raise ValueError("sensor_delay needs one delay per channel (p_t4, X_CO, thrust)")
+        delays = (self.actuator_delay, *self.sensor_delay)
+        if any(isinstance(d, bool) or not isinstance(d, int) or d < 0 for d in delays):
+            raise ValueError(f"delays must be integers >= 0 steps, got {delays}")
+        if not isinstance(self.knots, int):
+            raise ValueError(f"knots must be an integer, got {self.knots!r}")
+
         bad = set(self.faults) - set(FAULTS)
         if bad:
             raise ValueError(f"unknown faults {sorted(bad)}; known: {', '.join(FAULTS)}")
