@@ -177,12 +177,35 @@ def _feasible_range(params, r_3_end, eq):
 
 
 @jax.jit
-def _range_at(params, altitude, mach, r_3, eq):
-    """Reachable thrust [N] over the cowl travel of each case at its (altitude, mach, r_3)
-    [n_cases, n_knots], with its own alpha and eta_c."""
+def _range_at(params, altitude, mach, r_3, eq, r0_lo, r0_hi, throat_scale):
+    """Reachable thrust [N] of each case at its (altitude, mach, r_3) [n_cases, n_knots], with
+    its own alpha and eta_c, over the cowl travel [r0_lo, r0_hi] and with the throat-area
+    factor ``throat_scale`` (arrays of the same shape)."""
     pr = jax.tree_util.tree_map(lambda a: a[:, None], params)
     pr = P.make_params(altitude, mach, pr.alpha, pr.eta_c, pr.T_t0_override)
-    return plant.solve(pr, P.R0_MIN, r_3, eq).thrust, plant.solve(pr, P.R0_MAX, r_3, eq).thrust
+    mods = plant.PlantMods(throat_scale=throat_scale)
+    return (plant.solve(pr, r0_lo, r_3, eq, mods=mods).thrust,
+            plant.solve(pr, r0_hi, r_3, eq, mods=mods).thrust)
+
+
+def _reach_limits(fxc: EffectsConfig, eff, ks, n: int):
+    """``(r0_lo, r0_hi, throat_scale)`` [n, len(ks)] at the knot steps ``ks``: the cowl travel
+    the actuator's effectiveness allows (``r̄_0 -/+ 1e-3 k_e u_max``, within the physical
+    travel; after an effectiveness fault ``k_e fault_ke``) and the throat-area factor."""
+    shape = (n, len(ks))
+    k_e = jnp.ones(shape)
+    ts = jnp.ones(shape)
+    if eff is not None:
+        after = jnp.asarray(ks)[None, :] >= eff.fault_step[:, None]
+        if fxc.actuator:
+            k_e = jnp.broadcast_to(eff.k_e[:, None], shape)
+        if "effectiveness" in fxc.faults:
+            k_e = jnp.where(after, k_e * eff.fault_ke[:, None], k_e)
+        if "throat" in fxc.faults:
+            ts = jnp.where(after, (1.0 + eff.fault_throat[:, None]) ** 2, 1.0)
+    r0_lo = jnp.clip(P.R0_NOMINAL - P.U_SCALE * k_e * P.U_MAX, P.R0_MIN, P.R0_MAX)
+    r0_hi = jnp.clip(P.R0_NOMINAL - P.U_SCALE * k_e * P.U_MIN, P.R0_MIN, P.R0_MAX)
+    return r0_lo, r0_hi, ts
 
 
 def reachable_range(altitude_m, *, mach=P.MACH_0, equilibrium="table", duration_s=50.0):
@@ -211,7 +234,8 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         ("nonfinite", bool), ("burnout_step", np.int64), ("n_steps_run", np.int64),
         ("max_plant_residual", float), ("unstart_steps", np.int64)]}
     fxc = effects_config(spec)
-    if fxc.trajectory:
+    along = fxc.trajectory or fxc.dynamic  # feasibility checked along the run (see below)
+    if along:
         extra["feasible"] = np.empty(n, bool)
     cmd_all = None
     if spec["commands"]["rule"] == "reachable-fraction":
@@ -237,16 +261,27 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)
         th = hist.thrust
         thrust[idx], command[idx] = th, hist.command
-        if fxc.trajectory:
-            # the command must be reachable all along the trajectory: checked at the knots,
-            # with the case's own alpha and eta_c and its port radius there
-            ks = loop.knot_steps(n_steps, fxc.knots)
-            lo, hi = _range_at(ci.params, ci.altitude_profile[:, ks], ci.mach_profile[:, ks],
-                               jnp.asarray(hist.r_3[:, ks]), eq)
+        if along:
+            # the command must be reachable all along the run: checked at knots (the first and
+            # last step, and along a trajectory), with the case's own alpha and eta_c, its port
+            # radius there, the cowl travel its actuator effectiveness allows and the faults
+            # active there (a stuck cowl is not modelled here: such a case counts as free)
+            ks = loop.knot_steps(n_steps, fxc.knots if fxc.trajectory else 2)
+            if fxc.trajectory:
+                alt, mach = ci.altitude_profile[:, ks], ci.mach_profile[:, ks]
+            else:
+                alt = jnp.broadcast_to(ci.params.altitude[:, None], (len(sub), len(ks)))
+                mach = jnp.broadcast_to(ci.params.mach[:, None], alt.shape)
+            r0_lo, r0_hi, ts = _reach_limits(fxc, ci.effects, ks, len(sub))
+            lo, hi = _range_at(ci.params, alt, mach, jnp.asarray(hist.r_3[:, ks]), eq,
+                               r0_lo, r0_hi, ts)
             lo, hi = np.asarray(lo), np.asarray(hi)
             c = hist.command[:, ks]
             extra["feasible"][idx] = np.all((c >= lo) & (c <= hi), axis=1)
-            lo, hi = lo[:, -1], hi[:, -1]  # reported: the range at the last step
+            if fxc.trajectory:
+                lo, hi = lo[:, -1], hi[:, -1]  # reported: the range at the last step
+            else:
+                lo, hi = lo.max(axis=1), hi.min(axis=1)  # reported: reachable throughout
         else:
             r3_end = jnp.asarray(hist.r_3[:, -1])
             lo, hi = _feasible_range(ci.params, r3_end, eq)

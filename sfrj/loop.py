@@ -268,7 +268,9 @@ def _plant_solve(pr: PlantParams, ps: PlantState, k, fx_p, cfg: LoopConfig, eq):
     """Step 1 of ONE case: the plant at the applied cowl radius (with the effects' states)."""
     fxc = cfg.effects
     if fxc.actuator:
-        r_0 = R0_NOMINAL - U_SCALE * fx.cowl_input(fxc, fx_p, ps.dyn, k)
+        # the cowl cannot leave its physical travel, whatever the effectiveness k_e
+        r_0 = jnp.clip(R0_NOMINAL - U_SCALE * fx.cowl_input(fxc, fx_p, ps.dyn, k), R0_MIN,
+                       R0_MAX)
     else:
         r_0 = R0_NOMINAL - U_SCALE * ps.u
     mods = None
