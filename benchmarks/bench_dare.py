@@ -1,4 +1,4 @@
-"""Benchmark: batched DMAC DARE kernels vs the host references (dmac.md §6.4).
+"""Benchmark: batched DMAC DARE kernels vs the host references (docs/controller.md §6.4).
 
 For a batch of DMAC-shaped systems (A 3x3, B 3x1, C = [0 0 1], Q = I_4, R = 1), times after
 compilation: SDA-30 via ``vmap``, the full ``dmac_gain`` (augment + SDA-30 + gain + checks),
@@ -80,7 +80,7 @@ def main(argv=None) -> dict:
     jax.block_until_ready(gain(Theta, K_prev))
     compile_gain = time.perf_counter() - t0
 
-    # Fast path (dmac.md §11), warm-started from the SDA gains as inside the loop: the
+    # Fast path (docs/controller.md §11), warm-started from the SDA gains as inside the loop: the
     # certified Hewer path, no fallback.
     ref = gain(Theta, K_prev)
     hewer = jax.jit(lambda th, kp, gp: hewer_gain(th, C, Q4, R1, kp, gp)[0])

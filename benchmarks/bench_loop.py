@@ -1,4 +1,4 @@
-"""Benchmark: the closed loop on the mc-alpha-eta shape (issue "Performance", product.md §6).
+"""Benchmark: the closed loop on the mc-alpha-eta shape (issue "Performance", docs/contracts.md §6).
 
 Thin wrapper of ``sfrj bench`` (campaigns/cli/bench.py): the batch (controller ``dmac``, fast
 gain), its floor (preset ``pi``: plant + table + control law, no gain), SDA-30 at every step (the

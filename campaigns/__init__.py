@@ -6,6 +6,6 @@ from . import jaxcache
 
 jaxcache.enable()  # the persistent compilation cache (campaigns/jaxcache.py)
 
-from .api import load, run  # noqa: E402, I001  (the notebook API, product.md §3)
+from .api import load, run  # noqa: E402, I001  (the notebook API, docs/contracts.md §3)
 
 __all__ = ["load", "run"]

@@ -1,4 +1,4 @@
-"""Convergence of each case, and rates with Wilson intervals (product.md §4).
+"""Convergence of each case, and rates with Wilson intervals (docs/contracts.md §4).
 
 Convergence (ours; the paper does not define it): a case converged iff its thrust is finite
 throughout and, for every command segment, ``|thrust - command| <= tol * command`` over the last

@@ -1,5 +1,5 @@
 """The notebook API: ``campaigns.run(name_or_spec, out=DIR, **overrides)`` and
-``campaigns.load(DIR)`` (product.md §3).
+``campaigns.load(DIR)`` (docs/contracts.md §3).
 
 >>> import campaigns
 >>> c = campaigns.run("step", out="results/step", steps=200)          # doctest: +SKIP
@@ -96,7 +96,7 @@ def resume(out, *, backend: str = "local", jobs: int | None = None,
 
 
 def load(out) -> Campaign:
-    """Open a results directory (product.md §5)."""
+    """Open a results directory (docs/contracts.md §5)."""
     return Campaign(out)
 
 

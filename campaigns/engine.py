@@ -3,7 +3,7 @@
 ``run_chunk(spec, cases, keep_histories=...)`` turns the sampled case table into one batched
 :class:`sfrj.loop.CaseInputs`, runs it in one compiled call per controller, and returns the
 per-step thrust and command arrays (for the analysis), the engine's per-case columns and, when
-asked, the long-format histories of product.md §5.
+asked, the long-format histories of docs/contracts.md §5.
 """
 
 from __future__ import annotations
@@ -313,7 +313,7 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
 
 
 def _histories(case_ids: np.ndarray, h: loop.StepOut, spec: dict) -> pd.DataFrame:
-    """Long format: one row per case and step (product.md §5 columns)."""
+    """Long format: one row per case and step (docs/contracts.md §5 columns)."""
     n, k = h.thrust.shape
     dt = float(spec.get("dt_s", 0.05))
     cols = {

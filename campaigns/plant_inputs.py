@@ -11,7 +11,7 @@ from .errors import BadInput, check_range
 
 EQUILIBRIA = ("table", "cantera")
 
-#: The model's validated range (product.md §7). The paper's envelope is 23-36 km; the shipped
+#: The model's validated range (docs/contracts.md §7). The paper's envelope is 23-36 km; the shipped
 #: table (p_4 3-150 kPa, T_2 500-1000 K) keeps the plant inside its grid over 20-40 km at Mach
 #: 2.5-3.8. Outside, the full-capture inlet and the table are not valid.
 ALTITUDE_KM = (20.0, 40.0)

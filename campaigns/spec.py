@@ -25,7 +25,7 @@ Schema (every key optional unless noted; defaults in brackets)::
     stop_at_burnout = false        # [false] true: the run ends at burnout (full burn); burnout is
                                    #   then the end of the last segment, not a failure
 
-    [convergence]                  # product.md §4
+    [convergence]                  # docs/contracts.md §4
     tol = 0.01                     # [0.01] relative band, |thrust - command| <= tol * command
     window = 50                    # [50] last steps of every segment that must lie in the band
 
@@ -98,7 +98,7 @@ from . import plant_inputs
 from .errors import BadInput, in_range, interval
 
 #: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
-#: ranges are the model's validated ones (campaigns.plant_inputs, product.md §7): the plant and the
+#: ranges are the model's validated ones (campaigns.plant_inputs, docs/contracts.md §7): the plant and the
 #: shipped table hold over 20-40 km at Mach 2.5-3.8 (the paper's envelope is 23-36 km).
 PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
     "alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, ""),

@@ -1,4 +1,4 @@
-"""The results directory of a campaign (product.md §5), every file written atomically.
+"""The results directory of a campaign (docs/contracts.md §5), every file written atomically.
 
 Layout::
 

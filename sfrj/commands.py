@@ -1,4 +1,4 @@
-"""Thrust command profiles: piecewise-constant segments (product.md §4)."""
+"""Thrust command profiles: piecewise-constant segments (docs/contracts.md §4)."""
 
 from __future__ import annotations
 

@@ -134,7 +134,7 @@ def make_cases(*, command, altitude=None, mach=None, alpha=ALPHA_NOMINAL,
 def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
     """Fixed a-priori min-max bounds of [p_t4, X_CO, thrust]: the plant at the case's altitude
     and Mach with *nominal* alpha and eta_c (the controller does not know the true values), over
-    the cowl travel x burn corners (dmac.md §2: never running min/max)."""
+    the cowl travel x burn corners (docs/controller.md §2: never running min/max)."""
     nominal = make_params(params.altitude, params.mach, ALPHA_NOMINAL, ETA_C_NOMINAL,
                           params.T_t0_override)
     r0 = jnp.array([R0_MIN, R0_MIN, R0_MAX, R0_MAX])
@@ -145,7 +145,7 @@ def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
 
 
 class StepOut(NamedTuple):
-    """Per-step outputs (the histories of product.md §5): the plant's, and the controller's
+    """Per-step outputs (the histories of docs/contracts.md §5): the plant's, and the controller's
     :class:`~sfrj.control.ControlOut`; the fields after ``burnt`` are None unless their effect
     is on."""
 

@@ -1,4 +1,4 @@
-"""Direct Cantera HP equilibrium on the 20-species SKEL20 phase (physics.md §7).
+"""Direct Cantera HP equilibrium on the 20-species SKEL20 phase (docs/physics.md §7).
 
 The phase is built from Cantera's bundled ``nasa_gas.yaml`` (no external file): each species is
 copied under its short name, with NASA thermo, into an ideal-gas phase without kinetics. This is
@@ -13,7 +13,7 @@ import functools
 import cantera as ct
 import numpy as np
 
-#: SKEL20 (physics.md §7): N2 O2 C4H6 H2 H O OH H2O HO2 H2O2 CO CO2 CH3 CH4 CH2O HCO C2H2 C2H3
+#: SKEL20 (docs/physics.md §7): N2 O2 C4H6 H2 H O OH H2O HO2 H2O2 CO CO2 CH3 CH4 CH2O HCO C2H2 C2H3
 #: C2H4 CH2CO. Like the paper's skeleton it has no NO.
 SKEL20 = (
     "N2 O2 C4H6 H2 H O OH H2O HO2 H2O2 CO CO2 CH3 CH4 CH2O HCO C2H2 C2H3 C2H4 CH2CO".split()
@@ -26,7 +26,7 @@ NASA_NAMES = {
     "C2H3": "C2H3,vinyl",
     "CH2CO": "CH2CO,ketene",
 }
-#: Air for the chemistry: O2 0.21, N2 0.79 by mole (physics.md §1), i.e. O2 + 3.7619 N2.
+#: Air for the chemistry: O2 0.21, N2 0.79 by mole (docs/physics.md §1), i.e. O2 + 3.7619 N2.
 X_O2_AIR = 0.21
 N2_PER_O2 = 0.79 / 0.21
 FUEL = "C4H6"
@@ -58,7 +58,7 @@ def make_phase(species: tuple[str, ...] | None = None) -> ct.Solution:
 
 
 def full_species_names() -> tuple[str, ...]:
-    """All neutral gas-phase C/H/O/N species of nasa_gas.yaml (the FULL set of physics.md §7).
+    """All neutral gas-phase C/H/O/N species of nasa_gas.yaml (the FULL set of docs/physics.md §7).
 
     Species are kept under their NASA names, except that the fuel and the SKEL20 aliases are
     mapped back to their short names so reactant definitions stay the same.
@@ -73,7 +73,7 @@ def full_species_names() -> tuple[str, ...]:
 
 
 def reactants(phi_G: float) -> dict[str, float]:
-    """Reactant moles per mole O2: phi_G/5.5 C4H6 + O2 + 3.7619 N2 (physics.md §5)."""
+    """Reactant moles per mole O2: phi_G/5.5 C4H6 + O2 + 3.7619 N2 (docs/physics.md §5)."""
     return {FUEL: phi_G / O2_PER_FUEL_STOICH, "O2": 1.0, "N2": N2_PER_O2}
 
 

@@ -1,7 +1,7 @@
 """The ``sfrj`` command line: this dispatcher, one module per command group (``plant``,
 ``table``, ``campaign``, ``results``, ``plot``, ``bench``), the output contract in ``_output``.
 
-Contract (product.md §2): ``--json`` prints one JSON object as the last line of stdout; exit 0 on
+Contract (docs/contracts.md §2): ``--json`` prints one JSON object as the last line of stdout; exit 0 on
 success, 1 when a check fails, 2 on bad input with one line naming the field and its allowed
 range (no traceback). A damaged table file is bad input (2); a failed write (disk full, unwritable
 file) or a run whose workers kept dying is one line and exit 1.

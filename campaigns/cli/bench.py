@@ -1,11 +1,11 @@
-"""``sfrj bench``: the batched engine against the reference loop (product.md §6).
+"""``sfrj bench``: the batched engine against the reference loop (docs/contracts.md §6).
 
 Measured side by side in one process, after compilation, median of ``--repeats`` runs (with the
 range), on the ``mc-alpha-eta`` shape (default 200 cases x 1000 steps, controller ``dmac``, the
 shipped table):
 
 * ``batch``: :func:`sfrj.loop.simulate`, the default gain (warm Hewer + certificate, SDA-30
-  fallback; dmac.md §11), the batch split over every device (one per core on CPU);
+  fallback; docs/controller.md §11), the batch split over every device (one per core on CPU);
 * ``floor``: the same, but the gain never computed (``gain='none'``): plant + table + RLS +
   control law, what the loop costs without DMAC's gain (issue "Performance");
 * ``one_device``: ``batch`` on one device (no split: what one core does);

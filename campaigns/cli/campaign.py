@@ -1,4 +1,4 @@
-"""``sfrj campaign list | run | resume`` (product.md §2)."""
+"""``sfrj campaign list | run | resume`` (docs/contracts.md §2)."""
 
 from __future__ import annotations
 

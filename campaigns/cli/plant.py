@@ -11,7 +11,7 @@ from sfrj.physics import params as P
 from ..plant_inputs import EQUILIBRIA, check_plant_inputs, equilibrium_model
 from ._output import emit_json
 
-#: JSON keys of ``sfrj plant`` (product.md §2) -> PlantOutput field
+#: JSON keys of ``sfrj plant`` (docs/contracts.md §2) -> PlantOutput field
 PLANT_KEYS = {
     "thrust_N": "thrust", "mdot_air_kg_s": "mdot_air", "mdot_f_kg_s": "mdot_f", "phi_G": "phi_G",
     "p_4_Pa": "p_4", "p_t4_Pa": "p_t4", "p_t2_Pa": "p_t2", "M_2": "M_2", "T_2_K": "T_2",
@@ -33,7 +33,7 @@ def _plant_options(p: argparse.ArgumentParser, altitude_default=30.0):
                    help="geometric altitude [km] (20-40; paper envelope 23-36)")
     p.add_argument("--mach", type=_num, default=P.MACH_0, help="flight Mach (2.5-3.8)")
     p.add_argument("--alpha", type=_num, default=P.ALPHA_NOMINAL,
-                   help="regression coefficient (physics.md §4)")
+                   help="regression coefficient (docs/physics.md §4)")
     p.add_argument("--eta-c", type=_num, default=P.ETA_C_NOMINAL,
                    help="combustion efficiency (0, 1]")
     p.add_argument("--equilibrium", default="table", choices=EQUILIBRIA,

@@ -1,4 +1,4 @@
-"""``sfrj plot DIR [--out FILE.png]``: the figures that fit the campaign (product.md §4)."""
+"""``sfrj plot DIR [--out FILE.png]``: the figures that fit the campaign (docs/contracts.md §4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``sfrj results summary | query | sql``: read a campaign's results (product.md §2, §5)."""
+"""``sfrj results summary | query | sql``: read a campaign's results (docs/contracts.md §2, §5)."""
 
 from __future__ import annotations
 

@@ -42,10 +42,10 @@ REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.
 #: named controller configurations (``--controller NAME``)
 PRESETS: dict[str, ControllerConfig] = {
     # the project's default: guard + known-sign starting integral gain + centred bounds +
-    # anti-windup (evidence: dmac.md §10 and the rates in the campaigns' notes)
+    # anti-windup (evidence: docs/controller.md §10 and the rates in the campaigns' notes)
     "dmac": dmac.Config(sign_guard=True, centred_bounds=True, kq_init=-1.0, anti_windup=True),
-    # exactly the paper (dmac.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
-    # no guard, no anti-windup; u clipped to the cowl travel (dmac.md §8.6); sigma_v a variance
+    # exactly the paper (docs/controller.md §8): range bounds, [xi; u], K = 0 until the first accepted gain,
+    # no guard, no anti-windup; u clipped to the cowl travel (docs/controller.md §8.6); sigma_v a variance
     # (the paper's N(0, sigma_v I)) and the SDA-30 reference gain (README: paper vs model)
     "dmac-paper": dmac.Config(noise_variance=True, gain="sda"),
     # the fixed-gain baseline, tuned once at 30 km (sfrj.control.pi)

@@ -1,5 +1,5 @@
 """The batched fast DMAC gain: warm Hewer (Newton-Kleinman) steps with a Lyapunov certificate
-and an SDA-30 fallback (dmac.md §11), on entry lists.
+and an SDA-30 fallback (docs/controller.md §11), on entry lists.
 
 :func:`hewer_gain` works on a whole BATCH (leading axis) and is called once per step inside
 ``lax.scan``, not under ``vmap`` (its fallback is compacted across the batch). Everything else in
@@ -118,7 +118,7 @@ def _stein_index(n):
 
 def _el_stein(F, M):
     """Symmetric X with X - F^T X F = M: the n(n+1)/2 system (10 x 10 for n = 4) by Gaussian
-    elimination without pivoting and back substitution (dmac.md §11). A bad pivot gives a
+    elimination without pivoting and back substitution (docs/controller.md §11). A bad pivot gives a
     non-finite or wrong X, which the a-posteriori certificate of :func:`_el_hewer` rejects (the
     case then goes to SDA)."""
     pairs = _stein_index(len(F))
@@ -190,7 +190,7 @@ def _lqi_lists(A, B, C):
 
 def _el_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol):
     """``steps`` >= 1 Hewer (Newton-Kleinman) steps from K (LQR sign) and the certificate of
-    dmac.md §11 step 4, on entry lists: Aa (n x n), b (n), Q (n x n), R (N,), K (n)."""
+    docs/controller.md §11 step 4, on entry lists: Aa (n x n), b (n), Q (n x n), R (N,), K (n)."""
     fence = lax.optimization_barrier  # keeps XLA from re-fusing (and recomputing) each stage
     n, N = len(b), R.shape[0]
     for s in range(steps):  # static and small: unrolled
@@ -298,7 +298,7 @@ def hewer_gain(
     step_tol: float = 1e-6,
     res_tol: float = 1e-10,
 ):
-    """Batched fast DMAC gain: warm Hewer steps, Lyapunov certificate, SDA fallback (dmac.md §11).
+    """Batched fast DMAC gain: warm Hewer steps, Lyapunov certificate, SDA fallback (docs/controller.md §11).
 
     Works on a whole BATCH (leading axis) and is meant to be called once per step inside
     ``lax.scan`` (not under ``vmap``: the fallbacks are compacted across the batch, which needs
@@ -317,7 +317,7 @@ def hewer_gain(
        they are needed in ~3 % of the steps of a campaign, mostly during the RLS transient);
     6. accept if certified, the guard passes, ||X||_F < 1e8 and max|K| < 1e6;
     7. cases still uncertified (guard passing) go to :func:`dmac_gain` (SDA-30 with the
-       acceptance test of dmac.md §5) on compacted chunks of ``fallback_size``.
+       acceptance test of docs/controller.md §5) on compacted chunks of ``fallback_size``.
 
     Parameters
     ----------

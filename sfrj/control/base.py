@@ -52,10 +52,10 @@ class ControllerConfig:
     Attributes
     ----------
     noise_variance : read the case's ``sigma_v`` as a variance (the paper's N(0, sigma_v I));
-        default: a standard deviation (dmac.md §9)
+        default: a standard deviation (docs/controller.md §9)
     anti_windup : conditional integration while u saturates [ours]
     centred_bounds : centre the min-max normalization on the first measurement (k = 0, cowl at
-        nominal), keeping the envelope's widths [ours, dmac.md §10]; else the envelope's range
+        nominal), keeping the envelope's widths [ours, docs/controller.md §10]; else the envelope's range
     """
 
     kind: ClassVar[str] = ""

@@ -1,4 +1,4 @@
-"""DMAC: RLS identification of a local linear model and an LQI gain every step (paper; dmac.md
+"""DMAC: RLS identification of a local linear model and an LQI gain every step (paper; docs/controller.md
 §2-§6, §8-§11), on the controller interface of :mod:`sfrj.control.base`.
 
 Per step k, one case (``observe``, ``act``) or the batch (``design``):
@@ -7,7 +7,7 @@ Per step k, one case (``observe``, ``act``) or the batch (``design``):
    regressor [xi_{k-1}; u_{k-1} (applied); (1 if affine)];
 2. ``design`` (batch): the LQI gain of the identified (A, B) with the acceptance test, keeping
    the last gain when rejected: warm Hewer steps certified by a Lyapunov test, SDA-30 where no
-   certificate holds (``gain='hewer'``, dmac.md §11), or SDA-30 for every case
+   certificate holds (``gain='hewer'``, docs/controller.md §11), or SDA-30 for every case
    (``gain='sda'``, the reference), or none (``gain='none'``);
 3. ``act``: u_k = K_xi xi_k + K_q q_k + v_k, clipped to the cowl travel;
    q_{k+1} = q_k + (r_k - y_k) (frozen while saturated with ``anti_windup``).
@@ -45,13 +45,13 @@ class Config(ControllerConfig):
     Attributes
     ----------
     sign_guard : accept a gain only if the identified DC gain is negative (dT/du < 0 is known a
-        priori: a larger u closes the cowl) [ours, dmac.md §5]
+        priori: a larger u closes the cowl) [ours, docs/controller.md §5]
     affine : regressor [xi; u; 1] instead of the paper's [xi; u] [ours]
     kq_init : initial integral gain K_q (the paper: 0, i.e. K = 0 before the first model)
     timing : 'paper' (Variant A: the gain from data through k is used at k) or 'delayed'
         (Variant B, the group's code v11: the gain used at k is from data through k-1)
-    sda_iters : SDA doublings (dmac.md §6.3: 30)
-    gain : 'hewer' (warm Hewer steps with a Lyapunov certificate, SDA-30 fallback, dmac.md §11;
+    sda_iters : SDA doublings (docs/controller.md §6.3: 30)
+    gain : 'hewer' (warm Hewer steps with a Lyapunov certificate, SDA-30 fallback, docs/controller.md §11;
         the default), 'sda' (SDA-30 with the acceptance test at every step: the reference) or
         'none' (no gain is ever computed: K stays at its initial value; the benchmark's floor,
         plant + table + RLS without the gain)

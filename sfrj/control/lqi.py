@@ -5,9 +5,9 @@ Every function works on ONE system and is ``jax.vmap``-able over a batch; shape-
 arguments (``iters``, ``n_xi``) are static. The batched fast path that replaces
 :func:`dmac_gain` inside the loop is :func:`sfrj.control.hewer_gain` (module ``_hewer``).
 Pure JAX in float64 (``import sfrj`` enables x64).
-Spec: ``dmac.md`` §3-§6 (LQI, acceptance test, SDA).
+Spec: ``docs/controller.md`` §3-§6 (LQI, acceptance test, SDA).
 
-Nomenclature (paper, "Dynamic Mode Adaptive Control"; dmac.md §2)
+Nomenclature (paper, "Dynamic Mode Adaptive Control"; docs/controller.md §2)
 
 =============  =====================================================================
 symbol         meaning
@@ -38,12 +38,12 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-# Acceptance thresholds of dmac.md §5 (the "recommended acceptance test").
+# Acceptance thresholds of docs/controller.md §5 (the "recommended acceptance test").
 CERT_TOL = 1e-8  # ||A_k||_F after the doublings: certifies the *stabilizing* solution
 RESIDUAL_TOL = 1e-8  # relative DARE residual
 X_NORM_CAP = 1e8  # ||X||_F cap: round-off-reachable unstable modes give finite huge X (§5.4)
 K_MAX_CAP = 1e6  # max|K| cap
-# Snap A_k to exactly 0 below this (x86 subnormal arithmetic is ~100x slower), dmac.md §6.1.
+# Snap A_k to exactly 0 below this (x86 subnormal arithmetic is ~100x slower), docs/controller.md §6.1.
 SNAP_TOL = 1e-100
 
 
@@ -57,15 +57,15 @@ def _as2d(R):
 
 
 # --------------------------------------------------------------------------------------------
-# 2. LQI augmentation (dmac.md §3 step 4, §4)
+# 2. LQI augmentation (docs/controller.md §3 step 4, §4)
 # --------------------------------------------------------------------------------------------
 
 
 def lqi_augment(A, B, C):
-    """Augment (A, B) with a unit-step integrator of r - y (dmac.md §3 step 4).
+    """Augment (A, B) with a unit-step integrator of r - y (docs/controller.md §3 step 4).
 
     q_{k+1} = q_k + (r_k - y_k), y = C xi (regulator form r = 0), i.e. MATLAB ``lqi`` with
-    Ts = 1 (dmac.md §4).
+    Ts = 1 (docs/controller.md §4).
 
     Parameters
     ----------
@@ -90,12 +90,12 @@ def lqi_augment(A, B, C):
 
 
 # --------------------------------------------------------------------------------------------
-# 3. DARE by structure-preserving doubling (dmac.md §6.1)
+# 3. DARE by structure-preserving doubling (docs/controller.md §6.1)
 # --------------------------------------------------------------------------------------------
 
 
 def sda_dare(A, B, Q, R, iters: int = 30):
-    """Stabilizing solution of the DARE by SDA, fixed iteration count (dmac.md §6.1).
+    """Stabilizing solution of the DARE by SDA, fixed iteration count (docs/controller.md §6.1).
 
     Solves X = A^T X A - A^T X B (R + B^T X B)^-1 B^T X A + Q with the doubling
     A_0 = A, G_0 = B R^-1 B^T, H_0 = Q, W = I + G_k H_k,
@@ -116,7 +116,7 @@ def sda_dare(A, B, Q, R, iters: int = 30):
         Input weight, symmetric positive definite.
     iters : int, static
         Number of doublings; 30 certifies closed-loop spectral radii up to about 1 - 2e-8
-        (dmac.md §6.3).
+        (docs/controller.md §6.3).
 
     Returns
     -------
@@ -212,7 +212,7 @@ def lqr_gain_from_X(A, B, R, X):
 
 
 def lqi_gain(A, B, C, Q, R, iters: int = 30):
-    """DMAC LQI gain K = -K_lqr of the augmented system (paper; dmac.md §3 steps 4–6, §4).
+    """DMAC LQI gain K = -K_lqr of the augmented system (paper; docs/controller.md §3 steps 4–6, §4).
 
     Equal to ``-control.dlqr(A, B, Q, R, integral_action=-C)[0]``; the control law is
     u = K [xi; q] with q_{k+1} = q_k + (r_k - y_k). No acceptance test here: see
@@ -240,7 +240,7 @@ def lqi_gain(A, B, C, Q, R, iters: int = 30):
 
 
 # --------------------------------------------------------------------------------------------
-# 6. The safe DMAC gain with the acceptance test (dmac.md §5)
+# 6. The safe DMAC gain with the acceptance test (docs/controller.md §5)
 # --------------------------------------------------------------------------------------------
 
 
@@ -250,7 +250,7 @@ class GainResult(NamedTuple):
     Attributes
     ----------
     K : (1, n_xi + 1) gain in the DMAC sign, the candidate if accepted, else ``K_prev``
-    accepted : bool, the acceptance test of dmac.md §5 (and the sign guard, if on)
+    accepted : bool, the acceptance test of docs/controller.md §5 (and the sign guard, if on)
     dc_gain : identified DC gain g = C (I - A)^-1 B [-] (NaN if I - A is exactly singular)
     X_norm : ||X||_F of the candidate DARE solution
     residual : relative DARE residual of the candidate
@@ -267,7 +267,7 @@ class GainResult(NamedTuple):
 
 
 def dc_gain(A, B, C):
-    """DC gain g = C (I - A)^-1 B of a SISO model, by a bordered determinant (dmac.md §5.3).
+    """DC gain g = C (I - A)^-1 B of a SISO model, by a bordered determinant (docs/controller.md §5.3).
 
     g = -det([[I - A, B], [C, 0]]) / det(I - A) (Schur complement). Both determinants come from
     backward-stable LU factorizations; the ratio never raises. Where det(I - A) is exactly 0 the
@@ -296,7 +296,7 @@ def dc_gain(A, B, C):
 
 
 def _accept(X, K, certificate, residual, g, sign_guard):
-    """The acceptance test of dmac.md §5, plus the optional known-sign guard (dT/du < 0)."""
+    """The acceptance test of docs/controller.md §5, plus the optional known-sign guard (dT/du < 0)."""
     x_norm = jnp.linalg.norm(X)
     ok = (
         jnp.all(jnp.isfinite(X))
@@ -315,7 +315,7 @@ def _accept(X, K, certificate, residual, g, sign_guard):
 def dmac_gain(Theta, C, Q, R, K_prev, *, n_xi: int = 3, sign_guard=False, iters: int = 30):
     """The safe DMAC gain: LQI by SDA-30, acceptance test, keep the previous gain if rejected.
 
-    dmac.md §3 steps 3–6 and §5: A = Theta[:, :n_xi], B = Theta[:, n_xi:n_xi+1] (a further
+    docs/controller.md §3 steps 3–6 and §5: A = Theta[:, :n_xi], B = Theta[:, n_xi:n_xi+1] (a further
     affine column is ignored for the gain); candidate K = -K_lqr of the augmented system.
     Accepted iff X and K are finite, ||A_k||_F < 1e-8 after the doublings, the relative DARE
     residual < 1e-8, ||X||_F < 1e8 and max|K| < 1e6, and (``sign_guard``) C (I-A)^-1 B < 0.
@@ -335,9 +335,9 @@ def dmac_gain(Theta, C, Q, R, K_prev, *, n_xi: int = 3, sign_guard=False, iters:
     n_xi : int, static
         Number of states.
     sign_guard : bool
-        Known-sign guard of dmac.md §5 (not in the paper): require a negative DC gain.
+        Known-sign guard of docs/controller.md §5 (not in the paper): require a negative DC gain.
     iters : int, static
-        SDA doublings (dmac.md §6.3: use 30).
+        SDA doublings (docs/controller.md §6.3: use 30).
 
     Returns
     -------

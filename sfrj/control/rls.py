@@ -2,7 +2,7 @@
 
 Works on ONE system (one case) and is ``jax.vmap``-able over a batch. The state is a pytree,
 :class:`RLSState` (``Theta``, ``P``), so a controller carries it as one leaf group.
-Spec: ``dmac.md`` §2-§3 (step 2).
+Spec: ``docs/controller.md`` §2-§3 (step 2).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ class RLSState(NamedTuple):
 
 
 def rls_init(n_xi: int = 3, n_reg: int = 4, R_theta: float = 1e2):
-    """Initial RLS state Theta_0 = 0, P_0 = R_theta^-1 I (paper, Proposition; dmac.md §2).
+    """Initial RLS state Theta_0 = 0, P_0 = R_theta^-1 I (paper, Proposition; docs/controller.md §2).
 
     Parameters
     ----------
@@ -55,11 +55,11 @@ def rls_init(n_xi: int = 3, n_reg: int = 4, R_theta: float = 1e2):
 
 
 def rls_update(Theta, P, regressor, xi, lam):
-    """One matrix-RLS step with exponential forgetting (paper, Proposition; dmac.md §3 step 2).
+    """One matrix-RLS step with exponential forgetting (paper, Proposition; docs/controller.md §3 step 2).
 
     Minimizes J_k(Theta) = sum_{i=1}^k lam^(k-i) ||xi_i - Theta phi_{i-1}||^2
     + lam^k tr((Theta - Theta_0) R_theta (Theta - Theta_0)^T) recursively (the paper prints
-    xi_k / phi_{k-1} inside the sum: a typo, dmac.md §3 notes):
+    xi_k / phi_{k-1} inside the sum: a typo, docs/controller.md §3 notes):
 
         gamma = lam + phi^T P phi
         P    <- (P - (P phi)(P phi)^T / gamma) / lam,   then P <- (P + P^T) / 2

@@ -1,6 +1,6 @@
 """U.S. Standard Atmosphere 1976, 0-47 km geometric, and the freestream at station 0.
 
-physics.md §2. Pure JAX, elementwise, float64. Station 0 is the undisturbed freestream.
+docs/physics.md §2. Pure JAX, elementwise, float64. Station 0 is the undisturbed freestream.
 """
 
 from __future__ import annotations
@@ -76,11 +76,11 @@ class Freestream(NamedTuple):
 
 
 def freestream(z, mach, T_t0_override=jnp.nan) -> Freestream:
-    """Freestream at altitude ``z`` [m] and flight Mach ``mach`` (physics.md §2).
+    """Freestream at altitude ``z`` [m] and flight Mach ``mach`` (docs/physics.md §2).
 
     ``T_t0_override`` [K]: where finite, replaces the atmosphere's T_t0 (the paper's Table 1 gives
     748.6 K, which is inconsistent with US76 and gamma = 1.4: 705.0 K at 30 km; erratum 3 of
-    physics.md §10). Only T_t0 changes; p_t0 stays isentropic from the atmosphere (as in the paper).
+    docs/physics.md §10). Only T_t0 changes; p_t0 stays isentropic from the atmosphere (as in the paper).
     """
     atm = us76(z)
     k = 1.0 + 0.5 * (GAMMA_AIR - 1.0) * mach**2

@@ -1,4 +1,4 @@
-"""Combustor, station 2 -> 4 (physics.md §5): fuel flow, phi_G, equilibrium, T_4, M_4, T_t4."""
+"""Combustor, station 2 -> 4 (docs/physics.md §5): fuel flow, phi_G, equilibrium, T_4, M_4, T_t4."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def choked_state(gamma_4, n_newton=8, M_init=None, throat_scale=None):
     choked-flow coefficient Gamma = sqrt(g) (2/(g+1))^((g+1)/(2(g-1))), sharing one power (the
     throat's flow function is g(1) = (2/(g+1))^((g+1)/(2(g-1)))).
 
-    M_4 is a function of gamma_4 only (M_4 = 0.338 at the cruise point, physics.md §5).
+    M_4 is a function of gamma_4 only (M_4 = 0.338 at the cruise point, docs/physics.md §5).
     Computing M_4 from continuity at fixed A_4 inside the p_4 loop would add a p_4-M_4 feedback
     that doubles the iteration count (§6.1). ``throat_scale``: the throat area's factor (a
     throat-area fault, docs/dynamics.md §5; None = the nominal throat, exactly)."""

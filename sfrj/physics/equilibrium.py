@@ -4,7 +4,7 @@ An equilibrium model is any object with
 
 - ``f_stoich`` : float, stoichiometric fuel/air mass ratio of the model's air and fuel [-];
 - ``lookup(phi_G, T_2, p_4) -> EquilibriumState`` : HP equilibrium of the reactants
-  ``phi_G/5.5 C4H6 + (O2 + 3.7619 N2)`` at ``(T_2 [K], p_4 [Pa])`` (physics.md §5, §7),
+  ``phi_G/5.5 C4H6 + (O2 + 3.7619 N2)`` at ``(T_2 [K], p_4 [Pa])`` (docs/physics.md §5, §7),
   traceable by JAX (``jit``/``vmap``), broadcasting over its arguments.
 
 Two implementations exist: the tabulated surrogate (``surrogate.Table``, pure JAX) and direct

@@ -46,7 +46,7 @@ def subsonic_mach(g_target, gamma, n_iter: int = 8, M_init=None):
 
     Each iteration costs one power ``s^-e`` (``s^(-e-1) = s^-e / s``); for a static gamma with
     an integer exponent (air) none (see :func:`flow_exponent`). Warm-started from the
-    previous fixed-point pass (the plant does, physics.md §6.1), 2 iterations per pass
+    previous fixed-point pass (the plant does, docs/physics.md §6.1), 2 iterations per pass
     reach round-off (tests/test_plant.py).
     """
     shape = jnp.broadcast_shapes(jnp.shape(g_target), jnp.shape(gamma))

@@ -1,4 +1,4 @@
-"""Nozzle and thrust, station 4 -> e (physics.md §8, paper Eqs. 7-8)."""
+"""Nozzle and thrust, station 4 -> e (docs/physics.md §8, paper Eqs. 7-8)."""
 
 from __future__ import annotations
 

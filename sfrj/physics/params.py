@@ -1,4 +1,4 @@
-"""Constants, geometry and the plant's parameter pytree (physics.md §1).
+"""Constants, geometry and the plant's parameter pytree (docs/physics.md §1).
 
 Nomenclature (paper stations): 0 freestream, 2 combustor entrance (isolator exit), 3 fuel port,
 4 aft-mixing end, e nozzle exit; ``t`` before a station number means total (``p_t4``).
@@ -46,7 +46,7 @@ ALPHA_NOMINAL = 4.44e-7
 ETA_C_NOMINAL = 0.75
 ETA_N = 0.95
 F_D = 0.02
-#: regression exponents [EC] physics.md §4: rdot = alpha G^a (p_4/1 MPa)^b T_t2^c
+#: regression exponents [EC] docs/physics.md §4: rdot = alpha G^a (p_4/1 MPa)^b T_t2^c
 REG_A, REG_B, REG_C = 0.40, 0.30, 0.75
 CD_THROAT = 1.0
 #: Newton iterations of a subsonic-Mach inversion started from M = 0 (no warm start)
@@ -64,7 +64,7 @@ class PlantParams:
     ----------
     altitude : geometric altitude [m]
     mach : flight Mach number [-]
-    alpha : regression coefficient (physics.md §4 units) [-]
+    alpha : regression coefficient (docs/physics.md §4 units) [-]
     eta_c : combustion efficiency [-]
     T_t0_override : total temperature override [K]; NaN = from the atmosphere
     """
@@ -90,7 +90,7 @@ class PlantConfig:
 
     Attributes
     ----------
-    closure : 'choked' (throat sets p_t4, physics.md §6.1, default) or 'paper' (the paper's
+    closure : 'choked' (throat sets p_t4, docs/physics.md §6.1, default) or 'paper' (the paper's
         literal feed-forward, §6.2)
     nozzle_eff : 'velocity' (u_e = eta_n u_e,th, default) or 'KE' (u_e = sqrt(eta_n) u_e,th)
     n_iter : fixed-point iterations on p_4 (cold start; 12 reach 1e-9 relative everywhere)

@@ -1,4 +1,4 @@
-"""The quasi-static SFRJ plant: one operating point per call (physics.md §6).
+"""The quasi-static SFRJ plant: one operating point per call (docs/physics.md §6).
 
 ``solve(params, r_0, r_3, eq, config, guess)`` returns every station quantity and the residual of
 the p_4 fixed point. Pure JAX: jit-able and vmap-able over params, r_0, r_3 and the guess; the
@@ -103,7 +103,7 @@ class PlantOutput(NamedTuple):
 
 
 def cold_guess(params: PlantParams, fs: atmosphere.Freestream | None = None) -> PlantGuess:
-    """Initial guess (physics.md §6.1 step 2): p_4 = 0.35 p_t0, M_2 = 0.40, M_4 = 0.3 (and the
+    """Initial guess (docs/physics.md §6.1 step 2): p_4 = 0.35 p_t0, M_2 = 0.40, M_4 = 0.3 (and the
     Newton starts M_2 = 0.40, M_3 = 0.3)."""
     fs = atmosphere.freestream(params.altitude, params.mach, params.T_t0_override) if fs is None \
         else fs
@@ -166,7 +166,7 @@ def solve(params: PlantParams, r_0, r_3, eq, config: PlantConfig = PlantConfig()
         mdot_4 = mdot_a + mdot_f
         if paper:
             p_t4 = p_t4_ff
-            # two passes: T_t4 depends on M_4 (physics.md §5, paper closure)
+            # two passes: T_t4 depends on M_4 (docs/physics.md §5, paper closure)
             M_4 = g.M_4
             for _ in range(2):
                 T_t4 = T_4 * total_to_static_T(M_4, st.gamma)

@@ -36,7 +36,8 @@ def run():
     for name, gain in VARIANTS:
         # explicit options, not just the preset: a preset may change on purpose (dmac-paper now
         # reads sigma_v as a variance and uses SDA-30), the reference pins the code paths
-        ccfg = loop.replace(loop.PRESETS[name], gain=gain, noise_variance=False)
+        gain_opt = {} if name == "pi" else {"gain": gain}
+        ccfg = loop.replace(loop.PRESETS[name], noise_variance=False, **gain_opt)
         hist, summ = loop.simulate(c, loop.LoopConfig(n_steps=200, controller=ccfg), eq)
         for f in FIELDS:
             out[f"{name}/{gain}/{f}"] = np.asarray(getattr(hist, f))
