@@ -64,6 +64,15 @@ class TableError(ValueError):
     """A table file that cannot be used: unreadable, corrupted, wrong schema or inconsistent."""
 
 
+class GridError(ValueError):
+    """An invalid :class:`GridSpec`: ``field`` (a GridSpec field, or 'grid'), its ``value`` and
+    what is ``allowed``."""
+
+    def __init__(self, field: str, value, allowed: str):
+        self.field, self.value, self.allowed = field, value, allowed
+        super().__init__(f"{field}={value!r}: allowed {allowed}")
+
+
 @dataclass(frozen=True)
 class GridSpec:
     """The table grid [SI units]. ``n_*`` count the nodes inside the domain, ends included.
@@ -93,23 +102,27 @@ class GridSpec:
     method: str = "cubic-phi"
 
     def __post_init__(self):
+        # the one validation of a grid: the CLI maps GridError's field to its flag
         if self.method not in METHODS:
-            raise ValueError(f"method={self.method!r}: allowed {sorted(METHODS)}")
+            raise GridError("method", self.method, "one of " + ", ".join(METHODS))
         for lo, hi, n, name in self._ranges():
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ValueError(f"{name}: need finite min < max, got [{lo}, {hi}]")
+            for key, x in ((f"{name}_min", lo), (f"{name}_max", hi)):
+                if not math.isfinite(x):
+                    raise GridError(key, x, "a finite number")
+            if not lo > 0:
+                raise GridError(f"{name}_min", lo, "> 0")
+            if not lo < hi:
+                raise GridError(f"{name}_min", [lo, hi], f"{name}_min < {name}_max")
             if int(n) != n or n < 2:
-                raise ValueError(f"n_{name}: need an integer >= 2, got {n}")
-        if self.phi_min <= 0 or self.T2_min <= 0 or self.p4_min <= 0:
-            raise ValueError("phi_min, T2_min and p4_min must be positive")
+                raise GridError(f"n_{name}", n, "an integer >= 2")
         if not self.phi_width > 0:
-            raise ValueError(f"phi_width must be > 0 (inf for uniform), got {self.phi_width}")
+            raise GridError("phi_width", self.phi_width, "> 0 (inf for uniform)")
         phi, T, _ = self.nodes()
         if phi[0] <= 0.0 or T[0] <= 0.0:  # a cubic axis's ghost node must still be physical
-            raise ValueError(
-                f"the ghost node below the domain is unphysical (phi_G={phi[0]:.3g}, "
-                f"T_2={T[0]:.3g} K): use more nodes, a narrower range or method='linear'"
-            )
+            raise GridError(
+                "grid", f"ghost node phi_G={phi[0]:.3g}, T_2={T[0]:.3g} K",
+                "a physical ghost node below the domain: more nodes, a narrower range or "
+                "method='linear'")
 
     def _ranges(self):
         return ((self.phi_min, self.phi_max, self.n_phi, "phi"),

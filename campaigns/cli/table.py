@@ -8,7 +8,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from ..errors import BadInput
@@ -75,41 +74,28 @@ def _load(path):
 
 
 def _grid_spec(args):
-    from surrogate.table import METHODS, GridSpec
+    """The GridSpec of the grid options; its validation (GridSpec's own) names the flag."""
+    from surrogate.table import GridError, GridSpec
 
-    base = GridSpec()
-    kw = {}
-    for flag, name, typ, scale, _hlp in _GRID:
-        v = getattr(args, name)
-        if v is None:
-            continue
-        if typ is int and v < 2:
-            raise BadInput(flag, v, "an integer >= 2")
-        if typ is float and not (math.isfinite(v) or (name == "phi_width" and v == math.inf)):
-            raise BadInput(flag, v, "a finite number")
-        kw[name] = v * scale
+    kw = {name: getattr(args, name) * scale for _, name, _, scale, _ in _GRID
+          if getattr(args, name) is not None}
     if args.method is not None:
-        if args.method not in METHODS:
-            raise BadInput("--method", args.method, "one of " + ", ".join(METHODS))
         kw["method"] = args.method
-    d = {**base.to_dict(), **kw}
+    d = {**GridSpec().to_dict(), **kw}
     d["phi_width"] = float(d["phi_width"])
-    for lo, hi, flag_lo, flag_hi, unit in (
-        ("phi_min", "phi_max", "--phi-min", "--phi-max", 1.0),
-        ("T2_min", "T2_max", "--t2-min-k", "--t2-max-k", 1.0),
-        ("p4_min", "p4_max", "--p4-min-kpa", "--p4-max-kpa", 1e3),
-    ):
-        if not d[lo] > 0:
-            raise BadInput(flag_lo, d[lo] / unit, "> 0")
-        if not d[lo] < d[hi]:
-            raise BadInput(f"{flag_lo}/{flag_hi}", [d[lo] / unit, d[hi] / unit],
-                           f"{flag_lo} < {flag_hi}")
-    if not d["phi_width"] > 0:
-        raise BadInput("--phi-width", d["phi_width"], "> 0 (inf for uniform)")
     try:
         return GridSpec(**d)
-    except ValueError as exc:
-        raise BadInput("grid", d, f"a consistent grid ({exc})") from None
+    except GridError as exc:
+        flags = {name: (flag, scale) for flag, name, _, scale, _ in _GRID}
+        flags["method"] = ("--method", 1.0)
+        flag, scale = flags.get(exc.field, ("grid", 1.0))
+        value = exc.value
+        if scale != 1.0:  # back to the flag's unit (kPa)
+            value = [v / scale for v in value] if isinstance(value, list) else value / scale
+        allowed = exc.allowed
+        for name, (f, _) in flags.items():
+            allowed = allowed.replace(name, f)
+        raise BadInput(flag, value, allowed) from None
 
 
 def _build(args) -> int:
