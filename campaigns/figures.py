@@ -34,7 +34,7 @@ def _plt():
 
 
 def _sampled(spec: dict) -> list[str]:
-    return [k for k, d in spec["params"].items() if d["dist"] != "fixed"]
+    return [k for k, d in spec["params"].items() if d["dist"] not in ("fixed", "same_as")]
 
 
 def kinds_for(c) -> list[str]:

@@ -79,6 +79,8 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     falls outside the parameter's physical range (use truncnorm then)."""
     case_ids = np.asarray(list(case_ids), dtype=np.int64)
     dist = spec["params"][name]
+    if dist["dist"] == "same_as":  # e.g. a ramp's end altitude defaults to its start's draw
+        return draw_param(spec, dist["param"], case_ids)
     law = frozen(dist)
     if law is None:
         return np.full(case_ids.shape, float(_constant(dist)))

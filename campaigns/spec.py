@@ -305,8 +305,19 @@ def _int_at_least(field: str, value, lo: int) -> int:
     return value
 
 
+#: ``{"dist": "same_as", "param": P}``: the parameter takes P's value in every case (the default
+#: end of an altitude ramp is its start)
+_SAME_AS = {"altitude_end_m": "altitude_m"}
+
+
 def _resolve_param(name: str, value) -> dict:
     field = f"params.{name}"
+    if isinstance(value, dict) and value.get("dist") == "same_as":
+        if _SAME_AS.get(name) != value.get("param") or set(value) != {"dist", "param"}:
+            raise BadInput(f"{field}.dist", "same_as",
+                           f"same_as only as {{dist = \"same_as\", param = \"{_SAME_AS[name]}\"}}"
+                           if name in _SAME_AS else "one of " + ", ".join(DISTS))
+        return dict(value)
     if not isinstance(value, dict):
         x = _check_value(field, _check_type(field, value, float), name)
         return {"dist": "fixed", "value": x}
@@ -571,7 +582,10 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     spec["params"] = {name: _resolve_param(name, params.get(name, PARAMS[name][0]))
                       for name in PARAMS}
     for name in active:
-        spec["params"][name] = _resolve_param(name, params.get(name, EFFECT_PARAMS[name][0]))
+        # a ramp ends where it starts unless told otherwise (the altitude: the same draw)
+        default = {"altitude_end_m": {"dist": "same_as", "param": "altitude_m"},
+                   "mach_end": spec["mach"]}.get(name, EFFECT_PARAMS[name][0])
+        spec["params"][name] = _resolve_param(name, params.get(name, default))
 
     spec["commands"] = _resolve_commands(raw.get("commands"), spec["steps"])
     shortest = min(spec["commands"]["segment_steps"])

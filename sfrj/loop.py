@@ -210,10 +210,11 @@ def excitation(case: CaseInputs, n_steps: int, noise_variance: bool):
 
 
 def sensor_noise(case: CaseInputs, n_steps: int):
-    """Standard normals [n_steps, 3] of the sensors' noise of one case: from (seed, case id),
-    independent of the excitation."""
+    """Standard normals [n_steps + 1, 3] of the sensors' noise of one case, from (seed, case
+    id) and independent of the excitation: row 0 for the controller's initial reading, row
+    k + 1 for step k."""
     key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(case.seed), case.case_id), 1)
-    return jax.random.normal(key, (n_steps, fx.N_CHANNELS))
+    return jax.random.normal(key, (n_steps + 1, fx.N_CHANNELS))
 
 
 def knot_steps(n_steps: int, knots: int) -> np.ndarray:
@@ -255,7 +256,8 @@ def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
     if fxc.dynamic:
         dyn = fx.init_state(fxc, case.effects, y0, first.rdot)
     if fxc.sensors:
-        y0 = y0 * (1.0 + case.effects.noise * eps[0])  # the controller's first reading
+        y0 = y0 * (1.0 + case.effects.noise * eps[0])  # the controller's initial reading
+        eps = eps[1:]
     consts, cstate, bounds = controller_of(cfg.controller).init(case, y0, envelope,
                                                                 cfg.controller)
     noise = excitation(case, cfg.n_steps, cfg.controller.noise_variance)
@@ -399,13 +401,16 @@ def open_loop(cases: CaseInputs, u, cfg: LoopConfig, eq) -> OpenLoopOut:
     actuator, the fuel lag and the sensors (``sfrj plant --step-response``). Step k applies
     ``u[k]`` after the plant is solved, as the closed loop does."""
     fxc = cfg.effects
+    if fxc.dynamic and cases.effects is None:
+        raise ValueError("LoopConfig.effects turns an effect on, but the cases carry no effect "
+                         "magnitudes: make_cases(..., effects=dict(...))")
 
     def init(case):
         pr = case.params if not fxc.trajectory else params_at(case.params, case, 0)
         first = plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)
         dyn = (fx.init_state(fxc, case.effects, measured(first), first.rdot) if fxc.dynamic
                else fx.DynState())
-        eps = sensor_noise(case, cfg.n_steps) if fxc.sensors else None
+        eps = sensor_noise(case, cfg.n_steps)[1:] if fxc.sensors else None
         return PlantState(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False),
                           jnp.asarray(0.0), dyn), eps
 

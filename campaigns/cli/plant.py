@@ -177,7 +177,7 @@ def cmd_step_response(args) -> int:
     fxc = EffectsConfig(actuator=actuator, actuator_delay=delay, fuel_lag=lag)
     cases = loop.make_cases(command=np.zeros(n), altitude=float(pr.altitude),
                             mach=float(pr.mach), alpha=float(pr.alpha), eta_c=float(pr.eta_c),
-                            effects=eff or None)
+                            effects=eff)
     u = np.zeros((1, n))
     u[:, at:] = du
     base = loop.LoopConfig(n_steps=n, plant=cfg)

@@ -201,7 +201,8 @@ def actuate(cfg: EffectsConfig, p: EffectParams, st: DynState, u, k, dt):
     limited = jnp.abs(move) > lim
     a = st.a + jnp.clip(move, -lim, lim)
     if "stuck" in cfg.faults:
-        a = jnp.where(faulted(p, k), st.a, a)
+        stuck = faulted(p, k)
+        a, limited = jnp.where(stuck, st.a, a), limited & ~stuck
     return st._replace(a=a, u_buf=buf), limited
 
 
