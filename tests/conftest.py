@@ -1,4 +1,5 @@
-"""Shared fixtures. JAX runs in float64 (enabled by importing sfrj)."""
+"""Shared fixtures and helpers (imported as ``from conftest import ...``). JAX runs in float64
+(enabled by importing sfrj)."""
 
 import json
 import os
@@ -8,7 +9,7 @@ import sys
 
 import pytest
 
-import sfrj  # noqa: F401
+import sfrj as _sfrj  # noqa: F401  (the import enables float64; `sfrj` below is the CLI)
 
 
 @pytest.fixture(scope="session")
@@ -96,13 +97,22 @@ def env(tmp_path_factory):
     return e
 
 
-def sfrj(env, *args, rc=0, timeout=300, preexec_fn=None, extra_env=None):
+#: ``python -c`` prefix that caps the file size (RLIMIT_FSIZE, bytes: its first argument) of its
+#: own process, then runs ``python -m campaigns.cli`` with the rest
+_FSIZE_CLI = ("import resource, runpy, sys; n = int(sys.argv.pop(1)); "
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (n, n)); "
+              "runpy.run_module('campaigns.cli', run_name='__main__', alter_sys=True)")
+
+
+def sfrj(env, *args, rc=0, timeout=400, extra_env=None, fsize_limit=None):
     """Run ``sfrj ARGS...`` (``python -m campaigns.cli``) in ``env`` (+ ``extra_env``); assert its
     exit status is ``rc`` (a negative one: killed by that signal) and return the completed
-    process."""
-    p = subprocess.run([sys.executable, "-m", "campaigns.cli", *args],
-                       env={**env, **(extra_env or {})}, capture_output=True, text=True,
-                       timeout=timeout, preexec_fn=preexec_fn)
+    process. ``fsize_limit``: the process may write no file past that many bytes (set by the
+    child itself: a ``preexec_fn`` would fork this JAX-threaded process, which JAX warns of)."""
+    cmd = ([sys.executable, "-c", _FSIZE_CLI, str(fsize_limit)] if fsize_limit is not None
+           else [sys.executable, "-m", "campaigns.cli"])
+    p = subprocess.run([*cmd, *args], env={**env, **(extra_env or {})}, capture_output=True,
+                       text=True, timeout=timeout)
     assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
     return p
 

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import main_rc
 
 from campaigns.cli import main
 
@@ -26,19 +27,11 @@ BAD = [
 @pytest.mark.parametrize("extra, field", BAD)
 def test_bad_spec_exit_2_names_field_and_writes_nothing(tmp_path, capsys, extra, field):
     out = tmp_path / "out"
-    rc = _main(["campaign", "run", "step", "--out", str(out), *extra])
+    rc = main_rc(["campaign", "run", "step", "--out", str(out), *extra])
     err = capsys.readouterr().err
     assert rc == 2
     assert field in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
-
-
-def _main(argv):
-    """``main``, with argparse's own usage errors (SystemExit) turned into their exit code."""
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return exc.code
 
 
 def test_bad_spec_file_and_unknown_name(tmp_path, capsys):

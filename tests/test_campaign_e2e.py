@@ -9,6 +9,7 @@ only reads the results.
 import json
 import os
 
+import matplotlib.image as mpimg
 import numpy as np
 import pytest
 from conftest import KILL, assert_same_results, last_json, sfrj
@@ -194,8 +195,12 @@ def test_plot_mc(ref, tmp_path, capsys):
     assert [os.path.basename(f) for f in r["figures"]] == ["mc.png", "mc-histories.png"]
     assert main(["plot", str(ref), "--kind", "history", "--case", "3",
                  "--out", str(tmp_path / "h.png")]) == 0
-    for f in ("mc.png", "mc-histories.png", "h.png"):
+    # PNGs of each figure's size at 120 dpi (tests/test_campaign_figures.py checks their content)
+    for f, shape in (("mc.png", (600, 840)), ("mc-histories.png", (540, 960)),
+                     ("h.png", (1080, 840))):
         assert (tmp_path / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        im = mpimg.imread(tmp_path / f)
+        assert im.shape[:2] == shape and (im[..., :3] < 0.5).any(), f   # sized, not blank
 
 
 def test_altitude_campaign_commands_in_the_reachable_range(env, tmp_path):

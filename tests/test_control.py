@@ -64,18 +64,22 @@ def fam_near_unit(rng, N, lo, hi):
     return out
 
 
-def fam_small_dc(rng, N, lo, hi):
-    """DC gain g = C (I-A)^-1 B of magnitude log-uniform in [lo, hi], random sign.
-
-    B = (I - A) w with w = [w1, w2, g], so C (I-A)^-1 B = C w = g exactly (in exact arithmetic).
-    """
+def _with_dc(rng, N, draw_g):
+    """Stable A (spectral radius < 0.95) and B = (I - A) w with w = [w1, w2, g], g drawn by
+    ``draw_g(rng)``: so C (I-A)^-1 B = C w = g exactly (in exact arithmetic)."""
     out = []
     for _ in range(N):
         A = _rand_A(rng, rng.uniform(0.0, 0.95))
-        g = rng.choice([-1.0, 1.0]) * 10 ** rng.uniform(np.log10(lo), np.log10(hi))
+        g = draw_g(rng)
         w = np.array([[rng.standard_normal()], [rng.standard_normal()], [g]])
         out.append((A, (np.eye(3) - A) @ w))
     return out
+
+
+def fam_small_dc(rng, N, lo, hi):
+    """DC gain g = C (I-A)^-1 B of magnitude log-uniform in [lo, hi], random sign."""
+    return _with_dc(rng, N, lambda rng: rng.choice([-1.0, 1.0])
+                    * 10 ** rng.uniform(np.log10(lo), np.log10(hi)))
 
 
 def fam_rank1(rng, N):
@@ -282,12 +286,7 @@ def _unstab_B_zero(rng, N):
 
 def _unstab_zero_dc(rng, N):
     """C (I-A)^-1 B = 0: the integrator mode (z = 1) is uncontrollable."""
-    out = []
-    for _ in range(N):
-        A = _rand_A(rng, rng.uniform(0.0, 0.95))
-        w = np.array([[rng.standard_normal()], [rng.standard_normal()], [0.0]])
-        out.append((A, (np.eye(3) - A) @ w))
-    return out
+    return _with_dc(rng, N, lambda rng: 0.0)
 
 
 def _unstab_eig_12(rng, N):

@@ -1,6 +1,10 @@
 """The persistent compilation cache of the campaign layer (campaigns/jaxcache.py): a second
 process finds the compiled loop on disk, and the numbers do not depend on where the executable
-came from. Real processes, a real cache directory."""
+came from. Real processes, a real cache directory.
+
+Hits and writes are counted with JAX's own monitoring events, in each process:
+``/jax/compilation_cache/cache_hits`` (an executable loaded from the cache) and
+``/jax/compilation_cache/cache_misses`` (recorded as a compiled executable is written to it)."""
 
 from __future__ import annotations
 
@@ -13,10 +17,15 @@ SCRIPT = """
 import json, sys, time
 t0 = time.perf_counter()
 import campaigns, jax
+events = {}
+jax.monitoring.register_event_listener(
+    lambda event, **kw: events.__setitem__(event, events.get(event, 0) + 1))
 c = campaigns.run("mc-alpha-eta", out=sys.argv[1], cases=8, chunk=8, steps=80, progress=False)
 print(json.dumps({"dir": jax.config.jax_compilation_cache_dir,
                   "numbers": c.cases[["final_abs_error_N", "max_plant_residual",
                                       "bound_lo_thrust_N"]].to_numpy().tolist(),
+                  "hits": events.get("/jax/compilation_cache/cache_hits", 0),
+                  "writes": events.get("/jax/compilation_cache/cache_misses", 0),
                   "wall": time.perf_counter() - t0}))
 """
 
@@ -24,18 +33,32 @@ print(json.dumps({"dir": jax.config.jax_compilation_cache_dir,
 def _run(tmp_path, name, **env):
     e = dict(os.environ, **env)
     p = subprocess.run([sys.executable, "-c", SCRIPT, str(tmp_path / name)], env=e,
-                       capture_output=True, text=True, check=True, timeout=600)
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, f"rc={p.returncode}\nstderr:\n{p.stderr}"
     return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _entries(cache) -> set[str]:
+    return {p.name for p in cache.iterdir()}
 
 
 def test_second_process_loads_the_compiled_loop(tmp_path):
     cache = tmp_path / "cache"
     first = _run(tmp_path, "a", SFRJ_CACHE_DIR=str(cache))
     assert first["dir"] == str(cache)
-    entries = sorted(p.name for p in cache.iterdir())
-    assert entries, "the first process stored nothing"
+    stored = _entries(cache)
+    # a fresh cache: nothing found, the programs that took >= 1 s to compile (at least the
+    # loop) written
+    assert first["hits"] == 0 and first["writes"] >= 1, first
+    assert stored, "the first process stored nothing"
     second = _run(tmp_path, "b", SFRJ_CACHE_DIR=str(cache))
+    # the same programs again: every executable the first wrote is loaded, not compiled (a
+    # program near the 1 s threshold may be written now that was not then, so writes are not
+    # required to be 0); nothing of the first's entries is lost
+    assert second["hits"] >= first["writes"], (first, second)
+    assert _entries(cache) >= stored
     assert second["numbers"] == first["numbers"]  # bitwise: same executable either way
     off = _run(tmp_path, "c", SFRJ_CACHE_DIR=str(tmp_path / "unused"), SFRJ_JAX_CACHE="off")
     assert not off["dir"] and not (tmp_path / "unused").exists()
+    assert off["hits"] == off["writes"] == 0, off
     assert off["numbers"] == first["numbers"]

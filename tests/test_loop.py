@@ -13,13 +13,6 @@ from sfrj.control import dmac
 from sfrj.physics import params as P
 
 
-@pytest.fixture(scope="module")
-def table():
-    from surrogate import default_table
-
-    return default_table()
-
-
 def _run(table, controller, command, n_steps, **kw):
     cfg = loop.LoopConfig(n_steps=n_steps).with_controller(controller)
     cases = loop.make_cases(command=command, **kw)

@@ -20,13 +20,6 @@ from campaigns.engine import builtin_inputs
 from sfrj import loop
 
 
-@pytest.fixture(scope="module")
-def table():
-    from surrogate import default_table
-
-    return default_table()
-
-
 def _run(cases, table, n_steps, **ctrl):
     base = ctrl.pop("preset", "dmac")
     cfg = loop.LoopConfig(n_steps=n_steps, controller=loop.replace(loop.PRESETS[base], **ctrl))
@@ -60,6 +53,9 @@ def test_case_results_do_not_depend_on_peers(table, preset):
         small, small_s = _run(take(idx), table, n_steps, preset=preset)
         for j, i in enumerate(idx):
             for name, a, b in zip(loop.StepOut._fields, big, small, strict=True):
+                if a is None:  # an output of an effect that is off (loop.StepOut)
+                    assert b is None, name
+                    continue
                 np.testing.assert_array_equal(a[i], b[j], err_msg=f"{name}, case {i} in {idx}")
             for a, b in zip(big_s, small_s, strict=True):
                 np.testing.assert_array_equal(a[i], b[j])

@@ -168,28 +168,48 @@ def test_warm_start_fewer_iterations(cantera_eq):
     assert float(warm.thrust) == pytest.approx(float(ref.thrust), rel=1e-8)
 
 
-def test_jit_vmap_grad(cantera_eq):
-    """The plant is jit/vmap-able; the vmapped call equals single calls."""
+def test_jit_vmap_grad(cantera_eq, table):
+    """The plant is jit/vmap-able (the vmapped call equals single calls) and differentiable:
+    d thrust / d r_0 by ``jax.grad`` through the fixed point (tabulated equilibrium) equals a
+    central finite difference.
+
+    Tolerance 1e-8 relative: the central difference's truncation error, h^2 F^(3) / (6 F'), is
+    ~1.3e-10 at h = 1 um (measured: 1.3e-8 at h = 10 um, falling as h^2); its round-off,
+    ~eps F / (h F') ~ 1e-11, and the 12-pass fixed point's residual (< 1e-12 relative at its
+    contraction of ~0.1 a pass) are smaller still. A gradient that misses a path (a
+    stop_gradient, a non-differentiable lookup, a wrong chain rule) is off by percents."""
     f = jax.jit(lambda r0: plant.solve(P.make_params(), r0, P.R3_INITIAL, cantera_eq).thrust)
     r0 = jnp.array([0.050, 0.055])
     v = jax.vmap(f)(r0)
     np.testing.assert_allclose(v, [float(f(r0[0])), float(f(r0[1]))], rtol=1e-12)
 
+    def thrust(r0, r3, alt):
+        return plant.solve(P.make_params(altitude=alt), r0, r3, table).thrust
 
-def test_warm_started_newton_equals_newton_to_round_off():
+    # across the cowl travel, at both ends of the burn and of the altitude range
+    r0 = jnp.array([P.R0_MIN + 1e-4, P.R0_NOMINAL, 0.0561, P.R0_MAX - 1e-4])
+    r3 = jnp.array([P.R3_INITIAL, P.R3_MAX, P.R3_INITIAL, 0.064])
+    alt = jnp.array([30e3, 23e3, 36e3, 30e3])
+    dF = jax.jit(jax.vmap(jax.grad(thrust)))(r0, r3, alt)
+    F = jax.jit(jax.vmap(thrust))
+    h = 1e-6  # [m]
+    fd = (F(r0 + h, r3, alt) - F(r0 - h, r3, alt)) / (2 * h)
+    assert np.all(np.asarray(dF) > 1e3)  # 2-9 N/mm here (physics.md 9.1): a gradient, not 0
+    np.testing.assert_allclose(dF, fd, rtol=1e-8)
+
+
+def test_warm_started_newton_equals_newton_to_round_off(table):
     """Slow twin of the plant's Newton budget: each subsonic-Mach inversion takes
     ``n_newton = 2`` steps per fixed-point pass, warm-started from the previous pass; with 8
     per pass every inversion is converged to round-off. Both must give the same operating point
     (cold 12-pass solves over the envelope, tabulated equilibrium) to 1e-12, for both closures."""
-    from surrogate import default_table
-
     rng = np.random.default_rng(5)
     n = 300
     pr = P.make_params(rng.uniform(23e3, 36e3, n), 3.25, 4.44e-7 * rng.uniform(0.7, 1.3, n),
                        rng.uniform(0.6, 0.9, n))
     r0 = rng.uniform(P.R0_MIN, P.R0_MAX, n)
     r3 = rng.uniform(P.R3_INITIAL, P.R3_MAX, n)
-    eq = default_table()
+    eq = table
     for closure in ("choked", "paper"):
         fast = plant.solve(pr, r0, r3, eq, P.PlantConfig(closure=closure))
         slow = plant.solve(pr, r0, r3, eq, P.PlantConfig(closure=closure, n_newton=8))

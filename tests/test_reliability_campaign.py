@@ -20,23 +20,22 @@ batch shape) and across a resume after each fault above. The controller is ``dma
 most round-off-sensitive one
 (tests/test_loop.py: its DARE amplifies 1e-16 reassociation differences to ~1e-6 in K).
 
-Every engine run is a ``sfrj`` subprocess sharing one persistent JAX compilation cache, so each
-batch shape compiles once per session (results are bitwise the same with or without it).
+Every engine run is a ``sfrj`` subprocess sharing the session's persistent JAX compilation cache
+(tests/conftest.py ``env``), so each batch shape compiles once per session (results are bitwise
+the same with or without it).
 """
 
 from __future__ import annotations
 
 import json
 import os
-import resource
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import fill_disk
+from conftest import KILL, assert_same_results, fill_disk, last_json, sfrj
 
 from campaigns.api import load
 from campaigns.cli import main
@@ -45,25 +44,6 @@ from campaigns.store import Store
 N, CHUNK, STEPS = 8, 2, 40
 BASE = ["mc-alpha-eta", "--cases", str(N), "--controller", "dmac-paper", "--set",
         f"steps={STEPS}", "--set", "convergence.window=10", "--no-progress"]
-KILL = "SFRJ_FAULT_KILL_CHUNK"
-
-
-@pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    cache = tmp_path_factory.getbasetemp() / "reliability-jax-cache"
-    cache.mkdir(exist_ok=True)
-    e = {k: v for k, v in os.environ.items() if k != KILL}
-    e.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-             JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    return e
-
-
-def sfrj(env, *args, rc=0, timeout=400, preexec_fn=None, extra_env=None):
-    p = subprocess.run([sys.executable, "-m", "campaigns.cli", *args],
-                       env={**env, **(extra_env or {})}, capture_output=True, text=True,
-                       timeout=timeout, preexec_fn=preexec_fn)
-    assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
-    return p
 
 
 def run(env, out, *extra, **kw):
@@ -77,16 +57,6 @@ def ref(env, tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "ref"
     run(env, out)
     return out
-
-
-def assert_same_results(a, b):
-    ca, cb = load(a), load(b)
-    assert ca.complete and cb.complete
-    assert cb.cases["case_id"].tolist() == list(range(N))            # every case, once
-    h = cb.histories()
-    assert not h.duplicated(["case_id", "k"]).any() and len(h) == N * STEPS
-    pd.testing.assert_frame_equal(ca.cases, cb.cases, check_exact=True)
-    pd.testing.assert_frame_equal(ca.histories(), h, check_exact=True)
 
 
 def assert_no_debris(out):
@@ -126,7 +96,7 @@ def one_chunk(env, tmp_path_factory):
 
 def test_dmac_paper_bit_identical_across_chunk_sizes(ref, one_chunk):
     """product.md §4: results independent of the chunk size, bit for bit. XLA-CPU rounds 1- and
-    2-case batches differently (1e-13 N); the engine pads those to 4 cases (engine.MIN_BATCH),
+    2-case batches differently (1e-13 N); the engine pads those to 4 cases (loop.MIN_SHARD),
     and from 3 cases up a case's arithmetic is bitwise independent of its batch."""
     assert_same_results(ref, one_chunk)
 
@@ -209,12 +179,7 @@ def test_file_size_limit_mid_campaign_leaves_no_torn_file(ref, env, tmp_path):
     """RLIMIT_FSIZE below one history chunk (works for any user): the first history write
     fails with EFBIG: exit 1, one line, no chunk file and no temporary; resume finishes it."""
     out = tmp_path / "limited"
-    limit = chunk_bytes(ref) // 2
-
-    def cap():
-        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-
-    p = run(env, out, rc=1, preexec_fn=cap)
+    p = run(env, out, rc=1, fsize_limit=chunk_bytes(ref) // 2)
     line = one_line(p.stderr)
     assert "File too large" in line and "histories" in line and "chunk-00000" in line, line
     assert list((out / "cases").iterdir()) == [] and list((out / "histories").iterdir()) == []
@@ -241,7 +206,7 @@ def test_read_only_filesystem(ref, tmpfs, capsys):
     with pytest.raises(OSError):
         (tmpfs / "probe").write_text("x")
     assert main(["results", "summary", str(tmpfs / "camp"), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["cases"] == N
+    assert last_json(capsys.readouterr().out)["cases"] == N
     for argv in (["campaign", "resume", str(tmpfs / "camp"), "--no-progress"],
                  ["campaign", "run", *BASE, "--out", str(tmpfs / "new")]):
         assert main(argv) == 2

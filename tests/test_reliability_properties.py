@@ -22,7 +22,6 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import campaigns
-import surrogate
 from campaigns import spec as S
 from campaigns.cli import main
 from campaigns.errors import BadInput
@@ -42,11 +41,6 @@ N_POINTS = 32  # = the 2^5 envelope corners: one compilation serves both tests
 
 FAST = settings(max_examples=25, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-
-
-@pytest.fixture(scope="module")
-def table():
-    return surrogate.default_table()
 
 
 @jax.jit
@@ -85,7 +79,7 @@ def test_plant_finite_monotone_converged(table, pts):
     alt, alpha, eta_c, r0, r3 = pts
     o = _solve_pairs(table, alt, alpha, eta_c, r0, r3)
     for name, x in zip(o._fields, o, strict=True):
-        if name in ("guess", "clamped"):
+        if name in ("guess", "clamped") or x is None:  # None: an output of a model option only
             continue
         assert np.all(np.isfinite(np.asarray(x))), name
     for x in o.guess:

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import last_json, main_rc
 
 import surrogate
 from campaigns.cli import main
@@ -18,11 +19,6 @@ from surrogate.certificate import TOLERANCE, sample_points, violations, with_cer
 from surrogate.table import GridSpec, Table, TableError, _digest, default_table, load_table
 
 TINY = GridSpec(phi_min=0.6, phi_max=1.4, n_phi=5, n_T2=3, n_p4=3)
-
-
-@pytest.fixture(scope="module")
-def table() -> Table:
-    return surrogate.default_table()
 
 
 @pytest.fixture(scope="module")
@@ -302,30 +298,27 @@ def test_failure_of_every_solver_stops_the_build_or_is_filled(tmp_path, tiny):
 
 
 # --- CLI --------------------------------------------------------------------------------------
-def _last_json(capsys):
-    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-
-
 def test_cli_exit_codes(tmp_path, tiny, capsys):
     t, path = tiny
     assert main(["table", "info", "--table", str(path), "--json"]) == 0
-    assert _last_json(capsys)["shape"] == [7, 3, 3]
+    assert last_json(capsys.readouterr().out)["shape"] == [7, 3, 3]
     # a table whose stored tolerance is tightened beyond its accuracy fails its check
     tight = with_certificate(t, t.certificate, {k: 1e-12 for k in TOLERANCE})
     tight_path = tight.save(tmp_path / "tight.npz")
     assert main(["table", "check", "--table", str(tight_path), "--points", "20", "--seed", "4",
                  "--json"]) == 1
-    out = _last_json(capsys)
+    out = last_json(capsys.readouterr().out)
     assert out["passes"] is False and out["violations"] and out["points"] == 20
     # the shipped table passes its own check
     assert main(["table", "check", "--points", "50", "--seed", "5", "--json"]) == 0
-    assert _last_json(capsys)["passes"] is True
+    assert last_json(capsys.readouterr().out)["passes"] is True
     out_path = tmp_path / "cli.npz"
     assert main(["table", "build", "--out", str(out_path), "--phi-min", "0.8", "--phi-max", "1.2",
                  "--n-phi", "3", "--n-t2", "2",
                  "--n-p4", "2", "--jobs", "1", "--certify-points", "10", "--no-progress",
                  "--json"]) == 0
-    assert _last_json(capsys)["nodes"] == 5 * 2 * 2 and load_table(out_path).spec.n_phi == 3
+    assert last_json(capsys.readouterr().out)["nodes"] == 5 * 2 * 2
+    assert load_table(out_path).spec.n_phi == 3
     for argv in (
         ["table", "check", "--points", "-1"],
         ["table", "check", "--table", str(tmp_path / "nope.npz")],
@@ -338,17 +331,9 @@ def test_cli_exit_codes(tmp_path, tiny, capsys):
         ["table", "build", "--method", "quintic"],
         ["table", "check", "--points", "many"],
     ):
-        assert _rc(argv) == 2, argv
+        assert main_rc(argv) == 2, argv
     err = capsys.readouterr().err
     assert "Traceback" not in err and "--jobs" in err
-
-
-def _rc(argv) -> int:
-    """Exit code of ``sfrj argv`` (argparse's own usage errors exit through SystemExit)."""
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return int(exc.code)
 
 
 # --- physics: the NO effect (physics.md §7) ---------------------------------------------------

@@ -12,9 +12,7 @@ from sfrj.physics import params as P
 from sfrj.physics import plant
 
 
-def test_plant_table_vs_cantera_50_points(cantera_eq):
-    from surrogate import default_table
-
+def test_plant_table_vs_cantera_50_points(cantera_eq, table):
     rng = np.random.default_rng(2026)
     n = 50
     h = rng.uniform(23e3, 36e3, n)
@@ -23,7 +21,7 @@ def test_plant_table_vs_cantera_50_points(cantera_eq):
     alpha = P.ALPHA_NOMINAL * (1 + 0.1 * rng.uniform(-3, 3, n))  # within +-3 sigma
     eta_c = 0.75 + 0.05 * rng.uniform(-3, 3, n)
     pr = P.make_params(altitude=h, alpha=alpha, eta_c=eta_c)
-    a = plant.solve(pr, jnp.asarray(r0), jnp.asarray(r3), default_table())
+    a = plant.solve(pr, jnp.asarray(r0), jnp.asarray(r3), table)
     b = plant.solve(pr, jnp.asarray(r0), jnp.asarray(r3), cantera_eq)
     assert not np.any(np.asarray(a.clamped))  # the envelope lies inside the grid
     rel = np.abs(np.asarray(a.thrust) / np.asarray(b.thrust) - 1.0)
