@@ -403,7 +403,9 @@ def load_table(path) -> Table:
     if not path.is_file():
         raise TableError(f"table file not found: {path}")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # open the file ourselves: np.load(path) leaks its handle when the file starts like a
+        # zip but is not one (numpy 2.4), a ResourceWarning at garbage collection
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except Exception as exc:  # zip/CRC/format errors from a damaged file
         raise TableError(f"table file {path} is unreadable or corrupted: {exc}") from None

@@ -1,7 +1,7 @@
 """``sfrj bench``: the benchmark command runs end to end at a tiny size and reports every kernel.
 
 Timings are never asserted (shared, noisy machines): only that each kernel ran, the keys of the
-JSON contract (product.md §6) and the bad-input rule.
+JSON contract (docs/contracts.md §6) and the bad-input rule.
 """
 
 from __future__ import annotations

@@ -127,6 +127,7 @@ def test_chunk_feasible_and_summary():
     assert s["feasible_cases"] == 3 and s["rate_feasible"] == pytest.approx(1 / 3)
     assert s["ci95"] == pytest.approx(list(wilson(1, 4)))
     assert s["settle_step_median"] == 0.0
-    assert s["statuses"] == {"converged": 1, "not_converged": 2, "nonfinite": 1, "burnout": 0}
+    assert s["statuses"] == {"converged": 1, "not_converged": 2, "nonfinite": 1, "unstart": 0,
+                             "burnout": 0}
     empty = summarize(out.iloc[:0], "none")
     assert empty["rate"] is None and empty["ci95"] == [None, None]

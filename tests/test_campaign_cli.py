@@ -56,12 +56,13 @@ def test_real_exit_code_without_traceback(tmp_path):
 def test_campaign_list(capsys):
     assert main(["campaign", "list", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["campaigns"]
-    assert [r["name"] for r in rows] == sorted(["step", "double-step", "sensitivity",
-                                                "mc-alpha-eta", "mc-altitude-thrust",
-                                                "mc-altitude-staircase", "full-burn"])
+    assert [r["name"] for r in rows] == sorted([
+        "step", "double-step", "sensitivity", "mc-alpha-eta", "mc-altitude-thrust",
+        "mc-altitude-staircase", "full-burn", "climb-23-36", "mach-ramp", "actuator-lag",
+        "fuel-lag", "sensor-noise", "faults"])
     desc = {r["name"]: r["description"] for r in rows}
     assert "40 altitudes" in desc["mc-altitude-thrust"] and "x 5" in desc["mc-altitude-thrust"]
     assert "staircase" in desc["mc-altitude-staircase"]
     assert main(["campaign", "list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 7 and all(line.split()[0] for line in lines)
+    assert len(lines) == 13 and all(line.split()[0] for line in lines)

@@ -83,7 +83,7 @@ def fam_small_dc(rng, N, lo, hi):
 
 
 def fam_rank1(rng, N):
-    """Theta after the first RLS step from Theta_0 = 0: rank 1 (dmac.md §5 item 2)."""
+    """Theta after the first RLS step from Theta_0 = 0: rank 1 (docs/controller.md §5 item 2)."""
     out = []
     for _ in range(N):
         Th, P = rls_init()
@@ -172,7 +172,7 @@ def test_lqi_gain_matches_dlqr_and_scipy():
             x_norm = np.linalg.norm(X_s)
             if x_norm <= 1e3:
                 # Well conditioned (||X||_F <= 1e3; the gain's condition number grows like
-                # ||X||, dmac.md §5.3): both references and SDA-30 agree to 1e-8 relative.
+                # ||X||, docs/controller.md §5.3): both references and SDA-30 agree to 1e-8 relative.
                 # Observed: 526 of 600 systems, max 7e-12; 1e-8 is the contract.
                 assert _rel(K[i], K_s) < 1e-8, (name, i, _rel(K[i], K_s))
                 assert _rel(K[i], K_d) < 1e-8, (name, i)
@@ -181,7 +181,7 @@ def test_lqi_gain_matches_dlqr_and_scipy():
             else:
                 # Ill conditioned (||X||_F up to ~1e6 here): agreement limited by conditioning,
                 # observed err/||X||_F <= 6e-12 on 3000 systems. SDA's residual must pass the
-                # acceptance threshold 1e-8 (dmac.md §5); it is not always at round-off: for a
+                # acceptance threshold 1e-8 (docs/controller.md §5); it is not always at round-off: for a
                 # strongly non-normal A (cond(Aa) ~ 1e5) SDA-30 converged to 6e-10 where scipy
                 # reached 2e-12. The long-double test below arbitrates the gains.
                 assert res_sda[i] < 1e-8, (name, i, res_sda[i])
@@ -227,7 +227,7 @@ def _ld_reference_gain(A, B, X0, steps=3):
 
 
 def test_ill_conditioned_near_marginal_residuals_and_long_double():
-    """Near-marginal systems where scipy itself is inaccurate (dmac.md §6.2)."""
+    """Near-marginal systems where scipy itself is inaccurate (docs/controller.md §6.2)."""
     rng = np.random.default_rng(7)
     systems = fam_near_unit(rng, 100, 1e-6, 1e-3) + fam_small_dc(rng, 100, 1e-4, 1e-2)
     As, Bs = _stack(systems)
@@ -246,10 +246,10 @@ def test_ill_conditioned_near_marginal_residuals_and_long_double():
             K_ld = _ld_reference_gain(A, B, X_s)
             err_sda.append(_rel(K[i], K_ld))
             err_scipy.append(_rel(K_s, K_ld))
-    # SDA residuals pass the acceptance threshold 1e-8 of dmac.md §5 (observed here: max
+    # SDA residuals pass the acceptance threshold 1e-8 of docs/controller.md §5 (observed here: max
     # 3.5e-12, median 1e-15; up to ~3e-9 occurs only near ||X|| ~ 1e8, which the cap rejects).
     assert np.all(res_sda < 1e-8), res_sda.max()
-    # SDA's residual is <= scipy's in most cases (dmac.md §6.2: 93-99 %); 75 % leaves margin.
+    # SDA's residual is <= scipy's in most cases (docs/controller.md §6.2: 93-99 %); 75 % leaves margin.
     assert np.mean(res_sda <= res_scipy * 1.0000001) >= 0.75, np.mean(res_sda <= res_scipy)
     if use_ld:
         assert len(err_sda) >= 10  # there are disagreements to arbitrate
@@ -276,7 +276,7 @@ def test_lqi_gain_single_and_augmentation():
 
 
 # ------------------------------------------------------------------------------------------
-# Acceptance test on unstabilizable families (dmac.md §6.2)
+# Acceptance test on unstabilizable families (docs/controller.md §6.2)
 # ------------------------------------------------------------------------------------------
 
 
@@ -309,7 +309,7 @@ def test_unstabilizable_rejected(family):
     Theta = np.concatenate([As, Bs], axis=2)
     K_prev = rng.standard_normal((200, 1, 4))
     out = _dmac_batch(Theta, K_prev)
-    assert not np.any(np.asarray(out.accepted))  # 0/200 accepted (dmac.md §6.2 table)
+    assert not np.any(np.asarray(out.accepted))  # 0/200 accepted (docs/controller.md §6.2 table)
     np.testing.assert_array_equal(np.asarray(out.K), K_prev)  # exact: K stays K_prev
 
 
@@ -346,7 +346,7 @@ def test_sign_guard():
             np.testing.assert_array_equal(np.asarray(guarded.K), K_prev)
         else:
             np.testing.assert_array_equal(np.asarray(guarded.K), np.asarray(plain.K))
-        # Optimal integral gain sign = sign(g) (dmac.md §5 item 3).
+        # Optimal integral gain sign = sign(g) (docs/controller.md §5 item 3).
         assert np.sign(float(plain.K[0, 3])) == np.sign(g)
 
 
@@ -543,7 +543,7 @@ def test_hewer_matches_sda30_on_rls_sequences(sign_guard):
     assert acc_ref.any() and (sign_guard is False or not acc_ref.all())  # both outcomes occur
     np.testing.assert_array_equal(acc_fast, acc_ref)  # identical accept/reject at every step
     # Accepted (and hence carried) gains: Newton converged to step < 1e-6 (error ~ step^2) vs
-    # SDA-30 at round-off; dmac.md §11 asks for 1e-6 relative (observed 2e-9).
+    # SDA-30 at round-off; docs/controller.md §11 asks for 1e-6 relative (observed 2e-9).
     K_ref, K_fast = np.asarray(ref.K), np.asarray(fast.K)
     rel = np.linalg.norm(K_fast - K_ref, axis=(2, 3)) / np.maximum(
         np.linalg.norm(K_ref, axis=(2, 3)), 1e-300

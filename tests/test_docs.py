@@ -28,7 +28,7 @@ DOCS = ROOT / "docs"
 #: False while the code still cites the old spec names: those citations are then checked against
 #: the docs that replace them (:data:`LEGACY`), and the stale-name check is skipped. Set it to True
 #: once every citation reads ``docs/<name>.md §N``: then only those count, and an old name fails.
-CITATIONS_REWRITTEN = False
+CITATIONS_REWRITTEN = True
 
 #: old spec name (without ``.md``) -> the doc (``docs/<doc>.md``) that replaces it
 LEGACY = {"physics": "physics", "dmac": "controller", "product": "contracts"}

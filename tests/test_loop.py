@@ -29,7 +29,7 @@ def test_vmap_equals_loop(table, controller):
     eta_c = np.array([0.78, 0.70, 0.75])
     hist, _ = _run(table, controller, np.full(n_steps, 100.0), n_steps, alpha=alpha, eta_c=eta_c,
                    case_id=np.arange(3))
-    # dmac-paper identifies near-marginal models (|DC gain| -> 0, ||X|| up to ~1e8, dmac.md
+    # dmac-paper identifies near-marginal models (|DC gain| -> 0, ||X|| up to ~1e8, docs/controller.md
     # §5.3): the DARE's condition number amplifies XLA's batched-vs-single reassociation
     # round-off (1e-16) to ~1e-6 in K after ~30 steps. Bit-level agreement is asserted over the
     # steps before that; the whole run to 1e-5 (still 1000x below the 1 % band).
@@ -75,7 +75,7 @@ def test_dmac_paper_pinned(table):
 
     Pinned behaviour: the nominal cowl gives 103.1 N > 100 N, so the normalized command and the
     equilibrium input have opposite signs and the bias-free model's secant DC gain has the right
-    sign (dmac.md §10): the step converges. A case whose nominal thrust is below the command
+    sign (docs/controller.md §10): the step converges. A case whose nominal thrust is below the command
     (alpha -10 %) has the secant gain's sign wrong and bursts away: it does not converge.
     """
     step = np.full(1000, 100.0)
@@ -88,7 +88,7 @@ def test_dmac_paper_pinned(table):
 
 
 def test_burnout_masked(table):
-    """A long run at 23 km burns out (86 s burn at the nominal cowl, physics.md §4): the port
+    """A long run at 23 km burns out (86 s burn at the nominal cowl, docs/physics.md §4): the port
     stops at r_3,max and the thrust after burnout is NaN (masked)."""
     n = 2000  # 100 s > 86 s
     hist, summ = _run(table, "pi", np.full(n, 230.0), n, altitude=23e3)

@@ -1,4 +1,4 @@
-"""The fast gain of the loop (warm Hewer + certificate + SDA-30 fallback, dmac.md §11) against its
+"""The fast gain of the loop (warm Hewer + certificate + SDA-30 fallback, docs/controller.md §11) against its
 slow twin (SDA-30 with the acceptance test at every step, ``gain='sda'``), and the loop's
 peer-independence (issue "Performance"; style.md habit 6).
 

@@ -1,4 +1,4 @@
-"""The quasi-static plant against the golden values of physics.md §2 and §9 (direct Cantera).
+"""The quasi-static plant against the golden values of docs/physics.md §2 and §9 (direct Cantera).
 
 Tolerances: the issue's (1 % for the cruise point, 1.5 % for the tables); in practice the plant
 reproduces the independent prototype to < 0.05 %, so a broken equation fails by far.
@@ -50,7 +50,7 @@ def test_cruise_point(cantera_eq):
     assert float(o.thrust) == pytest.approx(103.1, rel=0.01)
     assert float(o.phi_G) == pytest.approx(0.827, rel=0.01)
     assert float(o.p_t4) == pytest.approx(24.74e3, rel=0.01)
-    # the nominal state of physics.md §9.1 (tighter: these are printed to 3-4 digits)
+    # the nominal state of docs/physics.md §9.1 (tighter: these are printed to 3-4 digits)
     assert float(o.T_2) == pytest.approx(683, abs=1.0)
     assert float(o.M_2) == pytest.approx(0.401, abs=1e-3)
     assert float(o.p_t2 / o.p_t0) == pytest.approx(0.389, abs=1e-3)
@@ -64,7 +64,7 @@ def test_cruise_point(cantera_eq):
     assert float(o.dp_t_friction) == pytest.approx(19, abs=1.0)  # Eq. 2 literally (with /4)
 
 
-# physics.md §9.1: r0 [mm], phi (r3 59.2), p_4 [kPa], p_t4 [kPa], F (59.2), F (68.6)
+# docs/physics.md §9.1: r0 [mm], phi (r3 59.2), p_4 [kPa], p_t4 [kPa], F (59.2), F (68.6)
 TABLE_91 = [
     (47.88, 0.888, 18.63, 20.01, 79.5, 81.0),
     (49.78, 0.866, 20.05, 21.54, 87.1, 88.7),
@@ -109,7 +109,7 @@ def test_altitude_range(cantera_eq):
      (1.2, 0.85, (99.4, 128.9, 161.7))],
 )
 def test_mc_sensitivities(cantera_eq, alpha_rel, eta_c, expected):
-    """physics.md §9.4 (30 km, r3 = 59.2 mm, F at r0 min / nom / max)."""
+    """docs/physics.md §9.4 (30 km, r3 = 59.2 mm, F at r0 min / nom / max)."""
     pr = P.make_params(alpha=alpha_rel * P.ALPHA_NOMINAL, eta_c=eta_c)
     r0 = jnp.array([P.R0_MIN, P.R0_NOMINAL, P.R0_MAX])
     F = plant.solve(pr, r0, P.R3_INITIAL, cantera_eq).thrust
@@ -159,7 +159,7 @@ def test_monotone_and_fixed_point(cantera_eq):
 
 def test_warm_start_fewer_iterations(cantera_eq):
     """Warm-started from a nearby point (du = 0.02), 5 passes reach the cold 12-pass answer to
-    1e-8 (the contraction is ~0.1 per pass, physics.md §6.1)."""
+    1e-8 (the contraction is ~0.1 per pass, docs/physics.md §6.1)."""
     pr = P.make_params()
     cold = plant.solve(pr, P.R0_NOMINAL, P.R3_INITIAL, cantera_eq)
     warm = plant.solve(pr, P.R0_NOMINAL + 2e-5, P.R3_INITIAL + 3e-6, cantera_eq,
@@ -194,7 +194,7 @@ def test_jit_vmap_grad(cantera_eq, table):
     F = jax.jit(jax.vmap(thrust))
     h = 1e-6  # [m]
     fd = (F(r0 + h, r3, alt) - F(r0 - h, r3, alt)) / (2 * h)
-    assert np.all(np.asarray(dF) > 1e3)  # 2-9 N/mm here (physics.md 9.1): a gradient, not 0
+    assert np.all(np.asarray(dF) > 1e3)  # 2-9 N/mm here (docs/physics.md 9.1): a gradient, not 0
     np.testing.assert_allclose(dF, fd, rtol=1e-8)
 
 

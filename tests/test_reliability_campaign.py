@@ -95,7 +95,7 @@ def one_chunk(env, tmp_path_factory):
 
 
 def test_dmac_paper_bit_identical_across_chunk_sizes(ref, one_chunk):
-    """product.md §4: results independent of the chunk size, bit for bit. XLA-CPU rounds 1- and
+    """docs/contracts.md §4: results independent of the chunk size, bit for bit. XLA-CPU rounds 1- and
     2-case batches differently (1e-13 N); the engine pads those to 4 cases (loop.MIN_SHARD),
     and from 3 cases up a case's arithmetic is bitwise independent of its batch."""
     assert_same_results(ref, one_chunk)

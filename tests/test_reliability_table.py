@@ -146,13 +146,6 @@ def _damaged(tmp_path) -> dict:
     return out
 
 
-# Package code (surrogate/table.py load_table -> np.load(path)): numpy 2.4 leaks the file it
-# opened when the file starts like a zip but is not one (NpzFile raises after taking ownership),
-# a ResourceWarning at garbage collection. Fix in load_table: open the file itself (`with
-# open(path, "rb") as fh: np.load(fh, ...)`); then drop this filter.
-@pytest.mark.filterwarnings(
-    r"ignore:Exception ignored in. <_io.FileIO name='[^']*/(truncated|not-npz)\.npz' mode='rb'"
-    ":pytest.PytestUnraisableExceptionWarning")
 def test_table_commands_refuse_a_damaged_file(tmp_path, capsys):
     for name, path in _damaged(tmp_path).items():
         for cmd in ("info", "check"):

@@ -336,7 +336,7 @@ def test_cli_exit_codes(tmp_path, tiny, capsys):
     assert "Traceback" not in err and "--jobs" in err
 
 
-# --- physics: the NO effect (physics.md §7) ---------------------------------------------------
+# --- physics: the NO effect (docs/physics.md §7) ---------------------------------------------------
 def test_skel20_is_hotter_than_full_set_because_it_lacks_no():
     """SKEL20 has no NO, so it puts that energy into T_eq: hotter than the full set, < 25 K."""
     skel = chemistry.make_phase()
