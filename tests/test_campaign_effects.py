@@ -17,9 +17,11 @@ from campaigns.errors import BadInput
 
 #: spec hashes of the paper's built-ins before the effects existed (commit 179d741): a spec
 #: without [effects] must resolve, hash and therefore resume exactly as before
+#: (mc-altitude-thrust is left out: issue "Paper fidelity" changed it on purpose to the paper's
+#: layout)
 OLD_HASHES = {"step": "5afc289f8eeb", "double-step": "0a294d9e4f7a",
               "sensitivity": "2f9f68b37521", "mc-alpha-eta": "428e3c56add0",
-              "mc-altitude-thrust": "ab6df930ad1c", "full-burn": "a0af09c9c0c5"}
+              "full-burn": "a0af09c9c0c5"}
 EFFECT_BUILTINS = ("climb-23-36", "mach-ramp", "actuator-lag", "fuel-lag", "sensor-noise",
                    "faults")
 

@@ -167,7 +167,7 @@ def test_mc_scatter_and_histories(tmp_path):
 
 
 def test_altitude_scatter_and_normalized_histories(tmp_path):
-    c = _campaign(tmp_path, "mc-altitude-thrust", {"cases": 9, "chunk": 9})
+    c = _campaign(tmp_path, "mc-altitude-staircase", {"cases": 9, "chunk": 9})
     assert kinds_for(c) == ["scatter", "histories"]
     seg = np.concatenate(c.cases["segment_converged"].map(list).to_list()).astype(bool)
     fig = _figure(c, "scatter", tmp_path / "scatter.png")
