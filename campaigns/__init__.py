@@ -1,11 +1,17 @@
-"""campaigns: specs, sampling, runners, Parquet store, analysis, figures and the ``sfrj`` CLI."""
+"""campaigns: specs, sampling, runners, Parquet store, analysis, figures and the ``sfrj`` CLI.
 
-import sfrj  # noqa: F401  (float64 JAX)
-
-from . import jaxcache
-
-jaxcache.enable()  # the persistent compilation cache (campaigns/jaxcache.py)
-
-from .api import load, run  # noqa: E402, I001  (the notebook API, product.md §3)
+Importing the package is cheap (no JAX, pandas or pyarrow: ``sfrj --help`` starts in the time of
+``import numpy``): ``load`` and ``run`` (the notebook API, product.md §3) load on first use, and the
+persistent compilation cache (campaigns/jaxcache.py) is turned on by the module that compiles the
+loop (:mod:`campaigns.engine`) and by the commands that compile plant kernels.
+"""
 
 __all__ = ["load", "run"]
+
+
+def __getattr__(name):
+    if name in __all__:
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'campaigns' has no attribute {name!r}")

@@ -19,7 +19,10 @@ from sfrj import commands, loop
 from sfrj.physics import params as P
 from sfrj.physics import plant
 
+from . import jaxcache
 from .plant_inputs import equilibrium_model
+
+jaxcache.enable()  # the persistent compilation cache, before the loop first compiles
 
 
 class ChunkResult(NamedTuple):

@@ -2,19 +2,65 @@
 
 from __future__ import annotations
 
-from ..runner import BACKENDS
-from ..spec import CONTROLLERS, EQUILIBRIA, HISTORIES
+import tomllib
+from importlib import resources
+
+#: what ``campaign list`` reports of a spec, and its defaults (campaigns.spec.DEFAULTS; the test
+#: tests/test_cli_startup.py checks the rows against the resolved specs)
+_LIST_DEFAULTS = {"cases": 1, "steps": 1000, "description": ""}
+
+
+class _Choices:
+    """argparse ``choices`` read from their module on first use (a check or the help): the
+    controller names live in ``sfrj.control`` and the backends in ``campaigns.runner``, which
+    import JAX and pandas; ``campaign list`` needs neither."""
+
+    def __init__(self, module: str, name: str):
+        self._where = (module, name)
+        self._names: tuple | None = None
+
+    def _get(self) -> tuple:
+        if self._names is None:
+            import importlib
+
+            module, name = self._where
+            self._names = tuple(getattr(importlib.import_module(module), name))
+        return self._names
+
+    def __iter__(self):
+        return iter(self._get())
+
+    def __contains__(self, x) -> bool:
+        return x in self._get()
+
+    def __len__(self) -> int:
+        return len(self._get())
+
+
+def _builtin_rows() -> list[dict]:
+    """name, cases, steps and description of each built-in campaign, from its TOML file alone
+    (resolving a spec imports the model's constants, i.e. JAX); a built-in that leaves its case
+    count to its sweep is resolved."""
+    rows = []
+    files = {f.name[:-5]: f for f in resources.files("campaigns.builtin").iterdir()
+             if f.name.endswith(".toml")}
+    for name in sorted(files):                      # campaigns.spec.builtin_names()
+        raw = tomllib.loads(files[name].read_text())
+        if "sweep" in raw and "cases" not in raw:
+            from ..spec import load
+
+            s = load(name)
+        else:
+            s = {**_LIST_DEFAULTS, **raw}
+        rows.append({"name": name, "cases": s["cases"], "steps": s["steps"],
+                     "description": s["description"]})
+    return rows
 
 
 def _list(args) -> int:
-    from ..spec import builtin_names, load
     from ._output import emit_json
 
-    rows = []
-    for name in builtin_names():
-        s = load(name)
-        rows.append({"name": name, "cases": s["cases"], "steps": s["steps"],
-                     "description": s["description"]})
+    rows = _builtin_rows()
     if args.json:
         emit_json({"campaigns": rows})
     else:
@@ -94,7 +140,8 @@ def _min_rate(text: str) -> float:
 
 
 def _exec_options(p) -> None:
-    p.add_argument("--backend", choices=BACKENDS, default=None,
+    p.add_argument("--backend", choices=_Choices("campaigns.runner", "BACKENDS"), default=None,
+                   metavar="{local,joblib,dask}",
                    help="local (in-process; default), joblib (processes) or dask")
     p.add_argument("--scheduler", default=None, metavar="ADDR",
                    help="dask scheduler address (default: a LocalCluster on 127.0.0.1)")
@@ -128,11 +175,12 @@ def register(sub) -> None:
                    help="results directory (default results/NAME); continued if it exists")
     r.add_argument("--cases", type=int, default=None, help="number of cases")
     r.add_argument("--seed", type=int, default=None, help="campaign seed")
-    r.add_argument("--controller", choices=CONTROLLERS, default=None)
+    r.add_argument("--controller", choices=_Choices("campaigns.spec", "CONTROLLERS"), default=None,
+                   metavar="NAME", help="controller preset: %(choices)s")
     r.add_argument("--chunk", type=_chunk, default=None,
                    help="cases per chunk, or 'auto' (from available memory; the default)")
-    r.add_argument("--equilibrium", choices=EQUILIBRIA, default=None)
-    r.add_argument("--histories", choices=HISTORIES, default=None,
+    r.add_argument("--equilibrium", choices=("table", "cantera"), default=None)
+    r.add_argument("--histories", choices=("all", "none"), default=None,
                    help="keep per-step histories (all) or not (none)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field: dotted key, TOML value "

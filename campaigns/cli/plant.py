@@ -8,8 +8,11 @@ import numpy as np
 
 from sfrj.physics import params as P
 
+from .. import jaxcache
 from ..plant_inputs import EQUILIBRIA, check_plant_inputs, equilibrium_model
 from ._output import emit_json
+
+jaxcache.enable()  # the envelope kernels take seconds to compile: cached across processes
 
 #: JSON keys of ``sfrj plant`` (product.md §2) -> PlantOutput field
 PLANT_KEYS = {
