@@ -1,4 +1,7 @@
-"""Chunk size from the memory a chunk needs (issue "Performance": 10^5 cases in <= 4 GB).
+"""Chunk size from the memory a chunk needs and the case count; the output size on disk.
+
+(issues "Performance": 10^5 cases in <= 4 GB; 17: a plain ``--cases 1000000`` run streams in
+chunks of thousands, and a run that cannot fit on the disk is refused before its first chunk.)
 
 A chunk of ``n`` cases x ``n_steps`` steps holds, at its peak, every per-step output of
 :func:`sfrj.loop.simulate` three times (the scan's stacked outputs, their case-major copy and the
@@ -19,6 +22,11 @@ HISTORY_BYTES_PER_CASE_STEP = 4 * 33 * 8
 BASE_BYTES = 1 << 30
 #: the issue's ceiling on a campaign's peak memory
 DEFAULT_CAP_BYTES = 4 << 30
+#: Parquet bytes on disk per case of the case table, and per case-step of the history table
+#: (measured on mc-alpha-eta, 200 cases x 1000 steps: 95 kB and 45 MB; benchmarks/bench_e2e.py
+#: reports the measured figures), rounded up
+CASE_FILE_BYTES_PER_CASE = 600
+HISTORY_FILE_BYTES_PER_CASE_STEP = 240
 
 
 def available_bytes() -> int:
@@ -72,3 +80,38 @@ def default_chunk_size(n_steps: int, histories: str | bool = "none", *, jobs: in
     if n >= 50:
         n -= n % 50
     return max(n, 1)
+
+
+def chunk_for(cases: int, n_steps: int, histories: str | bool = "none", *, jobs: int = 1,
+              **kw) -> int:
+    """The ``chunk = "auto"`` size of a campaign of ``cases`` cases: as few chunks as
+    :func:`default_chunk_size` (the memory) allows, at least one per worker, of equal size.
+
+    A campaign that fits one chunk runs as one chunk (one batch, one file per kind); a big one
+    runs in chunks of up to ``max_chunk`` cases, the last one no smaller than the others (no
+    padding beyond one case per chunk). ``kw`` goes to :func:`default_chunk_size`.
+    """
+    cases = max(int(cases), 1)
+    most = default_chunk_size(n_steps, histories, jobs=jobs, **kw)
+    n_chunks = max(-(-cases // most), min(max(int(jobs), 1), cases))
+    return -(-cases // n_chunks)
+
+
+def output_bytes(n_cases: int, n_steps: int, histories: str | bool) -> int:
+    """Estimated Parquet bytes that ``n_cases`` cases of ``n_steps`` steps write."""
+    keep = histories if isinstance(histories, bool) else histories != "none"
+    per_case = CASE_FILE_BYTES_PER_CASE + (int(n_steps) * HISTORY_FILE_BYTES_PER_CASE_STEP
+                                           if keep else 0)
+    return int(n_cases) * per_case
+
+
+def free_bytes(path) -> int:
+    """Free bytes (for this user) on the file system that holds ``path`` or would hold it (its
+    nearest existing ancestor)."""
+    import shutil
+    from pathlib import Path
+
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return shutil.disk_usage(p).free

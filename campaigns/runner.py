@@ -249,7 +249,8 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
 def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None = None) -> dict:
     """Fix ``chunk = "auto"``: the chunk an existing campaign in ``out`` was created with (so
     that resume and continued runs keep the same chunk boundaries and spec hash), else
-    :func:`campaigns.memory.default_chunk_size` for the memory available now."""
+    :func:`campaigns.memory.chunk_for` the case count and the memory available now (one chunk
+    when the campaign fits, else equal chunks of up to 2000 cases)."""
     if spec.get("chunk") != "auto":
         return spec
     spec = dict(spec)
@@ -262,11 +263,42 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
         if isinstance(stored, int):
             spec["chunk"] = stored
             return spec
-    from .memory import default_chunk_size
+    from .memory import chunk_for
 
     workers = 1 if backend == "local" else (jobs or os.cpu_count() or 1)
-    spec["chunk"] = default_chunk_size(spec["steps"], spec["histories"], jobs=workers)
+    spec["chunk"] = chunk_for(spec["cases"], spec["steps"], spec["histories"], jobs=workers)
     return spec
+
+
+def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None:
+    """Refuse (BadInput, exit 2) a run whose output cannot fit on the disk holding ``out``:
+    ``n_cases`` cases still to write, estimated by :func:`campaigns.memory.output_bytes`,
+    against :func:`campaigns.memory.free_bytes`. With ``progress``, print the estimate."""
+    from . import memory
+
+    need = memory.output_bytes(n_cases, spec["steps"], spec["histories"])
+    free = memory.free_bytes(out)
+    if progress:
+        sys.stderr.write(f"sfrj: {spec['name']}: {n_cases} cases in chunks of {spec['chunk']}, "
+                         f"about {_size(need)} of Parquet into {out} ({_size(free)} free)\n")
+    if need <= free:
+        return
+    where = f"would write about {_size(need)} to {out}, where {_size(free)} are free"
+    lean = memory.output_bytes(n_cases, spec["steps"], "none")
+    if spec["histories"] == "all" and lean <= free:
+        raise BadInput("histories", "all", f"'none' (--histories none: about {_size(lean)}), "
+                       f"or an --out with more room: {n_cases} cases with histories {where}")
+    most = max(free // max(memory.output_bytes(1, spec["steps"], spec["histories"]), 1), 0)
+    raise BadInput("cases", spec["cases"], f"at most about {most} more cases here, or an "
+                   f"--out with more room: {n_cases} cases {where}")
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if abs(n) < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} TB"
 
 
 def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None,
@@ -298,9 +330,12 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
     if resume_only and not Store(out).exists():
         raise StoreError(out, "not a campaign results directory (no manifest.json)",
                          "run `sfrj campaign run NAME --out DIR` first")
+    fresh = not Store(out).exists()
+    if fresh:                              # the whole output must fit: before the store exists
+        check_disk(spec, out, spec["cases"], progress=progress)
     with Store(out).lock():
         return _run_locked(spec, out, backend=backend, jobs=jobs, scheduler=scheduler,
-                           progress=progress, resume_only=resume_only)
+                           progress=progress, resume_only=resume_only, checked=fresh)
 
 
 def _check_table(spec: dict) -> None:
@@ -317,8 +352,12 @@ def _check_table(spec: dict) -> None:
                        "rebuild it with `sfrj table build`") from None
 
 
-def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only) -> Store:
+def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
+                checked) -> Store:
     store, manifest, missing = prepare(spec, out, resume_only=resume_only)
+    if not checked and missing:             # a continued campaign: what is still to write
+        check_disk(spec, out, sum(len(specmod.chunk_case_ids(spec, i)) for i in missing),
+                   progress=progress)
     done = set(manifest["chunks_done"])
     manifest.setdefault("runs", []).append({"started": now(), "backend": backend,
                                             "chunks_missing": len(missing)})
