@@ -5,11 +5,11 @@ runs. A run whose output cannot fit on the disk is refused before anything is wr
 import json
 
 import pytest
+from conftest import last_json, sfrj
 
 from campaigns import memory, runner
 from campaigns import spec as specmod
 from campaigns.errors import BadInput
-from conftest import last_json, sfrj
 
 
 def test_auto_chunk_resolved_from_memory_and_kept(tmp_path):
