@@ -15,6 +15,17 @@ shipped table):
   Cantera equilibrium (:class:`surrogate.CanteraModel`) and ``scipy.linalg.solve_discrete_are``
   gains, on a small sample (``--ref-cases`` x ``--ref-steps``); its rate is case-steps per second.
 
+End to end (``--no-e2e`` skips it), each a fresh ``sfrj`` process timed from outside, median
+of ``--repeats`` (:func:`end_to_end`; ``benchmarks/bench_e2e.py`` runs the same rows for several
+checkouts side by side):
+
+* ``cli_start_s``: ``sfrj --help`` (and ``campaign_list_s``: ``sfrj campaign list``), next to
+  ``numpy_import_s``: ``python -c "import numpy"``;
+* ``campaign_cold_s``: ``sfrj campaign run mc-alpha-eta`` at the benchmark's shape (``--cases``,
+  ``--steps``), histories on, with an empty compilation cache (a fresh ``SFRJ_CACHE_DIR``);
+* ``campaign_warm_s``: the same again on the cache the cold run filled (what every later process
+  pays); ``campaign_warm_vs_batch`` is its ratio to ``batch_s``.
+
 Timings are wall-clock on a possibly shared machine: the JSON records the load average and the
 process CPU time of each timed run.
 """
@@ -42,6 +53,8 @@ def register(sub) -> None:
     p.add_argument("--ref-cases", type=int, default=2, help="reference loop cases [2]")
     p.add_argument("--ref-steps", type=int, default=100, help="reference loop steps [100]")
     p.add_argument("--no-sda", action="store_true", help="skip the SDA-30-every-step batch")
+    p.add_argument("--no-e2e", action="store_true",
+                   help="skip the end-to-end figures (start-up, cold and warm campaign)")
     p.set_defaults(func=run)
 
 
@@ -158,7 +171,92 @@ def reference_rate_subprocess(n_cases: int, n_steps: int) -> dict:
     return out
 
 
-def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=100, sda=True) -> dict:
+# --- end to end: fresh sfrj processes, timed from outside ---------------------------------------
+
+#: what the ``sfrj`` console script runs (campaigns.cli:main), as a ``python -c`` program
+SFRJ = "import sys; from campaigns.cli import main; sys.exit(main())"
+
+
+def child_env(pythonpath: str | None = None, cache_dir: str | None = None) -> dict:
+    """The environment of a timed ``sfrj`` process: our compilation cache in ``cache_dir`` (a
+    JAX cache configured in the environment removed, so that cold means cold)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION_CACHE")
+           and k not in ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+                         "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "SFRJ_JAX_CACHE")}
+    if pythonpath is not None:
+        env["PYTHONPATH"] = pythonpath
+    if cache_dir is not None:
+        env["SFRJ_CACHE_DIR"] = cache_dir
+    return env
+
+
+def timed_process(argv: list[str], env: dict, cwd: str | None = None) -> dict:
+    """Run ``argv``; its wall time, CPU time and peak RSS (``os.wait4``), and its stdout's end.
+    A failure raises with its stderr's end."""
+    import tempfile
+
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(argv, env=env, cwd=cwd, stdout=out, stderr=err)
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        text, etext = out.read().decode(errors="replace"), err.read().decode(errors="replace")
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv[-6:])} exited {p.returncode}: {etext[-2000:]}")
+    return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
+            "maxrss_bytes": ru.ru_maxrss * 1024, "stdout_tail": text[-500:]}
+
+
+def sfrj_argv(*args: str) -> list[str]:
+    return [sys.executable, "-c", SFRJ, *args]
+
+
+def end_to_end(n_cases: int = 200, n_steps: int = 1000, repeats: int = 5,
+               pythonpath: str | None = None, histories_none: bool = False) -> dict:
+    """The end-to-end rows (module docstring), median of ``repeats`` each: start-up, then per
+    repeat a cold campaign on a fresh cache and a warm one on the cache it filled."""
+    import shutil
+    import tempfile
+
+    env = child_env(pythonpath)
+    rows: dict[str, list[float]] = {"numpy_import_s": [], "cli_start_s": [],
+                                    "campaign_list_s": [], "campaign_cold_s": [],
+                                    "campaign_warm_s": []}
+    if histories_none:
+        rows["campaign_warm_histories_none_s"] = []
+    for _ in range(repeats):
+        rows["numpy_import_s"].append(
+            timed_process([sys.executable, "-c", "import numpy"], env)["wall_s"])
+        rows["cli_start_s"].append(timed_process(sfrj_argv("--help"), env)["wall_s"])
+        rows["campaign_list_s"].append(timed_process(sfrj_argv("campaign", "list"),
+                                                     env)["wall_s"])
+    run = ["campaign", "run", "mc-alpha-eta", "--no-progress"]
+    if (n_cases, n_steps) != (200, 1000):
+        run += ["--cases", str(n_cases), "--set", f"steps={n_steps}",
+                "--set", f"convergence.window={min(50, n_steps)}"]
+    for _ in range(repeats):
+        tmp = tempfile.mkdtemp(prefix="sfrj-bench-e2e-")
+        try:
+            cenv = child_env(pythonpath, cache_dir=os.path.join(tmp, "cache"))
+            for key, extra in (("campaign_cold_s", []), ("campaign_warm_s", []),
+                               ("campaign_warm_histories_none_s", ["--histories", "none"])):
+                if key in rows:
+                    out = os.path.join(tmp, key)
+                    rows[key].append(timed_process(sfrj_argv(*run, *extra, "--out", out),
+                                                   cenv)["wall_s"])
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    out = {k: statistics.median(v) for k, v in rows.items()}
+    out["runs"] = rows
+    out["cli_start_vs_numpy"] = out["cli_start_s"] / out["numpy_import_s"]
+    return out
+
+
+def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=100, sda=True,
+          e2e=True) -> dict:
     """Everything ``sfrj bench --json`` reports (see the module docstring)."""
     import jax
 
@@ -188,6 +286,12 @@ def bench(n_cases=200, n_steps=1000, repeats=5, ref_cases=2, ref_steps=100, sda=
         out["sda_s"] = b["sda"]["median_s"]
         out["sda_case_steps_per_s"] = b["sda"]["case_steps_per_s"]
         out["speedup_vs_sda"] = b["sda"]["median_s"] / b["batch"]["median_s"]
+    if e2e:
+        e = end_to_end(n_cases, n_steps, repeats)
+        runs = e.pop("runs")
+        out.update(e)
+        out["campaign_warm_vs_batch"] = e["campaign_warm_s"] / out["batch_s"]
+        out["end_to_end_runs"] = runs
     out["wall_s"] = time.perf_counter() - t0
     return out
 
@@ -206,6 +310,11 @@ def _table(r: dict) -> str:
     lines.append(f"speedup batch/reference: {r['speedup']:.0f}x"
                  + (f"; batch vs SDA-30 every step: {r['speedup_vs_sda']:.1f}x"
                     if "speedup_vs_sda" in r else ""))
+    if "campaign_warm_s" in r:
+        lines.append(f"end to end: sfrj --help {r['cli_start_s']:.2f} s (import numpy "
+                     f"{r['numpy_import_s']:.2f} s), campaign list {r['campaign_list_s']:.2f} s, "
+                     f"campaign cold {r['campaign_cold_s']:.1f} s, warm {r['campaign_warm_s']:.1f}"
+                     f" s ({r['campaign_warm_vs_batch']:.1f}x the batch)")
     lines.append(f"load average {r['loadavg']}, {r['cpus']} CPUs, {r['device']} "
                  f"(batch split over {r['split']} of {r['devices']} devices)")
     return "\n".join(lines)
@@ -216,7 +325,7 @@ def run(args) -> int:
 
     _check(args)
     r = bench(args.cases, args.steps, args.repeats, args.ref_cases, args.ref_steps,
-              sda=not args.no_sda)
+              sda=not args.no_sda, e2e=not args.no_e2e)
     print(_table(r))
     if args.json:
         emit_json(r)
