@@ -49,3 +49,154 @@ def enable() -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_S)
     jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return path
+
+
+# ----------------------------------------------------------------------------- executables
+#
+# The persistent cache above is keyed on the lowered program, so every process still traces and
+# lowers the loop (1.4-1.8 s on 2 cores) before it finds the executable. The executable store
+# below keys the *compiled* executable on what determines it without tracing (the source of the
+# traced packages, the JAX/XLA versions and flags, the devices, the static configuration and the
+# inputs' shapes, dtypes and tree), and a second process deserializes it directly
+# (``jax.experimental.serialize_executable``): no tracing, no lowering, no compilation. The
+# executable is the one ``jax.jit`` would run, so results are bitwise the same
+# (tests/test_jaxcache.py).
+
+#: packages whose source the stored executables are traced from (a change recompiles)
+TRACED_PACKAGES = ("sfrj", "surrogate")
+#: executables kept (the least recently used beyond this are removed; ~4 MB each)
+MAX_EXECUTABLES = 32
+
+_memo: dict = {}
+
+
+def executables_dir() -> Path | None:
+    """Where compiled executables are stored: ``cache_dir()/executables``, or None when the
+    cache is off (``SFRJ_JAX_CACHE=off``) or the place is unwritable."""
+    if os.environ.get("SFRJ_JAX_CACHE", "").lower() in ("0", "off", "false", "no"):
+        return None
+    path = cache_dir() / "executables"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return path if os.access(path, os.W_OK) else None
+
+
+def _source_hash() -> str:
+    global _SOURCE_HASH
+    if _SOURCE_HASH is None:
+        import hashlib
+        import importlib.util
+
+        h = hashlib.sha256()
+        for pkg in TRACED_PACKAGES:
+            root = Path(importlib.util.find_spec(pkg).origin).parent
+            for f in sorted(root.rglob("*.py")):
+                h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
+        _SOURCE_HASH = h.hexdigest()
+    return _SOURCE_HASH
+
+
+_SOURCE_HASH: str | None = None
+
+
+def _key(fn, args: tuple, static: tuple[int, ...]) -> str:
+    import hashlib
+
+    import jax
+    import jaxlib
+    import numpy as np
+
+    dyn = [a for i, a in enumerate(args) if i not in static]
+    leaves, tree = jax.tree_util.tree_flatten(dyn)
+    dev = jax.devices()
+    parts = [
+        "sfrj-exe-1", _source_hash(), jax.__version__, jaxlib.__version__,
+        dev[0].platform, dev[0].client.platform_version, repr([str(d) for d in dev]),
+        os.environ.get("XLA_FLAGS", ""), repr(jax.config.jax_enable_x64),
+        getattr(fn, "__module__", ""), getattr(fn, "__qualname__", repr(fn)),
+        repr([args[i] for i in static]), str(tree),
+        repr([(np.shape(x), str(np.result_type(x)), type(x).__name__) for x in leaves]),
+    ]
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
+
+
+def compiled(fn, args: tuple, static: tuple[int, ...] = ()):
+    """``fn`` (a ``jax.jit`` function) compiled for ``args``, as a callable of the arguments at
+    the positions not in ``static``: from this process's memo, else the executable store (see
+    above), else compiled now (with JAX's persistent cache bypassed, so that the executable is a
+    fresh one that can be serialized) and stored. Without a store: ``fn.lower(...).compile()``.
+    """
+    import jax
+
+    key = _key(fn, args, static)
+    if key in _memo:
+        return _memo[key]
+    store = executables_dir()
+    path = store / f"{key}.exe" if store is not None else None
+    exe = _load(path) if path is not None else None
+    if exe is None:
+        was = jax.config.jax_enable_compilation_cache
+        if path is not None:
+            jax.config.update("jax_enable_compilation_cache", False)
+        try:
+            exe = fn.lower(*args).compile()
+        finally:
+            jax.config.update("jax_enable_compilation_cache", was)
+        if path is not None:
+            _store(path, exe)
+    _memo[key] = exe
+    return exe
+
+
+def _load(path: Path):
+    """The executable stored at ``path``, or None (absent, damaged, or from another build)."""
+    import pickle
+
+    import jax
+
+    try:
+        blob = path.read_bytes()
+    except OSError:
+        return None
+    try:
+        from jax.experimental import serialize_executable
+
+        payload, in_tree, out_tree, device_ids = pickle.loads(blob)
+        by_id = {d.id: d for d in jax.devices()}
+        exe = serialize_executable.deserialize_and_load(
+            payload, in_tree, out_tree, execution_devices=[by_id[i] for i in device_ids])
+    except Exception:  # noqa: BLE001 - any failure: compile afresh (and overwrite it)
+        return None
+    try:
+        os.utime(path)  # least recently used goes first
+    except OSError:
+        pass
+    return exe
+
+
+def _store(path: Path, exe) -> None:
+    """Write ``exe`` atomically (a temporary name, then rename); trim the store to
+    :data:`MAX_EXECUTABLES`. A failure only means the next process compiles again."""
+    import pickle
+    import tempfile
+
+    try:
+        from jax.experimental import serialize_executable
+
+        # the devices it runs on, in its order (a one-device program loads onto one device)
+        devices = exe._executable._unloaded_executable.device_list
+        blob = pickle.dumps((*serialize_executable.serialize(exe), [d.id for d in devices]))
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".exe")
+        with os.fdopen(fd, "wb") as f:
+            f.write(blob)
+        os.replace(tmp, path)
+        files = sorted(path.parent.glob("*.exe"), key=lambda p: p.stat().st_mtime)
+        for old in files[:-MAX_EXECUTABLES]:
+            old.unlink(missing_ok=True)
+    except Exception:  # noqa: BLE001 - an unserializable executable, a full disk: not stored
+        try:
+            os.unlink(tmp)
+        except (OSError, UnboundLocalError):
+            pass
