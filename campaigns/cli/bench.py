@@ -191,7 +191,7 @@ def child_env(pythonpath: str | None = None, cache_dir: str | None = None) -> di
 
 
 def timed_process(argv: list[str], env: dict, cwd: str | None = None) -> dict:
-    """Run ``argv``; its wall time, CPU time and peak RSS (``os.wait4``), and its stdout's end.
+    """Run ``argv``; its wall time, CPU time and peak RSS (``os.wait4``), and its stdout.
     A failure raises with its stderr's end."""
     import tempfile
 
@@ -207,7 +207,7 @@ def timed_process(argv: list[str], env: dict, cwd: str | None = None) -> dict:
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(argv[-6:])} exited {p.returncode}: {etext[-2000:]}")
     return {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime,
-            "maxrss_bytes": ru.ru_maxrss * 1024, "stdout_tail": text[-500:]}
+            "maxrss_bytes": ru.ru_maxrss * 1024, "stdout": text}
 
 
 def sfrj_argv(*args: str) -> list[str]:
