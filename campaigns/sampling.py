@@ -51,6 +51,20 @@ def frozen(dist: dict):
     raise ValueError(kind)
 
 
+def _direct(dist: dict):
+    """One draw of the normal and uniform laws as scipy's frozen ``rvs`` computes it (its
+    ``_rvs`` times ``scale`` plus ``loc``, the same numbers, tests/test_campaign_sampling.py)
+    without its per-call argument checks (~3/4 of a draw's time: 10^6 cases draw 2 x 10^6);
+    None for the other laws (scipy's ``rvs``)."""
+    if dist["dist"] == "normal":
+        loc, scale = float(dist["mean"]), float(dist["std"])
+        return lambda rng: rng.standard_normal() * scale + loc
+    if dist["dist"] == "uniform":
+        loc, scale = float(dist["lo"]), float(dist["hi"] - dist["lo"])
+        return lambda rng: rng.uniform(0.0, 1.0) * scale + loc
+    return None
+
+
 def _constant(dist: dict) -> float:
     return dist.get("value", dist.get("mean", dist.get("lo")))
 
@@ -63,8 +77,9 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     law = frozen(dist)
     if law is None:
         return np.full(case_ids.shape, float(_constant(dist)))
-    out = np.array([law.rvs(random_state=case_rng(spec["seed"], c, STREAMS[name]))
-                    for c in case_ids], dtype=float)
+    draw = _direct(dist) or (lambda rng: law.rvs(random_state=rng))
+    out = np.array([draw(case_rng(spec["seed"], c, STREAMS[name])) for c in case_ids],
+                   dtype=float)
     _, lo, hi, lo_open, unit = PARAMS[name]
     bad = ~in_range(out, lo, hi, lo_open)
     if bad.any():

@@ -98,3 +98,21 @@ def test_reachable_uniform_commands_inside_the_margin():
     assert one["commands_N"].iloc[0] == df["commands_N"].iloc[17]
     with pytest.raises(ValueError):
         sample_cases(s, [0])
+
+
+@pytest.mark.parametrize("dist", [
+    {"dist": "normal", "mean": 4.44e-7, "std": 4.44e-8},
+    {"dist": "normal", "mean": 0.75, "std": 0.05},
+    {"dist": "uniform", "lo": 23e3, "hi": 36e3},
+    {"dist": "uniform", "lo": 0.3, "hi": 0.31},
+])
+def test_direct_draws_are_scipys(dist):
+    """The direct normal/uniform draw (campaigns.sampling._direct) is bit for bit scipy's frozen
+    ``rvs`` on the same generator."""
+    from campaigns.sampling import _direct, case_rng, frozen
+
+    law, direct = frozen(dist), _direct(dist)
+    for c in range(0, 3000, 7):
+        a = law.rvs(random_state=case_rng(11, c, 2))
+        b = direct(case_rng(11, c, 2))
+        assert np.float64(a).tobytes() == np.float64(b).tobytes(), (c, a, b)
