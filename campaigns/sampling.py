@@ -13,7 +13,6 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from .errors import BadInput, in_range, interval
 from .spec import PARAMS, sweep_points
@@ -39,6 +38,10 @@ def frozen(dist: dict):
         return None
     if kind in ("normal", "truncnorm") and dist["std"] == 0:
         return None
+    if kind == "uniform" and dist["hi"] == dist["lo"]:
+        return None
+    from scipy import stats  # imported when used: ~0.5-1 s, and the common laws draw without it
+
     if kind == "normal":
         return stats.norm(loc=dist["mean"], scale=dist["std"])
     if kind == "truncnorm":
@@ -55,11 +58,11 @@ def _direct(dist: dict):
     """One draw of the normal and uniform laws as scipy's frozen ``rvs`` computes it (its
     ``_rvs`` times ``scale`` plus ``loc``, the same numbers, tests/test_campaign_sampling.py)
     without its per-call argument checks (~3/4 of a draw's time: 10^6 cases draw 2 x 10^6);
-    None for the other laws (scipy's ``rvs``)."""
-    if dist["dist"] == "normal":
+    None for the other laws (scipy's ``rvs``) and for constant ones (:func:`frozen`)."""
+    if dist["dist"] == "normal" and dist["std"] != 0:
         loc, scale = float(dist["mean"]), float(dist["std"])
         return lambda rng: rng.standard_normal() * scale + loc
-    if dist["dist"] == "uniform":
+    if dist["dist"] == "uniform" and dist["hi"] != dist["lo"]:
         loc, scale = float(dist["lo"]), float(dist["hi"] - dist["lo"])
         return lambda rng: rng.uniform(0.0, 1.0) * scale + loc
     return None
@@ -74,10 +77,12 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     falls outside the parameter's physical range (use truncnorm then)."""
     case_ids = np.asarray(list(case_ids), dtype=np.int64)
     dist = spec["params"][name]
-    law = frozen(dist)
-    if law is None:
-        return np.full(case_ids.shape, float(_constant(dist)))
-    draw = _direct(dist) or (lambda rng: law.rvs(random_state=rng))
+    draw = _direct(dist)
+    if draw is None:
+        law = frozen(dist)
+        if law is None:
+            return np.full(case_ids.shape, float(_constant(dist)))
+        draw = lambda rng: law.rvs(random_state=rng)  # noqa: E731
     out = np.array([draw(case_rng(spec["seed"], c, STREAMS[name])) for c in case_ids],
                    dtype=float)
     _, lo, hi, lo_open, unit = PARAMS[name]
