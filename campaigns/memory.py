@@ -22,9 +22,9 @@ HISTORY_BYTES_PER_CASE_STEP = 4 * 33 * 8
 BASE_BYTES = 1 << 30
 #: the issue's ceiling on a campaign's peak memory
 DEFAULT_CAP_BYTES = 4 << 30
-#: Parquet bytes on disk per case of the case table, and per case-step of the history table
-#: (measured on mc-alpha-eta, 200 cases x 1000 steps: 95 kB and 45 MB; benchmarks/bench_e2e.py
-#: reports the measured figures), rounded up
+#: Parquet bytes on disk per case of the case table, and per case-step of the history table, an
+#: upper bound (measured on mc-alpha-eta: case tables 45 kB per 200 cases in one file, 116 kB in
+#: four, 12.8 MB per 10^5 in 50 files; histories 43.5 MB per 200 cases x 1000 steps)
 CASE_FILE_BYTES_PER_CASE = 600
 HISTORY_FILE_BYTES_PER_CASE_STEP = 240
 
