@@ -40,14 +40,14 @@ from campaigns.cli.bench import child_env, sfrj_argv, timed_process  # noqa: E40
 RUN = ["campaign", "run", "mc-alpha-eta", "--no-progress"]
 
 
-def _kernel(tree: str, repeats: int) -> dict:
+def _kernel(tree: str, repeats: int, cwd: str) -> dict:
     args = ["bench", "--json", "--no-sda", "--ref-cases", "1", "--ref-steps", "10",
             "--repeats", str(repeats)]
     env = child_env(tree)
     try:
-        r = timed_process(sfrj_argv(*args, "--no-e2e"), env)
+        r = timed_process(sfrj_argv(*args, "--no-e2e"), env, cwd)
     except RuntimeError:                       # a checkout whose bench has no --no-e2e
-        r = timed_process(sfrj_argv(*args), env)
+        r = timed_process(sfrj_argv(*args), env, cwd)
     out = json.loads(r["stdout"].strip().splitlines()[-1])
     return {k: out[k] for k in ("batch_s", "floor_s", "one_device_s", "compile_s")}
 
@@ -70,11 +70,14 @@ def main(argv=None) -> dict:
         for i in range(args.repeats):
             for t, tree in enumerate(trees):
                 env = child_env(tree)
+                # cwd: a neutral folder (python -c puts the cwd first on sys.path, ahead of
+                # PYTHONPATH: run from a checkout, every tree would import that checkout)
+                cwd = str(tmp)
                 for row, argv_ in (("numpy", [sys.executable, "-c", "import numpy"]),
                                    ("help", sfrj_argv("--help")),
                                    ("list", sfrj_argv("campaign", "list"))):
                     if row in rows:
-                        runs[tree][row].append(timed_process(argv_, env)["wall_s"])
+                        runs[tree][row].append(timed_process(argv_, env, cwd)["wall_s"])
                 cache = tmp / f"cache-{t}-{i}"
                 cenv = child_env(tree, cache_dir=str(cache))
                 for row, extra in (("cold", []), ("warm", []),
@@ -83,7 +86,7 @@ def main(argv=None) -> dict:
                         out = tmp / f"out-{t}-{i}-{row}"
                         runs[tree][row].append(
                             timed_process(sfrj_argv(*RUN, *extra, "--out", str(out)),
-                                          cenv)["wall_s"])
+                                          cenv, cwd)["wall_s"])
                         shutil.rmtree(out, ignore_errors=True)
                 shutil.rmtree(cache, ignore_errors=True)
         result: dict = {"repeats": args.repeats, "cpus": os.cpu_count(),
@@ -96,7 +99,7 @@ def main(argv=None) -> dict:
             if "list" in med and "numpy" in med:
                 res["list_vs_numpy"] = med["list"] / med["numpy"]
             if args.kernel:
-                res["kernel"] = _kernel(tree, args.repeats)
+                res["kernel"] = _kernel(tree, args.repeats, str(tmp))
                 if "warm" in med:
                     res["warm_vs_batch"] = med["warm"] / res["kernel"]["batch_s"]
             if args.big_cases:
@@ -104,7 +107,7 @@ def main(argv=None) -> dict:
                 cache = tmp / "cache-big"
                 r = timed_process(sfrj_argv(*RUN, "--cases", str(args.big_cases), "--histories",
                                             "none", "--out", str(out)),
-                                  child_env(tree, cache_dir=str(cache)))
+                                  child_env(tree, cache_dir=str(cache)), str(tmp))
                 files = list(out.rglob("*.parquet"))
                 res["big"] = {"cases": args.big_cases, "wall_s": r["wall_s"],
                               "peak_rss_bytes": r["maxrss_bytes"], "files": len(files),

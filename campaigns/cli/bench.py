@@ -34,10 +34,13 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -193,8 +196,6 @@ def child_env(pythonpath: str | None = None, cache_dir: str | None = None) -> di
 def timed_process(argv: list[str], env: dict, cwd: str | None = None) -> dict:
     """Run ``argv``; its wall time, CPU time and peak RSS (``os.wait4``), and its stdout.
     A failure raises with its stderr's end."""
-    import tempfile
-
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
         p = subprocess.Popen(argv, env=env, cwd=cwd, stdout=out, stderr=err)
@@ -218,9 +219,17 @@ def end_to_end(n_cases: int = 200, n_steps: int = 1000, repeats: int = 5,
                pythonpath: str | None = None, histories_none: bool = False) -> dict:
     """The end-to-end rows (module docstring), median of ``repeats`` each: start-up, then per
     repeat a cold campaign on a fresh cache and a warm one on the cache it filled."""
-    import shutil
-    import tempfile
+    if pythonpath is None:   # the processes import this very package, from any folder
+        pythonpath = os.pathsep.join(
+            [str(Path(__file__).resolve().parents[2]), os.environ.get("PYTHONPATH", "")])
+    work = tempfile.mkdtemp(prefix="sfrj-bench-cwd-")
+    try:
+        return _end_to_end(n_cases, n_steps, repeats, pythonpath, histories_none, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
+
+def _end_to_end(n_cases, n_steps, repeats, pythonpath, histories_none, cwd) -> dict:
     env = child_env(pythonpath)
     rows: dict[str, list[float]] = {"numpy_import_s": [], "cli_start_s": [],
                                     "campaign_list_s": [], "campaign_cold_s": [],
@@ -229,10 +238,10 @@ def end_to_end(n_cases: int = 200, n_steps: int = 1000, repeats: int = 5,
         rows["campaign_warm_histories_none_s"] = []
     for _ in range(repeats):
         rows["numpy_import_s"].append(
-            timed_process([sys.executable, "-c", "import numpy"], env)["wall_s"])
-        rows["cli_start_s"].append(timed_process(sfrj_argv("--help"), env)["wall_s"])
+            timed_process([sys.executable, "-c", "import numpy"], env, cwd)["wall_s"])
+        rows["cli_start_s"].append(timed_process(sfrj_argv("--help"), env, cwd)["wall_s"])
         rows["campaign_list_s"].append(timed_process(sfrj_argv("campaign", "list"),
-                                                     env)["wall_s"])
+                                                     env, cwd)["wall_s"])
     run = ["campaign", "run", "mc-alpha-eta", "--no-progress"]
     if (n_cases, n_steps) != (200, 1000):
         run += ["--cases", str(n_cases), "--set", f"steps={n_steps}",
@@ -246,7 +255,7 @@ def end_to_end(n_cases: int = 200, n_steps: int = 1000, repeats: int = 5,
                 if key in rows:
                     out = os.path.join(tmp, key)
                     rows[key].append(timed_process(sfrj_argv(*run, *extra, "--out", out),
-                                                   cenv)["wall_s"])
+                                                   cenv, cwd)["wall_s"])
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     out = {k: statistics.median(v) for k, v in rows.items()}
