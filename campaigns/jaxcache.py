@@ -112,7 +112,7 @@ def _key(fn, args: tuple, static: tuple[int, ...]) -> str:
     leaves, tree = jax.tree_util.tree_flatten(dyn)
     dev = jax.devices()
     parts = [
-        "sfrj-exe-1", _source_hash(), jax.__version__, jaxlib.__version__,
+        "sfrj-exe-3", _source_hash(), jax.__version__, jaxlib.__version__,
         dev[0].platform, dev[0].client.platform_version, repr([str(d) for d in dev]),
         os.environ.get("XLA_FLAGS", ""), repr(jax.config.jax_enable_x64),
         getattr(fn, "__module__", ""), getattr(fn, "__qualname__", repr(fn)),
@@ -128,8 +128,6 @@ def compiled(fn, args: tuple, static: tuple[int, ...] = ()):
     above), else compiled now (with JAX's persistent cache bypassed, so that the executable is a
     fresh one that can be serialized) and stored. Without a store: ``fn.lower(...).compile()``.
     """
-    import jax
-
     key = _key(fn, args, static)
     if key in _memo:
         return _memo[key]
@@ -137,17 +135,40 @@ def compiled(fn, args: tuple, static: tuple[int, ...] = ()):
     path = store / f"{key}.exe" if store is not None else None
     exe = _load(path) if path is not None else None
     if exe is None:
-        was = jax.config.jax_enable_compilation_cache
-        if path is not None:
-            jax.config.update("jax_enable_compilation_cache", False)
-        try:
+        if path is None:
             exe = fn.lower(*args).compile()
-        finally:
-            jax.config.update("jax_enable_compilation_cache", was)
-        if path is not None:
-            _store(path, exe)
+        else:
+            exe, fresh = _compile_bypassing_cache(fn, args)
+            if fresh:
+                _store(path, exe)
     _memo[key] = exe
     return exe
+
+
+def _compile_bypassing_cache(fn, args):
+    """``(fn.lower(*args).compile(), fresh)``: compiled with JAX's persistent cache off, so that
+    ``fresh`` (the executable never went through that cache, and can be serialized whole).
+
+    An executable that JAX's cache wrote or loaded serializes without its object code (running
+    it after loading fails or crashes), and JAX decides whether to use its cache once per process
+    (``compilation_cache.is_cache_used``, memoized): hence the flag off *and* that decision reset,
+    around this compile only, then both restored."""
+    import jax
+
+    try:
+        from jax._src import compilation_cache as cc
+    except ImportError:  # another JAX layout: compile as usual, store nothing
+        return fn.lower(*args).compile(), False
+    was = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    cc.reset_cache()
+    try:
+        fresh = not cc.is_cache_used(jax.devices()[0].client)
+        exe = fn.lower(*args).compile()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was)
+        cc.reset_cache()
+    return exe, fresh
 
 
 def _load(path: Path):
@@ -183,10 +204,16 @@ def _store(path: Path, exe) -> None:
     import tempfile
 
     try:
+        import jax
         from jax.experimental import serialize_executable
 
-        # the devices it runs on, in its order (a one-device program loads onto one device)
+        # the devices it runs on, in its order. Only programs split over every device (of
+        # several) are stored: a one-device program of a multi-device process was seen to crash
+        # after loading (the loop at 4 cases, jaxlib 0.10.2 CPU), and one-device processes are
+        # not tested here; those compile as before.
         devices = exe._executable._unloaded_executable.device_list
+        if not 1 < len(devices) == jax.device_count():
+            return
         blob = pickle.dumps((*serialize_executable.serialize(exe), [d.id for d in devices]))
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".exe")
         with os.fdopen(fd, "wb") as f:

@@ -9,6 +9,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 SCRIPT = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -59,6 +61,10 @@ def test_second_process_skips_tracing_too(tmp_path):
     """The executable store (campaigns/jaxcache.py): the first process stores the compiled loop,
     a second one runs it without tracing the loop at all (its Python body is replaced by one that
     raises), bitwise the same numbers; a damaged entry is compiled afresh."""
+    import jax
+
+    if jax.device_count() < 2:
+        pytest.skip("the store keeps programs split over several devices only")
     env = dict(os.environ, SFRJ_CACHE_DIR=str(tmp_path / "cache"))
 
     def run(name, mode):
@@ -69,7 +75,8 @@ def test_second_process_skips_tracing_too(tmp_path):
     first = run("a", "trace")
     assert first.returncode == 0, first.stderr
     stored = sorted((tmp_path / "cache" / "executables").glob("*.exe"))
-    assert len(stored) == 2                      # the loop and the reachable-range kernel
+    assert len(stored) == 1                      # the loop (split over 2 devices; one-device
+    #                                              programs are not stored)
     second = run("b", "forbid")
     assert second.returncode == 0, second.stderr
     assert json.loads(second.stdout) == json.loads(first.stdout)
