@@ -121,17 +121,18 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         padded = sub.iloc[np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]]
         ci = case_inputs(spec, padded)
         # loop.simulate, its executable from the store when a process compiled it before
-        # (campaigns/jaxcache.py: no tracing, no lowering; the same executable, bitwise)
+        # (campaigns/jaxcache.py: no tracing, no lowering; the same executable, bitwise); only
+        # a batch split over several devices is stored
         hist, summ = jaxcache.compiled(loop.simulate, (ci, loop_config(spec, ctrl), eq),
-                                       static=(1,))(ci, eq)
+                                       static=(1,), store=loop.shard_count(len(padded)) > 1
+                                       )(ci, eq)
         keep = slice(0, len(sub))
         hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))
         ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)
         th = hist.thrust
         thrust[idx], command[idx] = th, hist.command
         r3_end = jnp.asarray(hist.r_3[:, -1])
-        lo, hi = jaxcache.compiled(_feasible_range, (ci.params, r3_end, eq))(ci.params, r3_end,
-                                                                             eq)
+        lo, hi = _feasible_range(ci.params, r3_end, eq)
         extra["thrust_min_N"][idx] = np.asarray(lo)
         extra["thrust_max_N"][idx] = np.asarray(hi)
         extra["table_clamped_steps"][idx] = np.asarray(summ.table_clamped_steps)

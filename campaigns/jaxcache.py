@@ -122,17 +122,19 @@ def _key(fn, args: tuple, static: tuple[int, ...]) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
 
 
-def compiled(fn, args: tuple, static: tuple[int, ...] = ()):
+def compiled(fn, args: tuple, static: tuple[int, ...] = (), *, store: bool = True):
     """``fn`` (a ``jax.jit`` function) compiled for ``args``, as a callable of the arguments at
     the positions not in ``static``: from this process's memo, else the executable store (see
     above), else compiled now (with JAX's persistent cache bypassed, so that the executable is a
-    fresh one that can be serialized) and stored. Without a store: ``fn.lower(...).compile()``.
+    fresh one that can be serialized) and stored. Without a store, or with ``store=False`` (the
+    caller knows the program runs on one device of several, which this store does not keep: see
+    :func:`_store`): ``fn.lower(...).compile()`` (JAX's persistent cache as usual).
     """
     key = _key(fn, args, static)
     if key in _memo:
         return _memo[key]
-    store = executables_dir()
-    path = store / f"{key}.exe" if store is not None else None
+    where = executables_dir() if store else None
+    path = where / f"{key}.exe" if where is not None else None
     exe = _load(path) if path is not None else None
     if exe is None:
         if path is None:
