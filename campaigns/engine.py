@@ -21,7 +21,10 @@ from sfrj.physics import params as P
 from sfrj.physics import plant
 from sfrj.physics.effects import EffectsConfig, make_effect_params
 
+from . import jaxcache
 from .plant_inputs import equilibrium_model
+
+jaxcache.enable()  # the persistent compilation cache, before the loop first compiles
 
 
 class ChunkResult(NamedTuple):
@@ -255,7 +258,12 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         rows = np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]
         padded = sub.iloc[rows]
         ci = case_inputs(spec, padded, None if cmd_all is None else cmd_all[idx][rows])
-        hist, summ = loop.simulate(ci, loop_config(spec, ctrl), eq)
+        # loop.simulate, its executable from the store when a process compiled it before
+        # (campaigns/jaxcache.py: no tracing, no lowering; the same executable, bitwise); only
+        # a batch split over several devices is stored, and only with SFRJ_EXEC_STORE=on
+        hist, summ = jaxcache.compiled(loop.simulate, (ci, loop_config(spec, ctrl), eq),
+                                       static=(1,), store=loop.shard_count(len(padded)) > 1
+                                       )(ci, eq)
         keep = slice(0, len(sub))
         hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))
         ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)

@@ -18,7 +18,6 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from .errors import BadInput, in_range, interval
 from .spec import EFFECT_PARAMS, PARAMS, active_effect_params, sweep_points
@@ -58,6 +57,10 @@ def frozen(dist: dict):
         return None
     if kind in ("normal", "truncnorm") and dist["std"] == 0:
         return None
+    if kind == "uniform" and dist["hi"] == dist["lo"]:
+        return None
+    from scipy import stats  # imported when used: ~0.5-1 s, and the common laws draw without it
+
     if kind == "normal":
         return stats.norm(loc=dist["mean"], scale=dist["std"])
     if kind == "truncnorm":
@@ -68,6 +71,20 @@ def frozen(dist: dict):
             return None
         return stats.uniform(loc=dist["lo"], scale=dist["hi"] - dist["lo"])
     raise ValueError(kind)
+
+
+def _direct(dist: dict):
+    """One draw of the normal and uniform laws as scipy's frozen ``rvs`` computes it (its
+    ``_rvs`` times ``scale`` plus ``loc``, the same numbers, tests/test_campaign_sampling.py)
+    without its per-call argument checks (~3/4 of a draw's time: 10^6 cases draw 2 x 10^6);
+    None for the other laws (scipy's ``rvs``) and for constant ones (:func:`frozen`)."""
+    if dist["dist"] == "normal" and dist["std"] != 0:
+        loc, scale = float(dist["mean"]), float(dist["std"])
+        return lambda rng: rng.standard_normal() * scale + loc
+    if dist["dist"] == "uniform" and dist["hi"] != dist["lo"]:
+        loc, scale = float(dist["lo"]), float(dist["hi"] - dist["lo"])
+        return lambda rng: rng.uniform(0.0, 1.0) * scale + loc
+    return None
 
 
 def _constant(dist: dict) -> float:
@@ -81,15 +98,18 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     dist = spec["params"][name]
     if dist["dist"] == "same_as":  # e.g. a ramp's end altitude defaults to its start's draw
         return draw_param(spec, dist["param"], case_ids)
-    law = frozen(dist)
-    if law is None:
-        return np.full(case_ids.shape, float(_constant(dist)))
+    draw = _direct(dist)
+    if draw is None:
+        law = frozen(dist)
+        if law is None:
+            return np.full(case_ids.shape, float(_constant(dist)))
+        draw = lambda rng: law.rvs(random_state=rng)  # noqa: E731
     group = int(dist.get("group", 1))
     draws: dict[int, float] = {}  # one draw per stream id (a group's cases share it)
     for c in case_ids:
         j = int(c) // group
         if j not in draws:
-            draws[j] = law.rvs(random_state=case_rng(spec["seed"], j, STREAMS[name]))
+            draws[j] = draw(case_rng(spec["seed"], j, STREAMS[name]))
     out = np.array([draws[int(c) // group] for c in case_ids], dtype=float)
     _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
     bad = ~in_range(out, lo, hi, lo_open)
