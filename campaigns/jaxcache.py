@@ -125,7 +125,8 @@ def _key(fn, args: tuple, static: tuple[int, ...]) -> str:
         os.environ.get("XLA_FLAGS", ""), repr(jax.config.jax_enable_x64),
         getattr(fn, "__module__", ""), getattr(fn, "__qualname__", repr(fn)),
         repr([args[i] for i in static]), str(tree),
-        repr([(np.shape(x), str(np.result_type(x)), type(x).__name__) for x in leaves]),
+        repr([(np.shape(x), str(x.dtype if hasattr(x, "dtype") else np.result_type(x)),
+               type(x).__name__) for x in leaves]),
     ]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
 
