@@ -28,7 +28,9 @@ EFFECT_BUILTINS = ("climb-23-36", "mach-ramp", "actuator-lag", "fuel-lag", "sens
 
 def test_specs_without_effects_resolve_and_hash_as_before():
     for name, h in OLD_HASHES.items():
-        spec = S.load(name)
+        # issue "Performance: time to first result" let mc-alpha-eta choose its chunk (it set
+        # 50): with that one field back, nothing else of the spec moved
+        spec = S.load(name, {"chunk": 50} if name == "mc-alpha-eta" else None)
         assert "effects" not in spec
         assert S.spec_hash(spec)[:12] == h
         assert set(spec["params"]) == set(S.PARAMS)  # no effect magnitude sneaks in

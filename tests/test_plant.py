@@ -4,6 +4,11 @@ Tolerances: the issue's (1 % for the cruise point, 1.5 % for the tables); in pra
 reproduces the independent prototype to < 0.05 %, so a broken equation fails by far.
 """
 
+import json
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -183,19 +188,42 @@ def test_jit_vmap_grad(cantera_eq, table):
     v = jax.vmap(f)(r0)
     np.testing.assert_allclose(v, [float(f(r0[0])), float(f(r0[1]))], rtol=1e-12)
 
-    def thrust(r0, r3, alt):
-        return plant.solve(P.make_params(altitude=alt), r0, r3, table).thrust
-
-    # across the cowl travel, at both ends of the burn and of the altitude range
-    r0 = jnp.array([P.R0_MIN + 1e-4, P.R0_NOMINAL, 0.0561, P.R0_MAX - 1e-4])
-    r3 = jnp.array([P.R3_INITIAL, P.R3_MAX, P.R3_INITIAL, 0.064])
-    alt = jnp.array([30e3, 23e3, 36e3, 30e3])
-    dF = jax.jit(jax.vmap(jax.grad(thrust)))(r0, r3, alt)
-    F = jax.jit(jax.vmap(thrust))
-    h = 1e-6  # [m]
-    fd = (F(r0 + h, r3, alt) - F(r0 - h, r3, alt)) / (2 * h)
-    assert np.all(np.asarray(dF) > 1e3)  # 2-9 N/mm here (docs/physics.md 9.1): a gradient, not 0
+    # The gradient runs in its own interpreter: XLA aborted (SIGABRT, no message) compiling
+    # this vmap(grad) program twice inside the long-lived suite process (with the persistent
+    # compilation cache on), never alone; a fresh process checks the same thing.
+    p = subprocess.run([sys.executable, "-c", _GRAD], capture_output=True, text=True,
+                       timeout=600, env=dict(os.environ, SFRJ_JAX_CACHE="off"))
+    assert p.returncode == 0, p.stderr[-2000:]
+    dF, fd = (np.asarray(x) for x in json.loads(p.stdout.strip().splitlines()[-1]))
+    assert np.all(dF > 1e3)  # 2-9 N/mm here (docs/physics.md 9.1): a gradient, not 0
     np.testing.assert_allclose(dF, fd, rtol=1e-8)
+
+
+_GRAD = """
+import json
+import jax, jax.numpy as jnp, numpy as np
+import sfrj
+from sfrj.physics import plant
+from sfrj.physics import params as P
+from surrogate import default_table
+
+table = default_table()
+
+
+def thrust(r0, r3, alt):
+    return plant.solve(P.make_params(altitude=alt), r0, r3, table).thrust
+
+
+# across the cowl travel, at both ends of the burn and of the altitude range
+r0 = jnp.array([P.R0_MIN + 1e-4, P.R0_NOMINAL, 0.0561, P.R0_MAX - 1e-4])
+r3 = jnp.array([P.R3_INITIAL, P.R3_MAX, P.R3_INITIAL, 0.064])
+alt = jnp.array([30e3, 23e3, 36e3, 30e3])
+dF = jax.jit(jax.vmap(jax.grad(thrust)))(r0, r3, alt)
+F = jax.jit(jax.vmap(thrust))
+h = 1e-6  # [m]
+fd = (F(r0 + h, r3, alt) - F(r0 - h, r3, alt)) / (2 * h)
+print(json.dumps([np.asarray(dF).tolist(), np.asarray(fd).tolist()]))
+"""
 
 
 def test_warm_started_newton_equals_newton_to_round_off(table):
