@@ -7,9 +7,17 @@ import shutil
 import subprocess
 import sys
 
+# No persistent compilation cache inside the test process: in this session the long-lived suite
+# process segfaulted or aborted twice in XLA compiles in test_plant.py (never alone), always on
+# the cache's compile-and-write path; executables deserialized from that cache are the suspect
+# (a one-device one crashed after loading, issue "Performance: time to first result"). Subprocess
+# tests (the CLI, test_jaxcache, test_readme) keep their own cache settings.
+import jax as _jax  # noqa: E402
 import pytest
 
 import sfrj as _sfrj  # noqa: F401  (the import enables float64; `sfrj` below is the CLI)
+
+_jax.config.update("jax_enable_compilation_cache", False)
 
 
 @pytest.fixture(scope="session")
