@@ -366,6 +366,22 @@ def _resolve_segments(field: str, seg, n: int, steps: int) -> list[int]:
     return seg
 
 
+def _number_list(raw: dict, key: str, what: str, ok, allowed: str) -> list[float]:
+    """``commands.<key>``: a non-empty list of numbers, each passing ``ok`` (else BadInput
+    naming the entry and ``allowed``)."""
+    field = f"commands.{key}"
+    if key not in raw:
+        raise BadInput(field, None, what)
+    vals = _check_type(field, raw[key], list)
+    if not vals:
+        raise BadInput(field, vals, what)
+    vals = [_check_type(f"{field}[{i}]", v, float) for i, v in enumerate(vals)]
+    for i, v in enumerate(vals):
+        if not ok(v):
+            raise BadInput(f"{field}[{i}]", v, allowed)
+    return vals
+
+
 def _resolve_commands(raw, steps: int) -> dict:
     raw = {"rule": "fixed", "values_N": [100.0]} if raw is None else raw
     raw = _check_type("commands", raw, dict)
@@ -374,28 +390,14 @@ def _resolve_commands(raw, steps: int) -> dict:
         raise BadInput("commands.rule", rule, "one of " + ", ".join(RULES))
     _unknown("commands.", raw, _COMMAND_KEYS[rule])
     if rule == "fixed":
-        if "values_N" not in raw:
-            raise BadInput("commands.values_N", None, "a non-empty list of commands > 0 [N]")
-        vals = _check_type("commands.values_N", raw["values_N"], list)
-        if not vals:
-            raise BadInput("commands.values_N", vals, "a non-empty list of commands > 0 [N]")
-        vals = [_check_type(f"commands.values_N[{i}]", v, float) for i, v in enumerate(vals)]
-        for i, v in enumerate(vals):
-            if v <= 0:
-                raise BadInput(f"commands.values_N[{i}]", v, "(0, inf) N")
+        vals = _number_list(raw, "values_N", "a non-empty list of commands > 0 [N]",
+                            lambda v: v > 0, "(0, inf) N")
         seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), len(vals),
                                 steps)
         return {"rule": rule, "values_N": vals, "segment_steps": seg}
     if rule == "reachable-fraction":
-        if "fractions" not in raw:
-            raise BadInput("commands.fractions", None, "a non-empty list of fractions in [0, 1]")
-        fr = _check_type("commands.fractions", raw["fractions"], list)
-        if not fr:
-            raise BadInput("commands.fractions", fr, "a non-empty list of fractions in [0, 1]")
-        fr = [_check_type(f"commands.fractions[{i}]", v, float) for i, v in enumerate(fr)]
-        for i, v in enumerate(fr):
-            if not 0.0 <= v <= 1.0:
-                raise BadInput(f"commands.fractions[{i}]", v, "[0, 1] (of the reachable range)")
+        fr = _number_list(raw, "fractions", "a non-empty list of fractions in [0, 1]",
+                          lambda v: 0.0 <= v <= 1.0, "[0, 1] (of the reachable range)")
         seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), len(fr),
                                 steps)
         return {"rule": rule, "fractions": fr, "segment_steps": seg}
