@@ -91,6 +91,24 @@ def _constant(dist: dict) -> float:
     return dist.get("value", dist.get("mean", dist.get("lo")))
 
 
+def random_params(spec: dict) -> list[str]:
+    """The parameters a resolved spec draws at random, in sampling order (:data:`PARAMS`, then
+    the active effect magnitudes): every law that :func:`frozen` does not reduce to a constant,
+    except ``same_as`` (a copy of another draw). These are the columns of a space-filling
+    design and the default inputs of a sensitivity analysis (docs/studies.md §2, §4)."""
+    names = [*PARAMS, *active_effect_params(spec)]
+    out = []
+    for name in names:
+        dist = spec["params"].get(name)
+        if dist is None or dist["dist"] in ("fixed", "same_as"):
+            continue
+        if (dist["dist"] in ("normal", "truncnorm") and dist["std"] == 0) or (
+                dist["dist"] == "uniform" and dist["hi"] == dist["lo"]):
+            continue
+        out.append(name)
+    return out
+
+
 def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     """Draws of parameter ``name`` for ``case_ids`` [its unit]; raises BadInput when a normal draw
     falls outside the parameter's physical range (use truncnorm then)."""
