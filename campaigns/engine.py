@@ -128,7 +128,9 @@ def case_inputs(spec: dict, cases: pd.DataFrame, command=None) -> loop.CaseInput
         eta_c=cases["eta_c"].to_numpy(float), lam=cases["lam"].to_numpy(float),
         R_theta=cases["R_theta"].to_numpy(float), R_1=cases["R_1"].to_numpy(float),
         R_2=cases["R_2"].to_numpy(float), sigma_v=cases["sigma_v"].to_numpy(float),
-        seed=cases["seed"].to_numpy(np.int64), case_id=cases["case_id"].to_numpy(np.int64),
+        seed=cases["seed"].to_numpy(np.int64),
+        # the noise keys: (seed, case id), or (seed, draw) in a grid (common random numbers)
+        case_id=cases["draw" if "draw" in cases else "case_id"].to_numpy(np.int64),
         effects=effect_params(spec, cases), altitude_profile=alt_prof, mach_profile=mach_prof,
     )
 

@@ -84,28 +84,41 @@ def table_hash(spec: dict) -> str:
     return _engine().table_hash()
 
 
+def reachable_fn(spec: dict, size: int):
+    """``engine.reachable_range`` for the ``reachable-uniform`` rule, throughout the run of
+    ``spec``, its altitudes padded to ``size`` (one compiled shape per campaign)."""
+    engine = _engine()
+
+    def reachable(alt, **kw):
+        alt = np.asarray(alt, float)
+        n, n_pad = len(alt), max(size - len(alt), 0)
+        kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
+        lo, hi = engine.reachable_range(np.pad(alt, (0, n_pad), mode="edge") if n_pad else alt,
+                                        **kw)
+        return np.asarray(lo)[:n], np.asarray(hi)[:n]
+
+    return reachable
+
+
 def compute_chunk(spec: dict, index: int, pad: bool = True):
     """Sample, simulate and analyze chunk ``index``: ``(index, cases, histories | None)``.
 
     A pure function of (spec, index): this is what runs on every backend.
     """
     _fault_kill(index)
+    if spec.get("grid"):  # a grid's chunk: cells grouped by their static configuration
+        from .grid import compute_grid_chunk
+
+        return compute_grid_chunk(spec, index, pad=pad)
     engine = _engine()
     ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
     n = len(ids)
     # one batch shape per campaign: every chunk padded to the full chunk size (or to the whole
     # campaign when it is smaller than one chunk)
     n_pad = min(spec["chunk"], spec["cases"]) - n if pad else 0
-
-    def reachable(alt, **kw):
-        alt = np.asarray(alt, float)
-        kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
-        lo, hi = engine.reachable_range(np.pad(alt, (0, n_pad), mode="edge") if n_pad else alt,
-                                        **kw)
-        return np.asarray(lo)[:n], np.asarray(hi)[:n]
-
     needs_reach = spec["commands"]["rule"] == "reachable-uniform"
-    inputs = sample_cases(spec, ids, reachable=reachable if needs_reach else None)
+    inputs = sample_cases(spec, ids, reachable=reachable_fn(spec, n + n_pad) if needs_reach
+                          else None)
     engine_in = inputs[list(engine_columns(spec))]
     if n_pad:
         filler = engine_in.iloc[[n - 1] * n_pad].copy()

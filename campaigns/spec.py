@@ -84,6 +84,7 @@ results can still be resumed); ``margin_mode`` is always recorded for ``reachabl
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import math
@@ -152,7 +153,7 @@ _TOP = {
     "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
     "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
     "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
-    "effects": dict, "controller_options": dict,
+    "effects": dict, "controller_options": dict, "grid": dict,
 }
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
 CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda"))}
@@ -536,6 +537,8 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     """
     raw = apply_overrides(raw, overrides)
     _unknown("", raw, _TOP)
+    if "grid" in raw:
+        return _resolve_grid_spec(raw)
     for key, t in _TOP.items():
         if key in raw and not (key == "chunk" and raw[key] == "auto"):
             raw[key] = _check_type(key, raw[key], t)
@@ -660,3 +663,145 @@ def convergence_text(spec: dict) -> str:
     return (f"converged iff thrust is finite throughout and, for every command segment, "
             f"|thrust - command| <= {c['tol']:g} * command over the last {c['window']} steps of "
             f"the segment" + ("; the run ends at burnout" if spec["stop_at_burnout"] else ""))
+
+
+# ----------------------------------------------------------------------------- grids
+
+#: spec fields a grid axis may vary (docs/studies.md §1): top-level keys, and prefixes of dotted
+#: ones. The others (cases, seed, steps, chunk, histories, convergence, ...) are the campaign's.
+GRID_KEYS = ("controller", "mach", "dt_s", "equilibrium")
+GRID_PREFIXES = ("params.", "effects.", "controller_options.", "commands.")
+#: case-table columns an axis name may not take (the grid's own and the engine's identifiers)
+_GRID_RESERVED = {"case_id", "seed", "cell", "draw", "status", "converged", "feasible"}
+
+
+def _flatten_grid(table: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flatten_grid(value, path + "."))
+        else:
+            out[path] = value
+    return out
+
+
+def grid_axis_name(key: str) -> str:
+    """The case-table column of a grid axis: the parameter's own column for ``params.NAME``
+    (its value is the cell's), else the dotted key with ``_`` for ``.`` (``controller``,
+    ``effects_actuator``, ``controller_options_gain``)."""
+    return key[len("params."):] if key.startswith("params.") else key.replace(".", "_")
+
+
+def _drop_inactive_effect_params(raw: dict, set_by_axes=()) -> dict:
+    """A cell that switches an effect off keeps no magnitudes of it from the base (they would be
+    refused); a magnitude an axis sets stays (and is refused: the axis is wrong)."""
+    params = raw.get("params")
+    if not isinstance(params, dict):
+        return raw
+    try:
+        needs = effect_needs(_resolve_effects(raw["effects"], 1)) if "effects" in raw else set()
+    except BadInput:
+        return raw  # resolve() reports it
+    keep = {k: v for k, v in params.items()
+            if k not in EFFECT_PARAMS or EFFECT_PARAMS[k][5] in needs
+            or f"params.{k}" in set_by_axes}
+    return {**raw, "params": keep}
+
+
+def _base_of(raw: dict) -> dict:
+    """The spec without its grid (what every cell overrides)."""
+    return {k: copy.deepcopy(v) for k, v in raw.items() if k not in ("grid", "cases")}
+
+
+def cell_raw(base: dict, axes: list[dict], cell: int, draws: int) -> dict:
+    """The raw spec of grid cell ``cell`` (C order over ``axes``, the last fastest): ``base``
+    with each axis's value set and ``cases = draws`` (the same cell run as its own campaign)."""
+    overrides = {"cases": draws}
+    for axis, j in zip(axes, _cell_index(axes, cell), strict=True):
+        overrides[axis["key"]] = axis["values"][j]
+    return _drop_inactive_effect_params(apply_overrides(base, overrides),
+                                        {a["key"] for a in axes})
+
+
+def _cell_index(axes: list[dict], cell: int) -> tuple[int, ...]:
+    import numpy as np
+
+    return tuple(int(i) for i in np.unravel_index(cell, [len(a["values"]) for a in axes]))
+
+
+def n_cells(spec: dict) -> int:
+    """Cells of a resolved grid spec (1 without a grid)."""
+    g = spec.get("grid")
+    return math.prod(len(a["values"]) for a in g["axes"]) if g else 1
+
+
+def _resolve_grid_spec(raw: dict) -> dict:
+    """A spec with ``[grid]``: the spec without it resolved as the campaign's base (it must be
+    valid alone), every cell resolved as its own campaign (``cell_raw``: bad values name
+    ``grid.KEY[i]``), ``cases`` = cells x draws."""
+    grid = _check_type("grid", raw["grid"], dict)
+    if isinstance(grid.get("axes"), list):  # a resolved spec's grid (resume re-resolves it)
+        flat = {"draws": grid.get("draws")}
+        flat.update({a["key"]: a["values"] for a in grid["axes"] if isinstance(a, dict)})
+    else:
+        flat = _flatten_grid(grid)
+    if "draws" not in flat:
+        raise BadInput("grid.draws", None, "an integer >= 1 (random draws per cell)")
+    draws = _int_at_least("grid.draws", flat.pop("draws"), 1)
+    if not flat:
+        raise BadInput("grid", grid, "at least one axis KEY = [values] besides draws")
+    if "sweep" in raw:
+        raise BadInput("grid", "<table>", "a spec with either [grid] or [sweep], not both")
+    axes, names = [], {}
+    for key, values in flat.items():
+        field = f"grid.{key}"
+        if key not in GRID_KEYS and not key.startswith(GRID_PREFIXES):
+            raise BadInput(field, values, "an axis over " + ", ".join(GRID_KEYS) + " or a key "
+                           "under " + ", ".join(p + "*" for p in GRID_PREFIXES))
+        values = _check_type(field, values, list)
+        if not values:
+            raise BadInput(field, values, "a non-empty list of values")
+        for i, v in enumerate(values):
+            if isinstance(v, dict | list) or isinstance(v, float) and not math.isfinite(v):
+                raise BadInput(f"{field}[{i}]", v, "a number, string or boolean")
+        if len({json.dumps(v) for v in values}) != len(values):
+            raise BadInput(field, values, "distinct values (each is a cell coordinate)")
+        name = grid_axis_name(key)
+        if name in _GRID_RESERVED or name in names:
+            raise BadInput(field, values, f"an axis whose column {name!r} is not taken"
+                           + (f" (by grid.{names[name]})" if name in names else ""))
+        names[name] = key
+        axes.append({"key": key, "name": name, "values": list(values)})
+    cells = math.prod(len(a["values"]) for a in axes)
+    if "cases" in raw and raw["cases"] != cells * draws:
+        raise BadInput("cases", raw["cases"], f"{cells * draws} (cells x grid.draws = {cells} x "
+                       f"{draws}) or absent")
+    base = _base_of(raw)
+    for cell in range(cells):  # every cell must be a valid campaign: refused before anything runs
+        idx = _cell_index(axes, cell)
+        try:
+            resolve(cell_raw(base, axes, cell, draws))
+        except BadInput as exc:
+            for axis, j in zip(axes, idx, strict=True):
+                if exc.field == axis["key"] or exc.field.startswith(axis["key"] + "."):
+                    raise BadInput(f"grid.{axis['key']}[{j}]", axis["values"][j],
+                                   exc.allowed) from None
+            raise
+    spec = resolve({**base, "cases": cells * draws})
+    spec["grid"] = {"axes": axes, "draws": draws}
+    return spec
+
+
+def cell_spec(spec: dict, cell: int) -> dict:
+    """The resolved spec of grid cell ``cell``: the campaign the cell equals, bitwise
+    (docs/studies.md §1; its case ``i`` is the grid's draw ``i`` of that cell)."""
+    return _cell_spec(canonical_json(spec), cell)
+
+
+@functools.lru_cache(maxsize=4096)
+def _cell_spec(spec_json: str, cell: int) -> dict:
+    spec = json.loads(spec_json)
+    g = spec["grid"]
+    base = {k: v for k, v in spec.items() if k not in ("grid", "cases")}
+    return resolve(cell_raw(base, g["axes"], cell, g["draws"]))

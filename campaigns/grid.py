@@ -1,0 +1,120 @@
+"""Grid campaigns: a Cartesian product of spec fields, crossed with random draws per cell
+(docs/studies.md §1).
+
+A resolved grid spec (``spec["grid"] = {"axes": [{"key", "name", "values"}, ...], "draws": D}``,
+:func:`campaigns.spec.resolve`) has ``cells x D`` cases: case ``cell * D + draw``, the cell index
+in C order over the axes (the last fastest). Cell ``c`` is the campaign
+:func:`campaigns.spec.cell_spec` (the spec with the cell's values set and ``cases = D``), and the
+grid's draw ``i`` of that cell is that campaign's case ``i``: the same sampled inputs (every
+stream keyed by (seed, draw)) and the same excitation and sensor noise (keyed by (seed, draw) in
+the engine). So every cell sees the same random inputs (common random numbers), and a cell equals
+its own campaign bitwise (tests/test_grid.py).
+
+A chunk is a range of case ids as for any campaign (resume works per chunk). Its cells are
+grouped by their static configuration (:func:`static_key`: controller, effect switches,
+controller options, steps, ...): each group is one compiled batch, padded to a power-of-two
+fraction of the chunk size so that a campaign compiles a few batch shapes only. Cells that differ
+only in batched values (plant parameters, DMAC hyperparameters, effect magnitudes) share one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from . import spec as specmod
+from .analysis import analyze_chunk
+from .sampling import engine_columns, sample_cases
+
+#: resolved-spec keys that do not change the compiled batch (they are per-case columns, or
+#: bookkeeping)
+_BATCHED_KEYS = ("params", "cases", "name", "description", "chunk", "commands", "grid")
+
+
+def static_key(cell: dict) -> str:
+    """What must be equal for two cells to share one compiled batch: the resolved cell spec
+    without its batched parts (and the command rule, which decides how commands are made)."""
+    static = {k: v for k, v in cell.items() if k not in _BATCHED_KEYS}
+    static["commands_rule"] = cell["commands"]["rule"]
+    # which effect magnitudes exist decides the engine's columns
+    static["effect_params"] = specmod.active_effect_params(cell)
+    return specmod.canonical_json(static)
+
+
+def coordinates(spec: dict, case_ids) -> pd.DataFrame:
+    """``cell``, ``draw`` and one column per axis (its ``name``) for ``case_ids``."""
+    g = spec["grid"]
+    ids = np.asarray(case_ids, dtype=np.int64)
+    cell, draw = ids // g["draws"], ids % g["draws"]
+    shape = [len(a["values"]) for a in g["axes"]]
+    idx = np.unravel_index(cell, shape)
+    cols = {"case_id": ids, "cell": cell, "draw": draw}
+    for axis, j in zip(g["axes"], idx, strict=True):
+        cols[axis["name"]] = [axis["values"][int(x)] for x in j]
+    return pd.DataFrame(cols)
+
+
+def _bucket(n: int, full: int) -> int:
+    """The batch size a group of ``n`` rows is padded to: the smallest ``full / 2^j`` (rounded
+    up) that holds it, so that a chunk's groups compile a few shapes only."""
+    size = full
+    while size > 1 and -(-size // 2) >= n:
+        size = -(-size // 2)
+    return max(size, n)
+
+
+def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
+    """Sample, simulate and analyze chunk ``index`` of a grid campaign: ``(index, cases,
+    histories | None)``, as :func:`campaigns.runner.compute_chunk`."""
+    from .runner import _engine, reachable_fn
+
+    engine = _engine()
+    ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
+    full = min(spec["chunk"], spec["cases"])
+    coords = coordinates(spec, ids)
+    groups: dict[str, list[tuple[dict, pd.DataFrame]]] = {}
+    for cell in np.unique(coords["cell"].to_numpy()):
+        cs = specmod.cell_spec(spec, int(cell))
+        sel = coords[coords["cell"] == cell]
+        draws = sel["draw"].to_numpy()
+        needs_reach = cs["commands"]["rule"] == "reachable-uniform"
+        rows = sample_cases(cs, draws, reachable=reachable_fn(cs, full) if needs_reach
+                            else None)
+        rows = rows[list(engine_columns(cs))].copy()
+        rows["case_id"] = sel["case_id"].to_numpy()
+        rows["draw"] = draws
+        groups.setdefault(static_key(cs), []).append((cs, rows))
+    keep = spec["histories"] == "all"
+    case_parts, hist_parts = [], []
+    for members in groups.values():
+        cs = members[0][0]
+        rows = pd.concat([r for _, r in members], ignore_index=True)
+        n = len(rows)
+        n_pad = _bucket(n, full) - n if pad else 0
+        if n_pad:
+            filler = rows.iloc[[n - 1] * n_pad].copy()
+            # spare ids beyond the campaign: never a real case, so nothing is duplicated
+            filler["case_id"] = spec["cases"] + np.arange(n_pad, dtype=np.int64)
+            rows = pd.concat([rows, filler], ignore_index=True)
+        res = engine.run_chunk(cs, rows, keep_histories=keep)
+        cases = res.cases.iloc[:n].reset_index(drop=True)
+        c = cs["convergence"]
+        cases = analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
+                              tol=c["tol"], window=c["window"],
+                              stop_at_burnout=cs["stop_at_burnout"])
+        case_parts.append(cases)
+        if keep and res.histories is not None:
+            h = res.histories
+            hist_parts.append(h[h["case_id"] < spec["cases"]])
+    out = pd.concat(case_parts, ignore_index=True).sort_values("case_id", kind="stable")
+    out = out.reset_index(drop=True)
+    if not np.array_equal(out["case_id"].to_numpy(), ids):
+        raise RuntimeError(f"grid chunk {index}: the engine returned other case ids")
+    for col in coords.columns:  # the grid's coordinates (a params axis: its own column)
+        if col not in out.columns:
+            out[col] = coords[col].to_numpy()
+    hist = None
+    if keep and hist_parts:
+        hist = pd.concat(hist_parts, ignore_index=True).sort_values(
+            ["case_id", "k"], kind="stable", ignore_index=True)
+    return index, out, hist
