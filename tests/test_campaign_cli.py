@@ -59,10 +59,10 @@ def test_campaign_list(capsys):
     assert [r["name"] for r in rows] == sorted([
         "step", "double-step", "sensitivity", "mc-alpha-eta", "mc-altitude-thrust",
         "mc-altitude-staircase", "full-burn", "climb-23-36", "mach-ramp", "actuator-lag",
-        "fuel-lag", "sensor-noise", "faults"])
+        "fuel-lag", "sensor-noise", "faults", "grid-r1-r2"])
     desc = {r["name"]: r["description"] for r in rows}
     assert "40 altitudes" in desc["mc-altitude-thrust"] and "x 5" in desc["mc-altitude-thrust"]
     assert "staircase" in desc["mc-altitude-staircase"]
     assert main(["campaign", "list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 13 and all(line.split()[0] for line in lines)
+    assert len(lines) == 14 and all(line.split()[0] for line in lines)

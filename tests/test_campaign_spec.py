@@ -9,7 +9,7 @@ from campaigns.errors import BadInput
 
 BUILTINS = ("step", "double-step", "sensitivity", "mc-alpha-eta", "mc-altitude-thrust",
             "mc-altitude-staircase", "full-burn", "climb-23-36", "mach-ramp", "actuator-lag",
-            "fuel-lag", "sensor-noise", "faults")
+            "fuel-lag", "sensor-noise", "faults", "grid-r1-r2")
 
 
 def test_builtins_resolve_and_are_idempotent():

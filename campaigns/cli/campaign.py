@@ -40,13 +40,13 @@ class _Choices:
 def _builtin_rows() -> list[dict]:
     """name, cases, steps and description of each built-in campaign, from its TOML file alone
     (resolving a spec imports the model's constants, i.e. JAX); a built-in that leaves its case
-    count to its sweep is resolved."""
+    count to its sweep or grid is resolved."""
     rows = []
     files = {f.name[:-5]: f for f in resources.files("campaigns.builtin").iterdir()
              if f.name.endswith(".toml")}
     for name in sorted(files):                      # campaigns.spec.builtin_names()
         raw = tomllib.loads(files[name].read_text())
-        if "sweep" in raw and "cases" not in raw:
+        if ("sweep" in raw or "grid" in raw) and "cases" not in raw:
             from ..spec import load
 
             s = load(name)
