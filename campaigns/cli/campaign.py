@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 from importlib import resources
 
@@ -37,19 +38,33 @@ class _Choices:
         return len(self._get())
 
 
+def _grid_lengths(table: dict) -> list[int]:
+    """The lengths of a raw ``[grid]``'s axes (nested tables flattened, ``draws`` left out)."""
+    out = []
+    for key, value in table.items():
+        if isinstance(value, dict):
+            out += _grid_lengths(value)
+        elif key != "draws":
+            out.append(len(value))
+    return out
+
+
 def _builtin_rows() -> list[dict]:
     """name, cases, steps and description of each built-in campaign, from its TOML file alone
     (resolving a spec imports the model's constants, i.e. JAX); a built-in that leaves its case
-    count to its sweep or grid is resolved."""
+    count to its sweep is resolved; a grid's is its cells times its draws."""
     rows = []
     files = {f.name[:-5]: f for f in resources.files("campaigns.builtin").iterdir()
              if f.name.endswith(".toml")}
     for name in sorted(files):                      # campaigns.spec.builtin_names()
         raw = tomllib.loads(files[name].read_text())
-        if ("sweep" in raw or "grid" in raw) and "cases" not in raw:
+        if "sweep" in raw and "cases" not in raw:
             from ..spec import load
 
             s = load(name)
+        elif "grid" in raw:  # cells x draws, counted from the file (no import of the model)
+            axes = _grid_lengths(raw["grid"])
+            s = {**_LIST_DEFAULTS, **raw, "cases": raw["grid"]["draws"] * math.prod(axes)}
         else:
             s = {**_LIST_DEFAULTS, **raw}
         rows.append({"name": name, "cases": s["cases"], "steps": s["steps"],
