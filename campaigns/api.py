@@ -207,29 +207,112 @@ class Campaign:
         return out
 
     def sql(self, query: str):
-        """Run DuckDB SQL over the campaign's Parquet; tables ``cases`` and ``histories``.
+        """Run read-only DuckDB SQL over the campaign's Parquet; tables ``cases`` and
+        ``histories`` (docs/studies.md §7).
 
         Returns a pandas DataFrame.
+
+        Raises
+        ------
+        BadInput
+            (field ``query``) for anything but SELECT statements (COPY, EXPORT, ATTACH, INSTALL,
+            LOAD, SET/RESET, CREATE, ...), and for a SELECT that reaches for a file (read_csv,
+            read_parquet, glob, a quoted path or URL): nothing is read beyond the campaign's own
+            files and nothing is written.
+        duckdb.Error
+            for other SQL errors (syntax, unknown column).
         """
+        import duckdb
+
         con = self.connect()
         try:
-            return con.execute(query).df()
+            select_only(con, query, "query", SQL_ALLOWED)
+            try:
+                return con.execute(query).df()
+            except duckdb.PermissionException as exc:
+                raise BadInput("query", query,
+                               f"{SQL_ALLOWED} ({_first_line(exc)})") from None
         finally:
             con.close()
 
     def connect(self):
-        """A DuckDB connection with views ``cases`` (and ``histories`` when kept)."""
+        """A read-only DuckDB connection with tables ``cases`` (and ``histories`` when kept).
+
+        The tables are the campaign's chunk files registered as Arrow datasets (pyarrow reads
+        them); the connection itself has no file access at all (``enable_external_access =
+        false``, set when it opens and locked with ``lock_configuration = true``): COPY, EXPORT,
+        ATTACH, INSTALL/LOAD, read_csv/read_parquet/glob of any path and SET/RESET are refused by
+        DuckDB (docs/studies.md §7). In-memory tables and macros it creates vanish with it.
+        """
+        import tempfile
+        import uuid
+
         import duckdb
 
-        con = duckdb.connect()
+        # spills of large sorts/joins (DuckDB's own temporary files, removed on close) go to a
+        # private folder under the system temp dir, never the campaign folder or the cwd
+        spill = Path(tempfile.gettempdir()) / f"sfrj-duckdb-{uuid.uuid4().hex}"
+        con = duckdb.connect(config={"enable_external_access": False,
+                                     "lock_configuration": True,
+                                     "temp_directory": str(spill)})
         for kind in ("cases", "histories"):
-            files = [str(self.store.chunk_path(kind, i)) for i in self.chunks]
             if kind == "histories" and self.spec["histories"] != "all":
                 continue
+            files = [str(self.store.chunk_path(kind, i)) for i in self.chunks]
             if files:
-                lst = ", ".join("'" + f.replace("'", "''") + "'" for f in files)
-                con.execute(f"CREATE VIEW {kind} AS SELECT * FROM read_parquet([{lst}])")
+                con.register(kind, _dataset(files))
         return con
+
+
+#: what ``Campaign.sql`` and ``sfrj results sql`` accept (the ``allowed`` of their BadInput)
+SQL_ALLOWED = ("SELECT statements over the tables cases and histories, read only (no COPY, EXPORT, "
+               "ATTACH, INSTALL/LOAD, SET/RESET, CREATE/INSERT; no file or URL reads)")
+
+
+def _first_line(exc) -> str:
+    return str(exc).splitlines()[0]
+
+
+def select_only(con, query: str, field: str, allowed: str, *, value=None,
+                single: bool = False) -> None:
+    """Refuse ``query`` (BadInput ``field``, ``value`` [default ``query``]) unless it parses as
+    SELECT statements only (exactly one with ``single``).
+
+    SELECT covers ``WITH``, ``FROM ...``, ``VALUES``, ``DESCRIBE``, ``SHOW``, ``SUMMARIZE``,
+    ``PIVOT ... IN (...)`` and set operations; everything else (COPY, EXPORT, ATTACH/DETACH,
+    INSTALL/LOAD, SET/RESET, PRAGMA, CREATE/INSERT/UPDATE/DROP, PREPARE/EXECUTE, transactions,
+    EXPLAIN, a PIVOT without an ``IN`` list, which creates a type first) is refused before
+    anything runs. A parse error is left to the caller's execute, which reports it as before.
+    """
+    import duckdb
+
+    value = query if value is None else value
+    try:
+        kinds = [st.type for st in con.extract_statements(query)]
+    except duckdb.ParserException:
+        return
+    except ValueError:  # a statement type this duckdb's Python enum does not name
+        raise BadInput(field, value, allowed) from None
+    for kind in kinds:
+        if kind != duckdb.StatementType.SELECT:
+            raise BadInput(field, value, f"{allowed}; got {kind.name}")
+    if not kinds or (single and len(kinds) > 1):
+        raise BadInput(field, value, f"{allowed}; got {len(kinds)} statements")
+
+
+def _dataset(files: list[str]):
+    """The chunk files as one pyarrow dataset, their schemas unified (a column that is all null
+    in one chunk takes its type from the others); DuckDB scans it lazily (projection and filter
+    pushdown) without file access of its own."""
+    import pyarrow as pa
+    import pyarrow.dataset as ds
+    import pyarrow.parquet as pq
+
+    try:
+        schema = pa.unify_schemas([pq.read_schema(f) for f in files], promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        schema = None  # incompatible chunks: the first file's schema, as read_parquet did
+    return ds.dataset(files, schema=schema, format="parquet")
 
 
 def _as_list(x):

@@ -78,11 +78,13 @@ def _emit_frame(df, fmt: str, as_json: bool) -> None:
 def _query(args) -> int:
     import duckdb
 
-    from ..api import load
+    from ..api import load, select_only
     from ..errors import BadInput
 
+    allowed = ("a SQL boolean expression over case columns, read only (no further statements, "
+               "no file reads, no settings)")
     c = load(args.dir)
-    con = c.connect()
+    con = c.connect()  # no file access (docs/studies.md §7)
     try:
         available = [r[0] for r in con.execute("DESCRIBE cases").fetchall()]
     except duckdb.Error:
@@ -100,11 +102,12 @@ def _query(args) -> int:
         q += f" WHERE {args.where}"
     q += " ORDER BY case_id" if "case_id" in available else ""
     try:
+        if args.where:  # one SELECT: `x; COPY ...` is refused before anything runs
+            select_only(con, q, "--where", allowed, value=args.where, single=True)
         df = con.execute(q).df()
     except duckdb.Error as exc:
         msg = str(exc).splitlines()[0]
-        raise BadInput("--where", args.where,
-                       f"a SQL boolean expression over case columns ({msg})") from None
+        raise BadInput("--where", args.where, f"{allowed} ({msg})") from None
     finally:
         con.close()
     _emit_frame(df, args.format, args.json)
@@ -119,11 +122,11 @@ def _sql(args) -> int:
 
     c = load(args.dir)
     try:
-        df = c.sql(args.query)
+        df = c.sql(args.query)  # SELECT only, no file access (docs/studies.md §7)
     except duckdb.Error as exc:
         msg = str(exc).splitlines()[0]
         raise BadInput("query", args.query,
-                       f"DuckDB SQL over tables cases and histories ({msg})") from None
+                       f"DuckDB SELECT over tables cases and histories ({msg})") from None
     _emit_frame(df, args.format, args.json)
     return 0
 
