@@ -173,10 +173,41 @@ def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, 
     return out
 
 
-def summarize(cases: pd.DataFrame, campaign: str) -> dict:
-    """The ``results summary`` dict: ``campaign, cases, converged, rate, ci95, feasible_cases,
-    rate_feasible, ci95_feasible, settle_step_median, segment_settle_step_median, statuses``.
+def _replicate_cis(cases: pd.DataFrame, conv: np.ndarray, feas: np.ndarray):
+    """The intervals of a sobol / lhs case table (its ``qmc_replicate`` column, docs/studies.md
+    §2): ``(interval, ci95, interval_feasible, ci95_feasible)``, or None without the column.
 
+    Each replicate is an independent scrambling, so its rate is one independent estimate and the
+    interval is Student's t over the R replicate rates (replicates with no case of the kind left
+    out). Where fewer than 2 replicates are present, or every replicate has the same rate (no
+    spread to read, e.g. all converged), it is Wilson's of the pooled count, and says so."""
+    if "qmc_replicate" not in cases or not len(cases):
+        return None
+    from .designs import replicate_interval
+
+    rep = cases["qmc_replicate"].to_numpy(np.int64)
+    groups = [rep == r for r in np.unique(rep)]
+    out = []
+    for ok, within in ((conv, np.ones_like(conv)), (conv & feas, feas)):
+        rates = [float(ok[g].sum() / (within & g).sum()) for g in groups if (within & g).any()]
+        if len(rates) >= 2 and min(rates) < max(rates):
+            out += [f"qmc-replicates (R={len(rates)}, Student t)",
+                    replicate_interval(rates)[1:]]
+        else:
+            why = ("fewer than 2 qmc replicates" if len(rates) < 2
+                   else f"the {len(rates)} qmc replicates agree")
+            out += [f"wilson ({why})", wilson(int(ok.sum()), int(within.sum()))]
+    return tuple(out)
+
+
+def summarize(cases: pd.DataFrame, campaign: str) -> dict:
+    """The ``results summary`` dict: ``campaign, cases, converged, rate, ci95, interval,
+    feasible_cases, rate_feasible, ci95_feasible, settle_step_median,
+    segment_settle_step_median, statuses``.
+
+    ``interval`` (``interval_feasible``) names the 95 % interval of ``ci95`` (``ci95_feasible``):
+    ``"wilson"`` (the Wilson score interval of independent draws), or under ``sampling = "sobol"
+    | "lhs"`` ``"qmc-replicates (R=..., Student t)"`` (:func:`_replicate_cis`).
     ``settle_step_median`` is over converged cases (step from which a case stays in the band to
     the end); ``segment_settle_step_median`` over their segments, counted from each segment's
     start (what a multi-command campaign wants)."""
@@ -196,16 +227,20 @@ def summarize(cases: pd.DataFrame, campaign: str) -> dict:
     if n and "segment_settle_steps" in cases:
         for v in cases.loc[conv, "segment_settle_steps"]:
             seg.extend(int(x) for x in v)
+    interval, ci, interval_f, ci_f = (_replicate_cis(cases, conv, feas)
+                                      or ("wilson", wilson(k, n), "wilson", wilson(kf, nf)))
     return {
         "campaign": campaign,
         "cases": n,
         "converged": k,
         "rate": _nan_none(k / n if n else None),
-        "ci95": [_nan_none(x) for x in wilson(k, n)],
+        "ci95": [_nan_none(x) for x in ci],
+        "interval": interval,
         "feasible_cases": nf,
         "converged_feasible": kf,
         "rate_feasible": _nan_none(kf / nf if nf else None),
-        "ci95_feasible": [_nan_none(x) for x in wilson(kf, nf)],
+        "ci95_feasible": [_nan_none(x) for x in ci_f],
+        "interval_feasible": interval_f,
         "settle_step_median": float(np.median(settle)) if settle.size else None,
         "segment_settle_step_median": float(np.median(seg)) if seg else None,
         "statuses": statuses,

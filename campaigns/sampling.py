@@ -10,6 +10,10 @@ A distribution with ``group = G`` is drawn per group of ``G`` consecutive case i
 ``i`` takes the draw of ``SeedSequence([seed, i // G, stream])``, shared by its group (with
 ``G = 1`` that is the per-case stream above). The paper's MC2 uses it for the altitude: five
 cases (five commands, each from its own case stream) per altitude draw.
+
+A spec with ``sampling``, ``[correlation]`` or ``design`` (docs/studies.md §2-§3) takes the values
+its study design fixes (:func:`campaigns.designs.design_values`); the range check of the draws
+applies to them alike.
 """
 
 from __future__ import annotations
@@ -109,18 +113,17 @@ def random_params(spec: dict) -> list[str]:
     return out
 
 
-def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
-    """Draws of parameter ``name`` for ``case_ids`` [its unit]; raises BadInput when a normal draw
-    falls outside the parameter's physical range (use truncnorm then)."""
-    case_ids = np.asarray(list(case_ids), dtype=np.int64)
-    dist = spec["params"][name]
-    if dist["dist"] == "same_as":  # e.g. a ramp's end altitude defaults to its start's draw
-        return draw_param(spec, dist["param"], case_ids)
+#: the spec keys of a study design (campaigns.designs.SPEC_KEYS: docs/studies.md §2-§3)
+_DESIGN_KEYS = frozenset(("sampling", "correlation", "design"))
+
+
+def _stream_draws(spec: dict, name: str, dist: dict, case_ids: np.ndarray) -> np.ndarray | None:
+    """Draws of ``name`` from the case streams (None for a constant law)."""
     draw = _direct(dist)
     if draw is None:
         law = frozen(dist)
         if law is None:
-            return np.full(case_ids.shape, float(_constant(dist)))
+            return None
         draw = lambda rng: law.rvs(random_state=rng)  # noqa: E731
     group = int(dist.get("group", 1))
     draws: dict[int, float] = {}  # one draw per stream id (a group's cases share it)
@@ -128,7 +131,25 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
         j = int(c) // group
         if j not in draws:
             draws[j] = draw(case_rng(spec["seed"], j, STREAMS[name]))
-    out = np.array([draws[int(c) // group] for c in case_ids], dtype=float)
+    return np.array([draws[int(c) // group] for c in case_ids], dtype=float)
+
+
+def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
+    """Draws of parameter ``name`` for ``case_ids`` [its unit]; raises BadInput when a normal draw
+    falls outside the parameter's physical range (use truncnorm then)."""
+    case_ids = np.asarray(list(case_ids), dtype=np.int64)
+    dist = spec["params"][name]
+    if dist["dist"] == "same_as":  # e.g. a ramp's end altitude defaults to its start's draw
+        return draw_param(spec, dist["param"], case_ids)
+    out = None
+    if not _DESIGN_KEYS.isdisjoint(spec):  # a study design (campaigns.designs) may fix them
+        from .designs import design_values
+
+        out = design_values(spec, name, case_ids)
+    if out is None:
+        out = _stream_draws(spec, name, dist, case_ids)
+        if out is None:
+            return np.full(case_ids.shape, float(_constant(dist)))
     _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
     bad = ~in_range(out, lo, hi, lo_open)
     if bad.any():
@@ -198,6 +219,10 @@ def sample_cases(spec: dict, case_ids: Iterable[int], reachable: Callable | None
         cols[name] = draw_param(spec, name, ids)
     for name in active_effect_params(spec):
         cols[name] = draw_param(spec, name, ids)
+    if spec.get("sampling") in ("sobol", "lhs"):  # the replicate of each case (its interval)
+        from .designs import REPLICATE_COLUMN, replicate_of
+
+        cols[REPLICATE_COLUMN] = replicate_of(spec, ids)
     if "fault_step" in cols:
         cols["fault_step"] = np.floor(cols["fault_step"])  # a step: drawn, then floored
     points = sweep_points(spec)

@@ -69,6 +69,23 @@ Schema (every key optional unless noted; defaults in brackets)::
     R_theta = [1.0, 10.0]          #   case i runs point i mod n_points of the concatenated lists,
     lam = [0.99, 1.0]              #   all other params as in [params]
 
+    # study designs (docs/studies.md §2-§3, campaigns.designs); absent: plain random sampling
+    sampling = "random"            # ["random"] random | sobol | lhs | saltelli: how the random
+                                   #   params (sampling.random_params) are drawn; sobol/lhs: a
+                                   #   scrambled Sobol' / Latin hypercube design through each
+                                   #   law's ppf; saltelli: SALib's design for Sobol' indices
+                                   #   (cases = N * (D + 2), N a power of two)
+    qmc_replicates = 10            # [10, sobol/lhs only] independent scramblings (>= 2): blocks
+                                   #   of consecutive case ids; the rate's interval is the
+                                   #   Student-t one over the replicate rates
+    design = "inputs.parquet"      # [absent] explicit design (.parquet | .csv): row i = case i,
+                                   #   columns named after params replace their draws; relative
+                                   #   to the spec file; resolved to {path, sha256, columns};
+                                   #   cases defaults to its rows
+    [correlation]                  # [absent] Gaussian copula over random params (not saltelli)
+    params = ["alpha", "eta_c"]    #   at least 2 random params, each once
+    matrix = [[1.0, -0.5], [-0.5, 1.0]]  # symmetric, unit diagonal, positive definite
+
 ``reachable-uniform`` draws each case's commands uniformly inside the reachable thrust range at that
 case's altitude (``engine.reachable_range``) less the margin at each end (``margin_mode``), from
 the stream of (seed, case_id). The paper's MC2 (``mc-altitude-thrust``: 40 altitudes x 5 commands,
@@ -76,9 +93,11 @@ one step command per case) is ``n_commands = 1`` with ``params.altitude_m.group 
 five-command staircase per altitude (``mc-altitude-staircase``) is ``n_commands = 5`` without a
 group.
 
-Keys added after a spec format was first used (``group``, ``controller_options``) appear in the
-resolved spec only where given, so that the specs written before them keep their hash (and their
-results can still be resumed); ``margin_mode`` is always recorded for ``reachable-uniform``.
+Keys added after a spec format was first used (``group``, ``controller_options``, ``sampling``
+with ``qmc_replicates`` or the derived ``saltelli = {N, names, calc_second_order}``,
+``[correlation]``, ``design``) appear in the resolved spec only where given, so that the specs
+written before them keep their hash (and their results can still be resumed); ``margin_mode`` is
+always recorded for ``reachable-uniform``.
 """
 
 from __future__ import annotations
@@ -153,6 +172,9 @@ _TOP = {
     "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
     "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
     "effects": dict, "controller_options": dict,
+    # study designs (campaigns.designs, docs/studies.md §2-§3); `design` is a path or a table
+    "sampling": str, "qmc_replicates": int, "saltelli": dict, "correlation": dict,
+    "design": object,
 }
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
 CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda"))}
@@ -218,9 +240,23 @@ def load_raw(name_or_path: str | Path) -> dict:
                            + ") or an existing .toml file")
         raw = _parse_toml(p.read_text(), str(p))
         raw.setdefault("name", p.stem)
+        _anchor_design(raw, p.parent)
         return raw
     raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
                    + ") or an existing .toml file")
+
+
+def _anchor_design(raw: dict, base: Path) -> None:
+    """A relative ``design`` path of a spec file is relative to the file's directory."""
+    d = raw.get("design")
+    key = "path" if isinstance(d, dict) else None
+    path = d.get("path") if key else d
+    if isinstance(path, str) and path and not Path(path).expanduser().is_absolute():
+        path = str((base / Path(path).expanduser()).resolve())
+        if key:
+            d[key] = path
+        else:
+            raw["design"] = path
 
 
 def parse_set(item: str) -> tuple[str, object]:
@@ -256,7 +292,7 @@ def apply_overrides(raw: dict, overrides: dict | None) -> dict:
                 else:
                     raise BadInput(".".join(parts[: i + 1]), nxt, "a table (for dotted --set)")
             node = nxt
-        node[parts[-1]] = value
+        node[parts[-1]] = copy.deepcopy(value)  # never alias the caller's tables
     return out
 
 
@@ -603,7 +639,17 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
         n_points = len(sweep_points(spec))
         spec["cases"] = raw.get("cases", n_points)
     spec["cases"] = _int_at_least("cases", spec["cases"], 1)
+    _resolve_designs(raw, spec)
     return spec
+
+
+def _resolve_designs(raw: dict, spec: dict) -> None:
+    """``sampling``, ``qmc_replicates``, ``[correlation]``, ``design`` (docs/studies.md §2-§3):
+    recorded only where given (campaigns.designs.resolve_designs)."""
+    from .designs import SPEC_KEYS, resolve_designs
+
+    if not SPEC_KEYS.isdisjoint(raw) or "qmc_replicates" in raw or "saltelli" in raw:
+        resolve_designs(raw, spec)
 
 
 def load(name_or_path, overrides: dict | None = None) -> dict:

@@ -14,10 +14,13 @@ def print_summary(s: dict, out=None) -> None:
     out = out or sys.stdout
     ci = s["ci95"]
     cif = s.get("ci95_feasible", [None, None])
+    # Wilson, or the QMC replicates' interval (docs/studies.md §2)
+    how, how_f = (s.get(k, "wilson").replace("wilson", "Wilson", 1)
+                  for k in ("interval", "interval_feasible"))
     print(f"campaign {s['campaign']}: {s['converged']}/{s['cases']} converged, rate "
-          f"{_fmt(s['rate'])} (95 % Wilson [{_fmt(ci[0])}, {_fmt(ci[1])}])", file=out)
+          f"{_fmt(s['rate'])} (95 % {how} [{_fmt(ci[0])}, {_fmt(ci[1])}])", file=out)
     print(f"  feasible cases {s['feasible_cases']}: rate {_fmt(s['rate_feasible'])} "
-          f"(95 % Wilson [{_fmt(cif[0])}, {_fmt(cif[1])}])", file=out)
+          f"(95 % {how_f} [{_fmt(cif[0])}, {_fmt(cif[1])}])", file=out)
     st = ", ".join(f"{k} {v}" for k, v in s.get("statuses", {}).items())
     seg = s.get("segment_settle_step_median")
     print(f"  statuses: {st}; median settle step {_fmt(s['settle_step_median'], '.1f')}"
