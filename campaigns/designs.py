@@ -15,7 +15,7 @@ may ask for
 ``sampling = "saltelli"``
     SALib's Saltelli design for first and total Sobol' indices
     (``SALib.sample.sobol.sample(problem, N, calc_second_order=False, scramble=True, seed=rng)``
-    with ``problem`` = :func:`saltelli_problem` and ``rng`` from
+    with ``problem`` = :func:`campaigns.sampling.saltelli_problem` and ``rng`` from
     ``SeedSequence([seed, SALTELLI_STREAM])``), rows in SALib's order (row i = case id i),
     ``cases = N * (D + 2)`` with N a power of two.
 ``[correlation]``
@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import BadInput, in_range, interval
-from .sampling import STREAMS, case_rng, frozen, random_params
+from .sampling import STREAMS, case_rng, frozen, random_params, saltelli_problem
 from .spec import EFFECT_PARAMS, PARAMS, active_effect_params, canonical_json
 
 SAMPLINGS = ("random", "sobol", "lhs", "saltelli")
@@ -70,17 +70,6 @@ REPLICATE_COLUMN = "qmc_replicate"
 def sampling_of(spec: dict) -> str:
     """The spec's ``sampling`` (``"random"`` when absent)."""
     return spec.get("sampling", "random")
-
-
-def saltelli_problem(spec: dict) -> dict:
-    """The SALib problem of a resolved spec: ``{"num_vars": D, "names": random_params(spec),
-    "bounds": [[0, 1]] * D}`` (the unit cube; each column is mapped by its law's ``ppf``).
-
-    One definition for the design (:func:`unit_design`) and the analysis
-    (``SALib.analyze.sobol.analyze(problem, Y, calc_second_order=False)`` on the case table
-    sorted by ``case_id``)."""
-    names = random_params(spec)
-    return {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
 
 
 def replicate_sizes(cases: int, replicates: int) -> list[int]:

@@ -113,6 +113,17 @@ def random_params(spec: dict) -> list[str]:
     return out
 
 
+def saltelli_problem(spec: dict) -> dict:
+    """The SALib problem of a resolved spec: ``{"num_vars": D, "names": random_params(spec),
+    "bounds": [[0, 1]] * D}`` (the unit cube; each column is mapped by its law's ``ppf``).
+
+    One definition for the design (``sampling = "saltelli"``: :func:`campaigns.designs.unit_design`,
+    docs/studies.md §2) and the analysis (docs/studies.md §4: ``SALib.analyze.sobol.analyze(
+    problem, Y, calc_second_order=False)`` on the case table sorted by ``case_id``)."""
+    names = random_params(spec)
+    return {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
+
+
 #: the spec keys of a study design (campaigns.designs.SPEC_KEYS: docs/studies.md §2-§3)
 _DESIGN_KEYS = frozenset(("sampling", "correlation", "design"))
 

@@ -15,7 +15,14 @@ from campaigns import designs as D
 from campaigns import spec as S
 from campaigns.analysis import summarize
 from campaigns.errors import BadInput
-from campaigns.sampling import check_draws, draw_param, frozen, random_params, sample_cases
+from campaigns.sampling import (
+    check_draws,
+    draw_param,
+    frozen,
+    random_params,
+    saltelli_problem,
+    sample_cases,
+)
 
 #: three laws, one of each kind with a non-trivial ppf (all inside their physical ranges)
 LAWS = {
@@ -189,7 +196,7 @@ def test_saltelli_rows_are_salibs_sample_through_ppf():
 
     n_base = 64
     s = _spec(cases=n_base * 5, sampling="saltelli", seed=3)
-    problem = D.saltelli_problem(s)
+    problem = saltelli_problem(s)
     assert problem == {"num_vars": 3, "names": NAMES, "bounds": [[0.0, 1.0]] * 3}
     assert s["saltelli"] == {"N": n_base, "names": NAMES, "calc_second_order": False}
     assert S.resolve(s) == s
@@ -212,7 +219,7 @@ def test_saltelli_design_recovers_known_indices():
     df = sample_cases(s, range(s["cases"]))
     u = {n: frozen(s["params"][n]).cdf(df[n].to_numpy()) for n in NAMES}
     y = u["alpha"] + 2.0 * u["eta_c"]
-    res = salib_analyze.analyze(D.saltelli_problem(s), y, calc_second_order=False, seed=1)
+    res = salib_analyze.analyze(saltelli_problem(s), y, calc_second_order=False, seed=1)
     np.testing.assert_allclose(res["S1"], [0.2, 0.8, 0.0], atol=0.05)
     np.testing.assert_allclose(res["ST"], [0.2, 0.8, 0.0], atol=0.05)
 
@@ -378,6 +385,12 @@ def test_bad_design_keys(over, field):
     with pytest.raises(BadInput) as e:
         _spec(**over)
     assert e.value.field == field, e.value
+
+
+def test_design_keys_are_one_list():
+    from campaigns import sampling
+
+    assert sampling._DESIGN_KEYS == D.SPEC_KEYS
 
 
 def test_bad_sampling_without_random_params():
