@@ -123,7 +123,7 @@ def unit_design(spec: dict) -> np.ndarray:
         rng = np.random.default_rng(np.random.SeedSequence([seed, r, DESIGN_STREAM]))
         if mode == "sobol":
             # a power of two, then its prefix: scipy warns (an error under pytest) otherwise
-            m = max(int(math.ceil(math.log2(n))), 0) if n > 0 else 0
+            m = (n - 1).bit_length()          # 2**m >= n (n >= 1)
             blocks.append(qmc.Sobol(d=d, scramble=True, rng=rng).random_base2(m)[:n])
         else:
             blocks.append(qmc.LatinHypercube(d=d, rng=rng).random(n))
