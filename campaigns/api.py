@@ -110,7 +110,8 @@ class Campaign:
     spec : dict
         The resolved spec it was run with.
     complete : bool
-        Every chunk present.
+        Every chunk present (under ``[stopping]``: stopped, with every chunk of the stopped
+        sample present).
     """
 
     def __init__(self, out):
@@ -126,7 +127,9 @@ class Campaign:
             raise StoreError(self.store.chunk_path("cases", i), problem,
                              "run `sfrj campaign resume DIR` to rerun it")
         self.chunks = done
-        self.complete = len(done) == specmod.n_chunks(self.spec)
+        from .stopping import complete
+
+        self.complete = complete(self.spec, self.manifest, done)
         self._cases = None
 
     def __repr__(self) -> str:
@@ -204,6 +207,8 @@ class Campaign:
         out["complete"] = self.complete
         out["cases_planned"] = self.spec["cases"]
         out["convergence"] = self.manifest.get("convergence")
+        if "stopped" in self.manifest:   # adaptive stopping (docs/studies.md §5)
+            out["stopped"] = self.manifest["stopped"]
         return out
 
     def sql(self, query: str):

@@ -6,6 +6,9 @@
 ``scatter``     converged / not over the sampled inputs: (alpha, eta_c) (paper Fig. 6) or
                 (altitude, command) per segment (paper Fig. 7).
 ``histories``   time histories of the converged cases (thrust / command for the altitude campaign).
+``convergence`` the running convergence rate against the number of cases (in case-id order) with
+                its 95 % Wilson band and half-width; the stopping rule's target and stop point
+                where the campaign used ``[stopping]`` (docs/studies.md §5). Any campaign.
 
 :func:`kinds_for` picks what fits a campaign; :func:`render` writes one kind to a PNG.
 """
@@ -18,7 +21,7 @@ import numpy as np
 
 from .errors import BadInput
 
-KINDS = ("history", "sensitivity", "scatter", "histories")
+KINDS = ("history", "sensitivity", "scatter", "histories", "convergence")
 
 #: at most this many cases are drawn in the ``histories`` figure
 MAX_TRACES = 200
@@ -43,9 +46,10 @@ def kinds_for(c) -> list[str]:
     hist = spec["histories"] == "all"
     if spec.get("sweep"):
         return ["sensitivity"]
+    conv = ["convergence"] if spec.get("stopping") else []
     if _sampled(spec) or spec["commands"]["rule"] != "fixed":
-        return ["scatter"] + (["histories"] if hist else [])
-    return ["history"] if hist else ["scatter"]
+        return ["scatter"] + (["histories"] if hist else []) + conv
+    return (["history"] if hist else ["scatter"]) + conv
 
 
 def _need_histories(c, kind):
@@ -210,6 +214,51 @@ def histories_figure(c):
     return fig
 
 
+def convergence_figure(c):
+    """The running convergence rate k(n)/n over the first n cases (case-id order) with its 95 %
+    Wilson band (top) and the band's half-width (bottom, log-log); under ``[stopping]`` the
+    target half-width, the ``max_fail_rate`` threshold (as a rate, 1 - max_fail_rate) and the
+    stop point are marked."""
+    from .analysis import wilson
+
+    plt = _plt()
+    conv = c.cases["converged"].to_numpy(bool)          # sorted by case_id (Campaign.cases)
+    n = np.arange(1, conv.size + 1)
+    k = np.cumsum(conv)
+    band = np.array([wilson(int(ki), int(ni)) for ki, ni in zip(k, n, strict=True)])
+    half = (band[:, 1] - band[:, 0]) / 2
+    fig, ax = plt.subplots(2, 1, figsize=(7, 7), sharex=True, constrained_layout=True)
+    ax[0].fill_between(n, band[:, 0], band[:, 1], color="C0", alpha=0.25, lw=0,
+                       label="95 % Wilson interval")
+    ax[0].plot(n, k / n, "C0", lw=1.2, label="convergence rate")
+    ax[0].set_ylabel("converged fraction of cases 0..n-1")
+    ax[0].set_ylim(-0.02, 1.02)
+    ax[1].loglog(n, half, "C0", lw=1.2, label="half-width of the 95 % interval")
+    ax[1].set_ylabel("half-width")
+    ax[1].set_xlabel("cases n (in case-id order)")
+    rule = c.spec.get("stopping") or {}
+    if "half_width" in rule:
+        ax[1].axhline(rule["half_width"], color="k", ls="--", lw=1.0,
+                      label=f"target half-width {rule['half_width']:g}")
+    if "max_fail_rate" in rule:
+        ax[0].axhline(1 - rule["max_fail_rate"], color="k", ls="--", lw=1.0,
+                      label=f"1 - max_fail_rate = {1 - rule['max_fail_rate']:g}")
+    if rule:
+        for a in ax:
+            a.axvline(rule["min_cases"], color="0.5", ls=":", lw=1.0,
+                      label=f"min_cases {rule['min_cases']}" if a is ax[1] else None)
+    st = c.manifest.get("stopped")
+    if st:
+        for a in ax:
+            a.axvline(st["cases"], color="C3", lw=1.2,
+                      label=f"stopped ({st['reason']}) at {st['cases']}" if a is ax[0] else None)
+    ax[0].legend(fontsize=8, loc="lower right")
+    ax[1].legend(fontsize=8, loc="upper right")
+    title = f"{c.name}: {int(k[-1])}/{conv.size} converged"
+    fig.suptitle(title + (f", stopped by {st['reason']}" if st else ""))
+    return fig
+
+
 def render(c, kind: str, path, case_id: int | None = None) -> Path:
     """Draw figure ``kind`` of campaign ``c`` into the PNG ``path``."""
     if kind not in KINDS:
@@ -221,7 +270,8 @@ def render(c, kind: str, path, case_id: int | None = None) -> Path:
     fig = {"history": lambda: history_figure(c, case_id),
            "sensitivity": lambda: sensitivity_figure(c),
            "scatter": lambda: scatter_figure(c),
-           "histories": lambda: histories_figure(c)}[kind]()
+           "histories": lambda: histories_figure(c),
+           "convergence": lambda: convergence_figure(c)}[kind]()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     from .store import _atomic

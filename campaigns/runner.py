@@ -19,6 +19,12 @@ file ``MARKER`` (exclusively), and a process that finds it there runs the chunk 
 ``:MARKER`` it kills every process that tries the chunk. Unset, it costs one ``os.environ`` lookup
 per chunk.
 
+Adaptive stopping (a ``[stopping]`` table, campaigns.stopping, docs/studies.md §5): the chunks
+run in case-id order, in waves (one chunk locally, one per worker on joblib and dask), and the
+rule is checked after each chunk written on the contiguous prefix of written chunks; once it
+holds no further wave is started, chunks beyond the stop point are dropped and the manifest
+records ``stopped``. Resume goes on with the rule, or does nothing once stopped.
+
 Each chunk is padded to the spec's chunk size (repeating its last case under spare case ids beyond
 the campaign, then dropped) so the engine compiles one batch shape per campaign, whatever the last
 chunk's size. Only this process writes to the store, chunk by chunk as results arrive, so a kill
@@ -155,7 +161,7 @@ def _iter_joblib(spec, missing, jobs) -> Iterator:
     yield from par(delayed(compute_chunk)(spec, i) for i in missing)
 
 
-def _iter_dask(spec, missing, jobs, scheduler) -> Iterator:
+def _iter_dask(spec, missing, jobs, scheduler, next_wave=None) -> Iterator:
     import logging
 
     from distributed import Client, LocalCluster, as_completed
@@ -172,14 +178,38 @@ def _iter_dask(spec, missing, jobs, scheduler) -> Iterator:
                                dashboard_address=None, silence_logs=logging.ERROR)
         client = Client(cluster)
     try:
-        futures = [client.submit(compute_chunk, spec, i, pure=False) for i in missing]
-        for fut in as_completed(futures):
-            yield fut.result()
-            fut.release()
+        # next_wave (adaptive stopping): the chunks of each wave, asked for once the previous
+        # wave was consumed, until it returns []
+        for wave in ([missing] if next_wave is None else iter(next_wave, [])):
+            futures = [client.submit(compute_chunk, spec, i, pure=False) for i in wave]
+            for fut in as_completed(futures):
+                yield fut.result()
+                fut.release()
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _iter_waves(spec, missing, backend, jobs, scheduler, todo) -> Iterator:
+    """Adaptive stopping: the chunks in case-id order, in waves of one chunk (local) or of as
+    many as there are workers (``jobs``, else min(chunks, CPUs)); each wave is taken from
+    ``todo()`` (the chunks still wanted, in order) once the previous one was consumed (written),
+    so the stopping rule acts between waves and no chunk beyond the stop point is started."""
+    width = 1 if backend == "local" else (jobs or min(len(missing), os.cpu_count() or 1))
+    submitted: set[int] = set()
+
+    def next_wave() -> list[int]:
+        wave = [i for i in todo() if i not in submitted][:width]
+        submitted.update(wave)
+        return wave
+
+    if backend == "dask":
+        yield from _iter_dask(spec, missing, jobs, scheduler, next_wave=next_wave)
+        return
+    for wave in iter(next_wave, []):
+        yield from (_iter_local(spec, wave) if backend == "local"
+                    else _iter_joblib(spec, wave, width))
 
 
 def _worker_lost(backend: str) -> tuple[type[BaseException], ...]:
@@ -254,6 +284,9 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
     if spec.get("chunk") != "auto":
         return spec
     spec = dict(spec)
+    # adaptive stopping: the rule acts after every chunk, so auto chunks are stopping.every
+    # cases (docs/studies.md §5), or fewer where the memory says so
+    every = spec["stopping"]["every"] if "stopping" in spec else None
     store = Store(out)
     if store.exists():
         try:
@@ -267,6 +300,8 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
 
     workers = 1 if backend == "local" else (jobs or os.cpu_count() or 1)
     spec["chunk"] = chunk_for(spec["cases"], spec["steps"], spec["histories"], jobs=workers)
+    if every is not None:
+        spec["chunk"] = min(spec["chunk"], every)
     return spec
 
 
@@ -355,6 +390,9 @@ def _check_table(spec: dict) -> None:
 def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
                 checked) -> Store:
     store, manifest, missing = prepare(spec, out, resume_only=resume_only)
+    stopper = _stopper(spec, store, manifest) if "stopping" in spec else None
+    if stopper is not None:
+        missing = [i for i in missing if stopper.wanted(i)]
     if not checked and missing:             # a continued campaign: what is still to write
         check_disk(spec, out, sum(len(specmod.chunk_case_ids(spec, i)) for i in missing),
                    progress=progress)
@@ -375,13 +413,23 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
         for attempt in range(WORKER_RETRIES + 1):
             try:
                 # a copy: the backend iterates over it while written chunks leave `pending`
-                for index, cases, hist in _results(spec, list(pending), backend, jobs,
-                                                   scheduler):
+                results = (_results(spec, list(pending), backend, jobs, scheduler)
+                           if stopper is None else
+                           _iter_waves(spec, list(pending), backend, jobs, scheduler,
+                                       lambda: pending))  # noqa: B023 - the current list
+                for index, cases, hist in results:
+                    if stopper is not None and index not in pending:
+                        continue               # beyond the stop point: not in the sample
                     store.write_chunk(index, cases, hist)
                     done.add(index)
                     pending = [i for i in pending if i != index]
+                    if stopper is not None:
+                        stopper.add(index, cases["converged"])
+                        if stopper.advance() is not None:
+                            pending = [i for i in pending if stopper.wanted(i)]
+                            done = _apply_stop(stopper, store, manifest, done)
                     manifest["chunks_done"] = sorted(done)
-                    manifest["complete"] = len(done) == specmod.n_chunks(spec)
+                    manifest["complete"] = _complete(spec, manifest, done)
                     store.write_manifest(manifest)
                     bar.update(len(cases))
                 break
@@ -401,3 +449,43 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
     manifest["runs"][-1]["finished"] = now()
     store.write_manifest(manifest)
     return store
+
+
+# ----------------------------------------------------------------------------- adaptive stopping
+
+
+def _complete(spec: dict, manifest: dict, done) -> bool:
+    from .stopping import complete
+
+    return complete(spec, manifest, done)
+
+
+def _stopper(spec: dict, store: Store, manifest: dict):
+    """The stopping rule's state for a run of a ``[stopping]`` spec (campaigns.stopping): the
+    chunks present counted, the rule checked on their prefix (an interrupted run goes on where
+    it was; a stop recorded in the manifest stands), and a stop applied to the store."""
+    from .stopping import Stopper
+    from .store import read_parquet_verified
+
+    stopped = manifest.get("stopped") if isinstance(manifest.get("stopped"), dict) else None
+    stopper = Stopper(spec, stopped)
+    done = set(manifest["chunks_done"])
+    for i in sorted(done):
+        conv = read_parquet_verified(store.chunk_path("cases", i), columns=["converged"])
+        stopper.add(i, conv.column("converged").to_numpy(zero_copy_only=False))
+    stopper.advance()
+    if stopper.stopped is not None:
+        done = _apply_stop(stopper, store, manifest, done)
+    manifest["chunks_done"] = sorted(done)
+    manifest["complete"] = _complete(spec, manifest, done)
+    return stopper
+
+
+def _apply_stop(stopper, store: Store, manifest: dict, done: set) -> set:
+    """Remove the chunks beyond the stop point (then record the stop in ``manifest``, which the
+    caller writes); return the chunks done that remain."""
+    b = int(stopper.stopped["chunks"])
+    for i in sorted(i for i in done if i >= b):
+        store.remove_chunk(i)
+    manifest["stopped"] = stopper.stopped
+    return {i for i in done if i < b}

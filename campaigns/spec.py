@@ -65,6 +65,17 @@ Schema (every key optional unless noted; defaults in brackets)::
                                    #   (m of the range's width cut at each end) | relative:
                                    #   [(1 + m) F_min, (1 - m) F_max]
 
+    [stopping]                     # [absent: run every case] adaptive stopping (docs/studies.md
+                                   #   §5): cases run in case-id order and the rule is checked
+                                   #   after every chunk; `cases` is the cap. At least one of:
+    half_width = 0.01              #   stop once the 95 % Wilson interval of the convergence rate
+                                   #   has half-width <= this, in (0, 0.5]
+    max_fail_rate = 0.05           #   stop once the 95 % Wilson interval of the failure rate
+                                   #   lies wholly above or wholly below this, in (0, 1)
+    min_cases = 100                #   [100] never stop before this many cases (>= 1)
+    every = 50                     #   [50] cases per chunk under chunk = "auto" (the rule's
+                                   #   step), at most the memory's chunk
+
     [sweep]                        # one-at-a-time sweep (sensitivity): param -> list of values;
     R_theta = [1.0, 10.0]          #   case i runs point i mod n_points of the concatenated lists,
     lam = [0.99, 1.0]              #   all other params as in [params]
@@ -152,7 +163,7 @@ _TOP = {
     "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
     "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
     "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
-    "effects": dict, "controller_options": dict,
+    "effects": dict, "controller_options": dict, "stopping": dict,
 }
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
 CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda"))}
@@ -427,6 +438,35 @@ def _resolve_controller_options(raw) -> dict:
     return out
 
 
+#: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default
+#: None: absent unless given
+STOPPING_KEYS = {
+    "half_width": (float, lambda x: 0.0 < x <= 0.5, "(0, 0.5]", None),
+    "max_fail_rate": (float, lambda x: 0.0 < x < 1.0, "(0, 1)", None),
+    "min_cases": (int, lambda x: x >= 1, "an integer >= 1", 100),
+    "every": (int, lambda x: x >= 1, "an integer >= 1", 50),
+}
+
+
+def _resolve_stopping(raw) -> dict:
+    """The ``[stopping]`` table (docs/studies.md §5): the rule(s) given, ``min_cases`` and
+    ``every`` filled in."""
+    raw = _check_type("stopping", raw, dict)
+    _unknown("stopping.", raw, STOPPING_KEYS)
+    out = {}
+    for key, (t, ok, allowed, default) in STOPPING_KEYS.items():
+        if key not in raw and default is None:
+            continue
+        field = f"stopping.{key}"
+        value = _check_type(field, raw.get(key, default), t)
+        if not ok(value):
+            raise BadInput(field, value, allowed)
+        out[key] = value
+    if "half_width" not in out and "max_fail_rate" not in out:
+        raise BadInput("stopping", raw, "a table with half_width and/or max_fail_rate")
+    return out
+
+
 def _resolve_sweep(raw) -> dict:
     raw = _check_type("sweep", raw, dict)
     out = {}
@@ -603,6 +643,8 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
         n_points = len(sweep_points(spec))
         spec["cases"] = raw.get("cases", n_points)
     spec["cases"] = _int_at_least("cases", spec["cases"], 1)
+    if "stopping" in raw:  # recorded only where given (older specs keep their hash)
+        spec["stopping"] = _resolve_stopping(raw["stopping"])
     return spec
 
 

@@ -1,4 +1,4 @@
-"""``sfrj campaign list | run | resume`` (docs/contracts.md §2)."""
+"""``sfrj campaign list | run | status | resume`` (docs/contracts.md §2)."""
 
 from __future__ import annotations
 
@@ -114,11 +114,43 @@ def _run(args) -> int:
 
 
 def _resume(args) -> int:
+    import sys
+
     from ..api import resume
 
     c = resume(args.dir, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
                progress=not args.no_progress)
+    if c.manifest.get("runs") and c.manifest["runs"][-1].get("chunks_missing") == 0:
+        why = " (stopped: " + c.manifest["stopped"]["reason"] + ")" \
+            if c.manifest.get("stopped") else ""
+        sys.stderr.write(f"sfrj: {args.dir}: complete{why}, nothing to do\n")
     return _finish(args, c, args.dir)
+
+
+def _status(args) -> int:
+    """``campaign status DIR``: chunks and cases present, complete or not, and why it stopped
+    (adaptive stopping); reads the directory, writes nothing."""
+    from ..api import load
+    from ..spec import chunk_case_ids, n_chunks
+    from ._output import emit_json
+
+    c = load(args.dir)
+    n = sum(len(chunk_case_ids(c.spec, i)) for i in c.chunks)
+    s = {"campaign": c.name, "complete": c.complete, "chunks_done": len(c.chunks),
+         "n_chunks": n_chunks(c.spec), "cases": n, "cases_planned": c.spec["cases"],
+         "stopped": c.manifest.get("stopped")}
+    if args.json:
+        emit_json(s)
+        return 0
+    print(f"campaign {s['campaign']}: {'complete' if s['complete'] else 'INCOMPLETE'}, "
+          f"{s['chunks_done']}/{s['n_chunks']} chunks, {n} of {s['cases_planned']} cases")
+    if s["stopped"]:
+        from ..stopping import describe
+
+        print(f"  {describe(s['stopped'])}")
+    elif not s["complete"]:
+        print(f"  sfrj campaign resume {args.dir}")
+    return 0
 
 
 def _positive_int(text: str) -> int:
@@ -188,6 +220,11 @@ def register(sub) -> None:
                         "--set convergence.window=20)")
     _exec_options(r)
     r.set_defaults(func=_run)
+
+    st = cs.add_parser("status", help="chunks and cases present, complete or not, why stopped")
+    st.add_argument("dir", metavar="DIR")
+    st.add_argument("--json", action="store_true", help="print one JSON object")
+    st.set_defaults(func=_status)
 
     rs = cs.add_parser("resume", help="finish an interrupted campaign (missing chunks only)")
     rs.add_argument("dir", metavar="DIR")

@@ -37,7 +37,8 @@ def register(sub) -> None:
                    help="output file (more figures get -KIND suffixes); "
                         "default DIR/figures/KIND.png")
     p.add_argument("--kind", default="auto",
-                   choices=("auto", "history", "sensitivity", "scatter", "histories"),
+                   choices=("auto", "history", "sensitivity", "scatter", "histories",
+                            "convergence"),
                    help="which figure (default: what fits the campaign)")
     p.add_argument("--case", type=int, default=None,
                    help="case id for the history figure (default: the first)")

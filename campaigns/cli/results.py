@@ -22,6 +22,10 @@ def print_summary(s: dict, out=None) -> None:
     seg = s.get("segment_settle_step_median")
     print(f"  statuses: {st}; median settle step {_fmt(s['settle_step_median'], '.1f')}"
           + (f" (per segment {_fmt(seg, '.1f')})" if seg is not None else ""), file=out)
+    if s.get("stopped"):
+        from ..stopping import describe
+
+        print(f"  {describe(s['stopped'])}", file=out)
     if not s.get("complete", True):
         print(f"  INCOMPLETE: {s['cases']} of {s.get('cases_planned')} cases present "
               "(sfrj campaign resume DIR)", file=out)
