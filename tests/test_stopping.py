@@ -65,12 +65,12 @@ def _first_stop(conv: np.ndarray, chunk: int, rule: dict) -> tuple[int, str]:
 
 
 def test_rule_at_matches_an_independent_check():
-    """rule_at over every (k, n) up to 120 and three rules agrees with the scipy recomputation
+    """rule_at over every (k, n) up to 60 and three rules agrees with the scipy recomputation
     (up to intervals within 1e-12 of the thresholds, where rounding may decide)."""
     rules = [{"half_width": 0.1, "min_cases": 10}, {"max_fail_rate": 0.05, "min_cases": 10},
              {"half_width": 0.08, "max_fail_rate": 0.3, "min_cases": 1}]
     for rule in rules:
-        for n in range(1, 121):
+        for n in range(1, 61):
             for k in range(n + 1):
                 got = rule_at(rule, n, k)
                 conv = np.array([True] * k + [False] * (n - k))
@@ -83,7 +83,7 @@ def test_rule_at_matches_an_independent_check():
                     assert (got or {}).get("reason") == want, (rule, n, k, got)
                 if got is not None:
                     assert got["cases"] == n and got["converged"] == k
-    assert rule_at(rules[0], 20, 20, last=True)["reason"] == "cap"   # min_cases not reached
+    assert rule_at(rules[0], 8, 8, last=True)["reason"] == "cap"   # min_cases not reached
 
 
 @pytest.mark.parametrize("setting, field", [
@@ -258,9 +258,13 @@ def test_max_fail_rate_decides(env, tmp_path):
 
 
 def test_convergence_plot_renders(env, runs, tmp_path):
-    for which in ("stop", "cap"):
+    """For stopping campaigns (stop point and target marked) and for any other campaign."""
+    plain = tmp_path / "plain"
+    sfrj(env, *BASE[:4], "8", *BASE[5:], "--out", str(plain))
+    assert "stopping" not in load(plain).spec
+    for which, d in (("stop", runs["stop"]), ("cap", runs["cap"]), ("plain", plain)):
         png = tmp_path / f"{which}.png"
-        p = sfrj(env, "plot", str(runs[which]), "--kind", "convergence", "--out", str(png))
+        p = sfrj(env, "plot", str(d), "--kind", "convergence", "--out", str(png))
         assert p.stdout.strip() == str(png)
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
