@@ -140,6 +140,9 @@ def test_bad_grid_cases_and_sweep():
     with pytest.raises(BadInput) as exc:
         specmod.resolve(dict(copy.deepcopy(BASE), sweep={"R_1": [1.0, 2.0]}))
     assert exc.value.field == "grid"
+    with pytest.raises(BadInput) as exc:
+        specmod.resolve(dict(copy.deepcopy(BASE), stopping={"half_width": 0.05}))
+    assert exc.value.field == "stopping"
 
 
 def test_bad_grid_on_the_command_line_exits_2(tmp_path, capsys):
