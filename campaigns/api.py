@@ -183,6 +183,26 @@ class Campaign:
             df = df.sort_values(["case_id", "k"], kind="stable").reset_index(drop=True)
         return df
 
+    def to_xarray(self, histories: bool = False, variables=None):
+        """The results as an :class:`xarray.Dataset` (docs/studies.md §6).
+
+        Scalar case columns along ``case`` (index coordinate ``case_id``); the per-segment list
+        columns along ``(case, segment)`` (others skipped: ``attrs["skipped_columns"]``); with
+        ``histories=True`` every history column along ``(case, k)``. A grid campaign has the
+        grid's dimensions ``(axis names..., draw)`` instead of ``case``, so a rate map is
+        ``ds.converged.mean("draw")``. See :mod:`campaigns.labelled`.
+
+        Parameters
+        ----------
+        histories : bool
+            Add the per-step histories (BadInput for a campaign that kept none).
+        variables : list of str, optional
+            Only these case and history columns [default all].
+        """
+        from .labelled import campaign_dataset
+
+        return campaign_dataset(self, histories=histories, variables=variables)
+
     def _read(self, kind: str, index: int, **kw):
         """One chunk file as a pyarrow Table, page checksums verified; a damaged file is a
         StoreError naming it (resume reruns it)."""
