@@ -210,3 +210,50 @@ def summarize(cases: pd.DataFrame, campaign: str) -> dict:
         "segment_settle_step_median": float(np.median(seg)) if seg else None,
         "statuses": statuses,
     }
+
+
+def _plain(x):
+    """A group value as plain Python (JSON): NumPy scalars unwrapped, NaN as None."""
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    return x
+
+
+def summarize_by(cases: pd.DataFrame, campaign: str, by, field: str = "--by") -> list[dict]:
+    """:func:`summarize` applied to each group of cases sharing the values of the columns ``by``.
+
+    Parameters
+    ----------
+    cases : DataFrame
+        The case table.
+    campaign : str
+        The campaign name (each group's ``campaign``).
+    by : list of str
+        Scalar case columns (a list-valued column such as ``commands_N`` cannot group).
+    field : str
+        The name :class:`~campaigns.errors.BadInput` gives an unknown column.
+
+    Returns
+    -------
+    list of dict
+        One :func:`summarize` dict per group, plus ``group``: ``{column: value}``; groups in the
+        sorted order of their values (pandas ``groupby``, missing values a group of their own).
+    """
+    from .errors import BadInput
+    from .labelled import scalar_columns
+
+    by = [by] if isinstance(by, str) else list(by)
+    allowed = scalar_columns(cases)
+    if not by:
+        raise BadInput(field, "", "comma-separated scalar case columns: " + ", ".join(allowed))
+    for col in by:
+        if col not in allowed:
+            raise BadInput(field, col, "comma-separated scalar case columns: " + ", ".join(allowed))
+    out = []
+    for key, sub in cases.groupby(by, sort=True, dropna=False):
+        key = key if isinstance(key, tuple) else (key,)
+        group = {col: _plain(v) for col, v in zip(by, key, strict=True)}
+        out.append({"group": group, **summarize(sub, campaign)})
+    return out

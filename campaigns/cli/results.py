@@ -44,10 +44,57 @@ def _min_rate(text: str) -> float:
     return check_range("--min-rate", text, 0.0, 1.0)
 
 
+def print_grouped(groups: list[dict], by: list[str], out=None) -> None:
+    """One table row per group: its values, cases, converged, rate and 95 % Wilson interval, the
+    feasible rate and the median settle step."""
+    import pandas as pd
+
+    out = out or sys.stdout
+    rows = []
+    for g in groups:
+        row = {col: g["group"][col] for col in by}
+        row.update({"cases": g["cases"], "converged": g["converged"], "rate": _fmt(g["rate"]),
+                    "ci95": f"[{_fmt(g['ci95'][0])}, {_fmt(g['ci95'][1])}]",
+                    "rate_feasible": _fmt(g["rate_feasible"]),
+                    "settle_median": _fmt(g["settle_step_median"], ".1f")})
+        rows.append(row)
+    name = groups[0]["campaign"] if groups else ""
+    print(f"campaign {name}: {len(groups)} groups by {', '.join(by)} (95 % Wilson intervals)",
+          file=out)
+    with pd.option_context("display.max_rows", None, "display.max_columns", None,
+                           "display.width", 200):
+        print(pd.DataFrame(rows).to_string(index=False), file=out)
+
+
+def _summary_by(args, c) -> int:
+    from ..analysis import summarize_by
+    from ._output import emit_json
+
+    by = [x.strip() for x in args.by.split(",") if x.strip()]
+    groups = summarize_by(c.cases, c.name, by)
+    if args.json:
+        emit_json(groups)
+    else:
+        print_grouped(groups, by)
+        if not c.complete:
+            print(f"  INCOMPLETE: {len(c.cases)} of {c.spec['cases']} cases present "
+                  "(sfrj campaign resume DIR)")
+    rc = 0
+    if args.min_rate is not None:
+        for g in groups:
+            if g["rate"] is None or g["rate"] < args.min_rate:
+                sys.stderr.write(f"sfrj: check failed: group {g['group']}: rate "
+                                 f"{_fmt(g['rate'])} < --min-rate {args.min_rate:g}\n")
+                rc = 1
+    return rc
+
+
 def _summary(args) -> int:
     from ..api import load
     from ._output import emit_json
 
+    if args.by is not None:
+        return _summary_by(args, load(args.dir))
     s = load(args.dir).summary()
     if args.json:
         emit_json(s)
@@ -136,7 +183,11 @@ def register(sub) -> None:
     s.add_argument("dir", help="campaign results directory")
     s.add_argument("--min-rate", type=_min_rate, default=None,
                    help="exit 1 when the convergence rate is below this (0..1)")
-    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--json", action="store_true", help="print one JSON object "
+                   "(with --by: a list, one object per group)")
+    s.add_argument("--by", default=None, metavar="COL[,COL...]",
+                   help="rates per group of cases sharing these case columns' values, e.g. "
+                        "R_1,R_2 (with --min-rate: every group must reach it)")
     s.set_defaults(func=_summary)
 
     q = rs.add_parser("query", help="filter the case table")
