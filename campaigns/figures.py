@@ -6,6 +6,11 @@
 ``scatter``     converged / not over the sampled inputs: (alpha, eta_c) (paper Fig. 6) or
                 (altitude, command) per segment (paper Fig. 7).
 ``histories``   time histories of the converged cases (thrust / command for the altitude campaign).
+``heatmap``     convergence rate per cell of a 2-D grid (or two axes of a larger one, ``by``).
+``ecdf``        ECDFs of the settle step (converged cases) and the final error, per controller
+                (or per ``by`` group).
+``tornado``     one-at-a-time sweep: each parameter's range of the rate and of the median settle
+                step across its values, sorted bars.
 
 :func:`kinds_for` picks what fits a campaign; :func:`render` writes one kind to a PNG.
 """
@@ -37,8 +42,8 @@ def _sampled(spec: dict) -> list[str]:
     return [k for k, d in spec["params"].items() if d["dist"] not in ("fixed", "same_as")]
 
 
-def kinds_for(c) -> list[str]:
-    """The figure kinds that fit campaign ``c`` (a :class:`campaigns.api.Campaign`)."""
+def _paper_kinds_for(c) -> list[str]:
+    """The paper's figure kinds that fit campaign ``c`` (:func:`kinds_for` adds ``heatmap``)."""
     spec = c.spec
     hist = spec["histories"] == "all"
     if spec.get("sweep"):
@@ -210,14 +215,269 @@ def histories_figure(c):
     return fig
 
 
-def render(c, kind: str, path, case_id: int | None = None) -> Path:
-    """Draw figure ``kind`` of campaign ``c`` into the PNG ``path``."""
+# --- labelled results: heatmap, ecdf, tornado (docs/studies.md §6) ----------------------------
+
+#: at most this many groups (lines) in the ``ecdf`` figure
+MAX_GROUPS = 20
+
+
+def _by_list(by) -> list[str] | None:
+    """``"A,B"`` or a list -> ``["A", "B"]``; None stays None."""
+    if by is None:
+        return None
+    items = by.split(",") if isinstance(by, str) else list(by)
+    return [str(x).strip() for x in items if str(x).strip()]
+
+
+def _label(v) -> str:
+    return f"{v:g}" if isinstance(v, float | np.floating) else str(v)
+
+
+def kinds_for(c) -> list[str]:
+    """The figure kinds that fit campaign ``c`` (a :class:`campaigns.api.Campaign`): the paper's
+    (:func:`_paper_kinds_for`), plus ``heatmap`` for a grid with two axes."""
+    from .labelled import grid_axes
+
+    kinds = _paper_kinds_for(c)
+    axes = grid_axes(c.spec)
+    if axes and len(axes) == 2:
+        kinds.append("heatmap")
+    return kinds
+
+
+def rate_map(c, by=None):
+    """The convergence rate per cell of a grid campaign, over two of its axes.
+
+    Parameters
+    ----------
+    c : Campaign or any object with ``.cases`` and ``.spec``
+    by : list of two str, optional
+        The axes to map (rows, columns) [default: the grid's two axes]. A grid with more axes
+        needs them; the rate then pools the other axes (and the draws): the mean of
+        ``converged`` over them.
+
+    Returns
+    -------
+    (rate, n) : two xarray.DataArray with dims ``by``
+        The rate (NaN where a cell has no case yet) and the number of cases per cell.
+
+    Raises
+    ------
+    BadInput
+        ``--kind`` for a campaign without a grid or a 1-axis grid; ``--by`` naming no two axes.
+    """
+    from .labelled import cases_dataset, grid_axes
+
+    axes = grid_axes(c.spec)
+    if not axes:
+        raise BadInput("--kind", "heatmap", "heatmap only for a grid campaign (a spec with "
+                       "[grid] of two axes, or more with --by)")
+    names = [a["name"] for a in axes]
+    if len(names) < 2:
+        raise BadInput("--kind", "heatmap", f"a grid with at least two axes (this one has "
+                       f"{names[0]}: use --kind ecdf or results summary --by {names[0]})")
+    if by is None:
+        if len(names) != 2:
+            raise BadInput("--by", None, "two of the grid axes to map (the others are "
+                           "averaged over): " + ", ".join(names))
+        by = names
+    by = list(by)
+    if len(by) != 2 or len(set(by)) != 2 or not set(by) <= set(names):
+        raise BadInput("--by", ",".join(by), "two of the grid axes: " + ", ".join(names))
+    conv = cases_dataset(c.cases, c.spec, variables=["converged"])["converged"]
+    other = [d for d in conv.dims if d not in by]
+    rate = conv.mean(other).transpose(*by)
+    n = conv.notnull().sum(other).transpose(*by)
+    return rate, n
+
+
+def heatmap_figure(c, by=None):
+    """Convergence rate per cell of a 2-D grid (two axes of a larger one: ``by``)."""
+    plt = _plt()
+    rate, n = rate_map(c, by)
+    ydim, xdim = rate.dims
+    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * max(rate.shape[1], 4),
+                                    1.2 + 0.7 * max(rate.shape[0], 4)), constrained_layout=True)
+    im = ax.imshow(rate.values.astype(float), origin="lower", vmin=0.0, vmax=1.0,
+                   cmap="viridis", aspect="auto")
+    ax.set_xticks(range(rate.shape[1]), [_label(v) for v in rate[xdim].values.tolist()])
+    ax.set_yticks(range(rate.shape[0]), [_label(v) for v in rate[ydim].values.tolist()])
+    ax.set_xlabel(xdim)
+    ax.set_ylabel(ydim)
+    if rate.size <= 400:
+        for (i, j), r in np.ndenumerate(rate.values.astype(float)):
+            if np.isfinite(r):
+                ax.text(j, i, f"{r:.2f}", ha="center", va="center", fontsize=8,
+                        color="k" if r > 0.6 else "w")
+    fig.colorbar(im, ax=ax, label="convergence rate")
+    names = [a["name"] for a in c.spec["grid"]["axes"]]
+    pooled = [d for d in names if d not in (ydim, xdim)]
+    per = int(n.max()) if n.size else 0
+    ax.set_title(f"{c.spec['name']}: rate per cell, {per} cases each"
+                 + (f" (pooled over {', '.join(pooled)})" if pooled else ""))
+    return fig
+
+
+def _groups(cases, by, what: str):
+    """[(label, sub-table)] of the cases grouped by the scalar columns ``by`` (sorted)."""
+    from .labelled import scalar_columns
+
+    allowed = scalar_columns(cases)
+    for col in by:
+        if col not in allowed:
+            raise BadInput("--by", col, "comma-separated scalar case columns: "
+                           + ", ".join(allowed))
+    groups = list(cases.groupby(by, sort=True, dropna=False))
+    if len(groups) > MAX_GROUPS:
+        raise BadInput("--by", ",".join(by), f"columns with at most {MAX_GROUPS} groups for "
+                       f"{what} (these make {len(groups)})")
+    out = []
+    for key, sub in groups:
+        key = key if isinstance(key, tuple) else (key,)
+        if by == ["controller"]:
+            label = _label(key[0])
+        else:
+            label = ", ".join(f"{b}={_label(v)}" for b, v in zip(by, key, strict=True))
+        out.append((label, sub))
+    return out
+
+
+def ecdf_figure(c, by=None):
+    """ECDFs of the settle step (converged cases) and the final |error| (cases with a finite
+    one), one line per controller (or per group of the columns ``by``)."""
+    plt = _plt()
+    by = ["controller"] if by is None else list(by)
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    positive = True
+    for j, (label, sub) in enumerate(_groups(c.cases, by, "an ecdf")):
+        color = f"C{j % 10}"
+        conv = sub["converged"].to_numpy(bool)
+        settle = sub.loc[conv, "settle_step"].to_numpy(float)
+        if settle.size:
+            ax0.ecdf(settle, color=color, label=f"{label} ({settle.size} converged)")
+        err = sub["final_abs_error_N"].to_numpy(float)
+        err = err[np.isfinite(err)]
+        if err.size:
+            ax1.ecdf(err, color=color, label=f"{label} ({err.size})")
+            positive = positive and bool(np.all(err > 0))
+    ax0.set_xlabel("settle step (stays in the band from it to the end)")
+    ax0.set_ylabel("fraction of cases")
+    ax0.set_title("settle step, converged cases")
+    ax1.set_xlabel("final |thrust - command| [N]")
+    ax1.set_title("final error, cases with a finite one")
+    if positive and ax1.lines:
+        ax1.set_xscale("log")
+    for ax in (ax0, ax1):
+        if ax.lines:
+            ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"{c.spec['name']}: ECDFs by {', '.join(by)}")
+    return fig
+
+
+def tornado_table(cases):
+    """Per swept parameter of a one-at-a-time sweep, the range across its values of the rate
+    and of the median settle step (converged cases).
+
+    Parameters
+    ----------
+    cases : DataFrame
+        A sweep's case table (columns ``varied``, ``varied_value``, ``converged``,
+        ``settle_step``).
+
+    Returns
+    -------
+    DataFrame
+        Indexed by parameter (sweep order), columns ``n_values``, and for ``m`` in ``rate``,
+        ``settle``: ``{m}_lo, {m}_hi`` (min and max over the values), ``{m}_lo_at, {m}_hi_at``
+        (the first value, in increasing order, reaching them), ``{m}_range`` (hi - lo; NaN where
+        no value has a converged case, for ``settle``).
+    """
+    import pandas as pd
+
+    rows = {}
+    for name in dict.fromkeys(cases["varied"]):
+        sub = cases[cases["varied"] == name]
+        rate = sub.groupby("varied_value", sort=True)["converged"].mean()
+        settle = (sub[sub["converged"].to_numpy(bool)]
+                  .groupby("varied_value", sort=True)["settle_step"].median()
+                  .reindex(rate.index))
+        row = {"n_values": int(len(rate))}
+        for m, per in (("rate", rate.astype(float)), ("settle", settle.astype(float))):
+            ok = per.notna().any()
+            row[f"{m}_lo"] = float(per.min()) if ok else np.nan
+            row[f"{m}_hi"] = float(per.max()) if ok else np.nan
+            row[f"{m}_lo_at"] = float(per.idxmin()) if ok else np.nan
+            row[f"{m}_hi_at"] = float(per.idxmax()) if ok else np.nan
+            row[f"{m}_range"] = row[f"{m}_hi"] - row[f"{m}_lo"]
+        rows[name] = row
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
+def tornado_figure(c, by=None):
+    """Tornado plot of a one-at-a-time sweep: per parameter a bar from the least to the largest
+    rate (left) and median settle step (right) across its values, the widest on top."""
+    if by is not None:
+        raise BadInput("--by", ",".join(by), "only with --kind heatmap or ecdf")
+    cases = c.cases
+    if not c.spec.get("sweep") or "varied" not in cases or "varied_value" not in cases:
+        raise BadInput("--kind", "tornado", "tornado only for a one-at-a-time sweep (a spec "
+                       "with [sweep]: case columns varied, varied_value)")
+    plt = _plt()
+    table = tornado_table(cases)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 1.5 + 0.6 * len(table)), constrained_layout=True)
+    for ax, m, title in ((axes[0], "rate", "convergence rate"),
+                         (axes[1], "settle", "median settle step, converged cases")):
+        t = table.sort_values(f"{m}_range", ascending=True, kind="stable", na_position="first")
+        y = np.arange(len(t))
+        ax.barh(y, t[f"{m}_range"].fillna(0.0), left=t[f"{m}_lo"].fillna(0.0), height=0.6,
+                color="C0", alpha=0.7)
+        ax.plot(t[f"{m}_lo"], y, "|", color="k", ms=14)
+        ax.plot(t[f"{m}_hi"], y, "|", color="k", ms=14)
+        for yi, row in zip(y, t.itertuples(), strict=True):
+            lo, hi = getattr(row, f"{m}_lo"), getattr(row, f"{m}_hi")
+            if np.isfinite(lo):
+                ax.annotate(f"{getattr(row, f'{m}_lo_at'):g}", (lo, yi), xytext=(-4, 6),
+                            textcoords="offset points", ha="right", fontsize=7)
+                ax.annotate(f"{getattr(row, f'{m}_hi_at'):g}", (hi, yi), xytext=(4, 6),
+                            textcoords="offset points", ha="left", fontsize=7)
+        ax.set_yticks(y, list(t.index))
+        ax.set_ylim(-0.8, len(t) - 0.2)
+        ax.set_xlabel(f"{title}: min to max over the parameter's values")
+        ax.set_title(title)
+    axes[0].set_xlim(-0.1, 1.1)
+    fig.suptitle(f"{c.spec['name']}: one parameter at a time (labels: the value at each end)")
+    return fig
+
+
+#: the kinds of this section: kind -> figure function of (campaign, by=...)
+LABELLED_KINDS = {"heatmap": heatmap_figure, "ecdf": ecdf_figure, "tornado": tornado_figure}
+KINDS = KINDS + tuple(LABELLED_KINDS)
+
+
+def _write(fig, path) -> Path:
+    """Save ``fig`` as the PNG ``path`` (atomically) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from .store import _atomic
+
+    _atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=120))
+    _plt().close(fig)
+    return path
+
+
+def render(c, kind: str, path, case_id: int | None = None, by=None) -> Path:
+    """Draw figure ``kind`` of campaign ``c`` into the PNG ``path`` (``by``: the columns of
+    ``heatmap`` and ``ecdf``, a list or ``"A,B"``)."""
     if kind not in KINDS:
         raise BadInput("--kind", kind, "one of auto, " + ", ".join(KINDS))
     if kind == "sensitivity" and not c.spec.get("sweep"):
         raise BadInput("--kind", kind, "sensitivity only for a campaign with a [sweep]")
     if c.cases.empty:
         raise BadInput("DIR", str(c.root), "a campaign with at least one finished chunk")
+    if kind in LABELLED_KINDS:  # docs/studies.md §6
+        return _write(LABELLED_KINDS[kind](c, by=_by_list(by)), path)
+    if by is not None:
+        raise BadInput("--by", by, "only with --kind heatmap or ecdf")
     fig = {"history": lambda: history_figure(c, case_id),
            "sensitivity": lambda: sensitivity_figure(c),
            "scatter": lambda: scatter_figure(c),

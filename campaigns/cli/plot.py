@@ -21,7 +21,8 @@ def _plot(args) -> int:
     else:
         paths = [c.root / "figures" / f"{k}.png" for k in kinds]
     assert set(kinds) <= set(KINDS)
-    written = [str(render(c, k, p, case_id=args.case)) for k, p in zip(kinds, paths, strict=True)]
+    written = [str(render(c, k, p, case_id=args.case, by=args.by))
+               for k, p in zip(kinds, paths, strict=True)]
     if args.json:
         emit_json({"campaign": c.name, "figures": written, "kinds": kinds})
     else:
@@ -37,9 +38,13 @@ def register(sub) -> None:
                    help="output file (more figures get -KIND suffixes); "
                         "default DIR/figures/KIND.png")
     p.add_argument("--kind", default="auto",
-                   choices=("auto", "history", "sensitivity", "scatter", "histories"),
+                   choices=("auto", "history", "sensitivity", "scatter", "histories",
+                            "heatmap", "ecdf", "tornado"),
                    help="which figure (default: what fits the campaign)")
     p.add_argument("--case", type=int, default=None,
                    help="case id for the history figure (default: the first)")
+    p.add_argument("--by", default=None, metavar="COL[,COL...]",
+                   help="heatmap: the two grid axes to map (others pooled); ecdf: the case "
+                        "columns whose groups get one line each (default controller)")
     p.add_argument("--json", action="store_true", help="print {figures: [...]} as JSON")
     p.set_defaults(func=_plot)
