@@ -442,9 +442,10 @@ def tornado_figure(c, by=None):
                             textcoords="offset points", ha="left", fontsize=7)
         ax.set_yticks(y, list(t.index))
         ax.set_ylim(-0.8, len(t) - 0.2)
-        ax.set_xlabel(f"{title}: min to max over the parameter's values")
+        ax.set_xlabel("min to max over the parameter's values")
         ax.set_title(title)
     axes[0].set_xlim(-0.1, 1.1)
+    axes[1].set_xlim(left=0.0)               # settle steps are >= 0
     fig.suptitle(f"{c.spec['name']}: one parameter at a time (labels: the value at each end)")
     return fig
 
