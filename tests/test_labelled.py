@@ -193,6 +193,24 @@ def test_grid_reshape_matches_groupby():
     assert np.array_equal(settle.to_numpy(), want.reindex(settle.index).to_numpy())
 
 
+def test_grid_reshape_histories():
+    """Histories of a grid: (axes..., draw, k), each case's steps at its cell and draw."""
+    draws, steps = 3, 5
+    df = _grid_cases(AXES2, draws)
+    k = np.tile(np.arange(steps), len(df))
+    ids = np.repeat(df["case_id"].to_numpy(), steps)
+    h = pd.DataFrame({"case_id": ids, "k": k, "thrust_N": ids * 10.0 + k,
+                      "gain_accepted": (ids + k) % 2 == 0})
+    ds = cases_dataset(df, _grid_spec(AXES2, draws), histories=h.sample(frac=1, random_state=0))
+    assert ds["thrust_N"].dims == ("R_1", "controller", "draw", "k")
+    assert ds["gain_accepted"].dtype == bool
+    for row in df.itertuples(index=False):
+        at = ds.sel(R_1=row.R_1, controller=row.controller, draw=row.draw)
+        assert np.array_equal(at["thrust_N"].values, row.case_id * 10.0 + np.arange(steps))
+        assert np.array_equal(at["gain_accepted"].values, (row.case_id + np.arange(steps)) % 2
+                              == 0)
+
+
 def test_grid_reshape_incomplete_and_inconsistent():
     draws = 4
     df = _grid_cases(AXES2, draws)

@@ -183,11 +183,11 @@ def register(sub) -> None:
     s.add_argument("dir", help="campaign results directory")
     s.add_argument("--min-rate", type=_min_rate, default=None,
                    help="exit 1 when the convergence rate is below this (0..1)")
-    s.add_argument("--json", action="store_true", help="print one JSON object "
-                   "(with --by: a list, one object per group)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--by", default=None, metavar="COL[,COL...]",
                    help="rates per group of cases sharing these case columns' values, e.g. "
-                        "R_1,R_2 (with --min-rate: every group must reach it)")
+                        "R_1,R_2 (--json: a list, one object per group; --min-rate: every "
+                        "group must reach it)")
     s.set_defaults(func=_summary)
 
     q = rs.add_parser("query", help="filter the case table")
