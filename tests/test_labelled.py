@@ -443,3 +443,31 @@ def test_grid_campaign_directory_cli(env, tmp_path):
     for g in groups:
         assert g["rate"] == float(rate.sel(R_1=g["group"]["R_1"],
                                            controller=g["group"]["controller"]))
+
+
+def test_real_grid_campaign(env, tmp_path):
+    """A real tiny grid (R_1 x R_2, 2 x 3 cells x 4 draws, 60 steps) run by the grid engine:
+    the dataset against the case table, and the CLI's heat map and grouped summary. Skipped
+    where grid campaigns (docs/studies.md §1: the grid-r1-r2 built-in) are not in this
+    checkout."""
+    if "grid-r1-r2" not in S.builtin_names():
+        pytest.skip("no grid campaigns in this checkout (the grid-r1-r2 built-in)")
+    c = run("grid-r1-r2", out=tmp_path / "g", progress=False, steps=STEPS, histories="none",
+            convergence={"window": 10}, **{"grid.draws": 4, "grid.params.R_1": [0.01, 1.0],
+                                           "grid.params.R_2": [0.01, 1.0, 100.0]})
+    cases = c.cases
+    ds = c.to_xarray()
+    assert dict(ds["converged"].sizes) == {"R_1": 2, "R_2": 3, "draw": 4}
+    for row in cases.itertuples(index=False):
+        at = ds.sel(R_1=row.R_1, R_2=row.R_2, draw=row.draw)
+        assert int(at["case_id"]) == row.case_id and bool(at["converged"]) == row.converged
+        assert at["settle_step"].item() == row.settle_step
+    rate = ds["converged"].mean("draw").to_series()
+    want = cases.groupby(["R_1", "R_2"])["converged"].mean()
+    assert np.array_equal(rate.to_numpy(), want.reindex(rate.index).to_numpy())
+    assert F.kinds_for(c)[-1] == "heatmap"
+    out = tmp_path / "heat.png"
+    sfrj(env, "plot", str(c.root), "--kind", "heatmap", "--out", str(out))
+    assert out.read_bytes()[:8] == PNG
+    p = sfrj(env, "results", "summary", str(c.root), "--by", "R_1,R_2", "--json")
+    _check_groups(json.loads(p.stdout.strip().splitlines()[-1]), cases, ["R_1", "R_2"])
