@@ -28,8 +28,9 @@ demo: $(STAMP)
 lint: $(TSTAMP)
 	$(BIN)/ruff check sfrj surrogate campaigns tests benchmarks
 
+# one pytest process per test file (tests/run_files.py says why)
 test: $(TSTAMP) lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python tests/run_files.py
 
 bench: $(STAMP)
 	$(BIN)/sfrj bench --json
