@@ -206,6 +206,13 @@ class Campaign:
         out["convergence"] = self.manifest.get("convergence")
         return out
 
+    def sensitivity(self, output: str, method: str | None = None, inputs=None, seed: int = 0):
+        """Global sensitivity of case column ``output`` to the inputs (docs/studies.md §4):
+        :func:`campaigns.sensitivity.sensitivity` on this campaign."""
+        from .sensitivity import sensitivity
+
+        return sensitivity(self, output, method=method, inputs=inputs, seed=seed)
+
     def sql(self, query: str):
         """Run DuckDB SQL over the campaign's Parquet; tables ``cases`` and ``histories``.
 

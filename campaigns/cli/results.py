@@ -128,6 +128,34 @@ def _sql(args) -> int:
     return 0
 
 
+def _sensitivity(args) -> int:
+    import os
+
+    # SALib's delta evaluates thousands of small 1-D kernel densities: with OpenBLAS's threads
+    # on a busy machine that is ~15x slower than one thread (docs/studies.md §4); only where
+    # NumPy is not loaded yet and the user set nothing
+    if "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from ..api import load
+    from ..sensitivity import format_table, sensitivity, to_json, write_plot
+    from ._output import emit_json
+
+    if args.plot is not None and not args.plot.lower().endswith(".png"):
+        from ..errors import BadInput
+
+        raise BadInput("--plot", args.plot, "a .png file name")
+    result = sensitivity(load(args.dir), args.output, method=args.method, inputs=args.inputs,
+                         seed=args.seed)
+    plot = write_plot(result, args.plot) if args.plot is not None else None
+    if args.json:
+        emit_json({**to_json(result), "plot": plot})
+    else:
+        print(format_table(result))
+        if plot:
+            print(plot)
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("results", help="read a campaign's results")
     rs = p.add_subparsers(dest="results_cmd", required=True)
@@ -156,3 +184,19 @@ def register(sub) -> None:
     sq.add_argument("--json", action="store_true",
                     help="print one JSON object {count, rows}")
     sq.set_defaults(func=_sql)
+
+    se = rs.add_parser("sensitivity", help="global sensitivity of a case column to the inputs")
+    se.add_argument("dir", help="campaign results directory")
+    se.add_argument("--output", required=True,
+                    help="a numeric or boolean case column: settle_step, final_abs_error_N, "
+                         "max_abs_error_late_N, converged, ...")
+    se.add_argument("--method", default=None,
+                    help="pawn, delta, rbd_fast, sobol (a saltelli design) or mcf (a boolean "
+                         "output); default mcf for a boolean output, else pawn")
+    se.add_argument("--inputs", default=None,
+                    help="comma-separated numeric case columns (default: the parameters the "
+                         "campaign draws at random)")
+    se.add_argument("--seed", type=int, default=0, help="seed of the bootstrap intervals")
+    se.add_argument("--plot", default=None, metavar="FILE.png", help="bar chart of the indices")
+    se.add_argument("--json", action="store_true", help="print one JSON object")
+    se.set_defaults(func=_sensitivity)
