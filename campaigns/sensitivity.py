@@ -173,9 +173,9 @@ def _call(fn, *args, seed: int, **kw):
     """``fn(*args, seed=seed, **kw)`` with NumPy's global generator seeded with ``seed`` and
     restored afterwards, and SALib's warnings recorded (returned) instead of shown.
 
-    SALib's ``delta`` and ``pawn`` seed the global generator only for a non-zero seed and then
-    draw from it, ``sobol`` draws from it for seed 0: seeding it here makes every seed
-    reproducible and leaves a non-zero seed's numbers bitwise those of a direct call."""
+    SALib's ``delta`` draws from the global generator, seeding it only for a non-zero seed, and
+    ``sobol`` draws from it for seed 0: seeding it here makes every seed reproducible and leaves
+    a non-zero seed's numbers bitwise those of a direct call."""
     state = np.random.get_state()
     fmt = warnings.formatwarning  # delta replaces it for the whole process
     try:
