@@ -304,6 +304,7 @@ def sensitivity(campaign_or_cases, output: str, method: str | None = None, input
     """
     if method is not None and method not in METHODS:
         raise BadInput("--method", method, "one of " + ", ".join(METHODS))
+    seed = _seed(seed)
     campaign = campaign_or_cases if _is_campaign(campaign_or_cases) else None
     df = campaign.cases if campaign is not None else campaign_or_cases
     if not isinstance(df, pd.DataFrame):
@@ -346,7 +347,6 @@ def sensitivity(campaign_or_cases, output: str, method: str | None = None, input
         if method != "sobol" and np.ptp(X[:, j]) == 0:
             raise BadInput("--inputs", name, f"inputs that vary across the usable rows (all "
                            f"{len(y)} are {X[0, j]:g})")
-    seed = _seed(seed)
     if method == "pawn":
         cols, notes, extra = _pawn(X, y, names, seed)
     elif method == "delta":
@@ -375,9 +375,10 @@ def sensitivity(campaign_or_cases, output: str, method: str | None = None, input
 def _sobol_rows(campaign, df, y, inputs, output, sampling, missing_reason):
     """The names, inputs and outputs of a Saltelli design, every case in case-id order."""
     if sampling != "saltelli":
-        raise BadInput("--method", "sobol", "a campaign with sampling = \"saltelli\" (a "
-                       "Saltelli design; this one is sampled "
-                       f"{sampling or 'without a design'!r}): use pawn, delta or rbd_fast")
+        which = (f"this campaign's sampling is {sampling!r}" if campaign is not None else
+                 "a bare case table declares it with sampling=\"saltelli\"")
+        raise BadInput("--method", "sobol", f"a campaign with sampling = \"saltelli\" (a "
+                       f"Saltelli design; {which}): use pawn, delta or rbd_fast")
     if campaign is not None:
         names = sobol_problem(campaign.spec)["names"]
         if inputs is not None:
@@ -392,10 +393,11 @@ def _sobol_rows(campaign, df, y, inputs, output, sampling, missing_reason):
     else:
         if inputs is None:
             raise BadInput("--inputs", None, "the design's parameters, in the design's order")
-        names = inputs.split(",") if isinstance(inputs, str) else [str(x) for x in inputs]
-    X = np.column_stack([_column(df, n, "--inputs") for n in names]) if names else None
+        names = [x.strip() for x in inputs.split(",")] if isinstance(inputs, str) \
+            else [str(x) for x in inputs]
     if not names:
         raise BadInput("--inputs", "(none)", "a design over at least one parameter")
+    X = np.column_stack([_column(df, n, "--inputs") for n in names])
     if "case_id" in df.columns:
         order = np.argsort(df["case_id"].to_numpy(), kind="stable")
         ids = df["case_id"].to_numpy()[order]
