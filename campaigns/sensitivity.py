@@ -76,12 +76,12 @@ _DELTA_FORBIDDEN = ("_raw", "_balanced", "_step", "_conf")
 
 
 def sobol_problem(spec: dict) -> dict:
-    """The SALib problem of a Saltelli design over the unit cube of the spec's random
-    parameters: ``{"num_vars": D, "names": random_params(spec), "bounds": [[0, 1]] * D}``
-    (the design is drawn on it and mapped through each law's quantile function)."""
-    from .sampling import random_params
+    """The SALib problem of a Saltelli design: the design's own definition
+    (:func:`campaigns.sampling.saltelli_problem`: the unit cube of the spec's random parameters,
+    each column mapped by its law's quantile function)."""
+    from .sampling import saltelli_problem
 
-    return sobol_problem_for(random_params(spec))
+    return saltelli_problem(spec)
 
 
 def sobol_problem_for(names: list[str]) -> dict:
