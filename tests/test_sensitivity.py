@@ -321,3 +321,24 @@ def test_cli_refusals(env, tiny):
     # (the other refusals are the same BadInput, tested in process above)
     assert "saltelli" in refused("--output", "converged", "--method", "sobol", field="--method")
     refused("--output", "converged", "--plot", "out.svg", field="--plot")
+
+
+def test_sobol_on_a_real_saltelli_campaign_equals_salib(tmp_path):
+    """End to end: a ``sampling = "saltelli"`` campaign (docs/studies.md §2) analysed by
+    ``--method sobol`` equals SALib's own ``sobol.analyze`` on its outputs in case-id order,
+    bitwise (the design's problem and row order are the analysis's)."""
+    from SALib.analyze import sobol
+
+    import campaigns
+    from campaigns.sampling import saltelli_problem
+
+    c = campaigns.run("mc-alpha-eta", out=tmp_path / "salt", cases=32, steps=60,
+                      histories="none", sampling="saltelli", convergence={"window": 10},
+                      progress=False)
+    assert c.spec["sampling"] == "saltelli" and len(c.cases) == 32   # N = 8, D = 2
+    r = c.sensitivity("final_abs_error_N", method="sobol", seed=5).set_index("input")
+    y = c.cases.sort_values("case_id")["final_abs_error_N"].to_numpy(float)
+    d = sobol.analyze(saltelli_problem(c.spec), y, calc_second_order=False, seed=5)
+    for j, name in enumerate(["alpha", "eta_c"]):
+        assert r.loc[name, "index"] == d["ST"][j]
+        assert r.loc[name, "S1"] == d["S1"][j]
