@@ -93,7 +93,8 @@ def executed(request, tmp_path_factory):
 def test_notebooks_present():
     names = {p.name for p in NOTEBOOKS}
     assert {"01_operating_envelope.ipynb", "02_dmac_sweeps.ipynb",
-            "03_monte_carlo_analysis.ipynb", "04_surrogate_accuracy.ipynb"} <= names
+            "03_monte_carlo_analysis.ipynb", "04_surrogate_accuracy.ipynb",
+            "06_study_designs.ipynb"} <= names
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
