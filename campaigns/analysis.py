@@ -14,6 +14,10 @@ throughout and, for every command segment, ``|thrust - command| <= tol * command
 
 ``feasible``: every command of the case lies in its reachable range
 ``[thrust_min_N, thrust_max_N]``.
+
+Metrics beside convergence (:func:`case_metrics`, every campaign): per segment the overshoot and
+the IAE (absolute and relative), per case the actuator travel, the steps at the actuator's rate
+limit; all over the steps before burnout. :func:`summarize` gives their medians.
 """
 
 from __future__ import annotations
@@ -49,6 +53,15 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 def _segment_bounds(segment_steps) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(np.asarray(segment_steps, dtype=np.int64))])
+
+
+def _valid_end(y: np.ndarray, burnout_step) -> int:
+    """The number of steps before burnout (all of them without burnout): the engine's burnout
+    step may be the first NaN step or the last finite one."""
+    n = y.shape[0]
+    if burnout_step is not None and 0 <= burnout_step < n:
+        return int(burnout_step) + (1 if np.isfinite(y[burnout_step]) else 0)
+    return n
 
 
 def _settle(band: np.ndarray) -> int:
@@ -90,11 +103,8 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
     y = np.asarray(thrust, float)
     r = np.asarray(command, float)
     n = y.shape[0]
-    end = n
     burnt = burnout_step is not None and 0 <= burnout_step < n
-    if burnt:
-        # the engine's burnout step may be the first NaN step or the last finite one
-        end = int(burnout_step) + (1 if np.isfinite(y[burnout_step]) else 0)
+    end = _valid_end(y, burnout_step)
     err = np.abs(y[:end] - r[:end])
     band = err <= tol * np.abs(r[:end])          # False where y is NaN
     finite = bool(np.all(np.isfinite(y[:end]))) and bool(np.all(np.isfinite(r[:end])))
@@ -140,12 +150,113 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
     }
 
 
+#: the metric columns :func:`case_metrics` adds (docs/contracts.md §4, Metrics)
+METRIC_COLUMNS = ("segment_overshoot", "segment_iae_N_s", "segment_iae_rel_s", "overshoot",
+                  "iae_N_s", "iae_rel_s", "actuator_travel_mm", "rate_limited_steps")
+
+
+def _finite_or_nan(x: float, *arrays) -> float:
+    """``x``, or NaN where any of ``arrays`` holds a non-finite value."""
+    return float(x) if all(np.all(np.isfinite(a)) for a in arrays) else math.nan
+
+
+def case_metrics(thrust: np.ndarray, command: np.ndarray, segment_steps, *, dt: float,
+                 burnout_step: int = -1, stop_at_burnout: bool = False, r_0=None,
+                 rate_limited=None) -> dict:
+    """Tracking and actuator metrics of one case, over its steps before burnout.
+
+    Parameters
+    ----------
+    thrust, command : ndarray [n_steps]
+        Thrust and command per step [N] (thrust NaN after burnout).
+    segment_steps : list of int
+        Steps per command segment (summing to n_steps).
+    dt : float
+        The sample time [s].
+    burnout_step : int
+        Step of burnout from the engine, -1 if none (read as :func:`analyze_case` does).
+    stop_at_burnout : bool
+        A segment entirely after burnout is left out of the per-segment lists (as
+        ``segment_settle_steps``); otherwise it is NaN there.
+    r_0 : ndarray [n_steps], optional
+        The applied cowl radius [m] per step (``actuator_travel_mm`` is NaN without it).
+    rate_limited : ndarray [n_steps] of bool, optional
+        The actuator effect's rate-limit flag per step (0 steps without it).
+
+    Returns
+    -------
+    dict
+        ``segment_overshoot, segment_iae_N_s, segment_iae_rel_s`` (lists, one entry per segment
+        as ``segment_settle_steps``) and ``overshoot, iae_N_s, iae_rel_s, actuator_travel_mm,
+        rate_limited_steps``. With ``end`` the steps before burnout, segment j the steps
+        ``[a_j, min(b_j, end))`` and ``e_k = y_k - r_k``:
+
+        - overshoot_j = ``max(0, max_k s_j e_k / |r_k|)``, a fraction of the command, with
+          ``s_j = sign(r_{a_j} - ref_j)`` the direction of the step into segment j:
+          ``ref_j = r_{a_j - 1}`` (the previous segment's last command), and for the first
+          segment ``ref_0 = y_0``, the open-loop thrust (step 0 runs at the nominal cowl, before
+          the controller's first input). NaN for a zero step (``s_j = 0``: no direction).
+          ``overshoot`` is the largest over the segments run.
+        - IAE_j = ``sum_k |e_k| * dt`` [N s]; the relative IAE_j = ``sum_k |e_k| / |r_k| * dt``
+          [s] (= IAE_j / command for a constant command). ``iae_N_s`` and ``iae_rel_s`` are the
+          same sums over all steps before burnout.
+        - ``actuator_travel_mm`` = ``1e3 * sum_k |r_0[k+1] - r_0[k]|`` over ``k + 1 < end``:
+          the applied cowl radius' path length [mm] from the nominal cowl at step 0 (the
+          mechanism's travel; it differs from the controller's ``|Δu|`` by the actuator's
+          effectiveness, lag and rate limit).
+        - ``rate_limited_steps``: steps ``k < end`` at which the actuator ran at its rate limit.
+
+        A metric whose steps hold a non-finite thrust or command (or r_0) is NaN; a segment with
+        no step before burnout is NaN; the case values are NaN when no step ran.
+    """
+    y = np.asarray(thrust, float)
+    r = np.asarray(command, float)
+    end = _valid_end(y, burnout_step)
+    err = y[:end] - r[:end]
+    seg_os, seg_iae, seg_rel = [], [], []
+    bounds = _segment_bounds(segment_steps)
+    for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+        a, b = int(a), min(int(b), end)
+        if b <= a:
+            if not stop_at_burnout:
+                seg_os.append(math.nan)
+                seg_iae.append(math.nan)
+                seg_rel.append(math.nan)
+            continue
+        e, rr = err[a:b], r[a:b]
+        ref = y[0] if j == 0 else r[a - 1]
+        s = float(np.sign(r[a] - ref)) if np.isfinite(r[a] - ref) else 0.0
+        os_ = max(0.0, float(np.max(s * e / np.abs(rr)))) if s != 0.0 else math.nan
+        seg_os.append(_finite_or_nan(os_, e))
+        seg_iae.append(_finite_or_nan(np.sum(np.abs(e)) * dt, e))
+        seg_rel.append(_finite_or_nan(np.sum(np.abs(e) / np.abs(rr)) * dt, e))
+    run = [x for x in seg_os if not math.isnan(x)]
+    ok = end > 0 and bool(np.all(np.isfinite(err)))
+    overshoot = max(run) if run and ok else math.nan
+    iae = _finite_or_nan(np.sum(np.abs(err)) * dt, err) if end > 0 else math.nan
+    rel = (_finite_or_nan(np.sum(np.abs(err) / np.abs(r[:end])) * dt, err)
+           if end > 0 else math.nan)
+    travel = math.nan
+    if r_0 is not None and end > 0:
+        r0 = np.asarray(r_0, float)[:end]
+        travel = _finite_or_nan(1e3 * np.sum(np.abs(np.diff(r0))), r0)
+    limited = 0 if rate_limited is None else int(np.sum(np.asarray(rate_limited, bool)[:end]))
+    return {"segment_overshoot": seg_os, "segment_iae_N_s": seg_iae,
+            "segment_iae_rel_s": seg_rel, "overshoot": overshoot, "iae_N_s": iae,
+            "iae_rel_s": rel, "actuator_travel_mm": travel, "rate_limited_steps": limited}
+
+
 def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, *, tol: float,
-                  window: int, stop_at_burnout: bool = False) -> pd.DataFrame:
-    """Add the convergence columns (and ``feasible``) to an engine case table.
+                  window: int, stop_at_burnout: bool = False, dt: float = 0.05, r_0=None,
+                  rate_limited=None) -> pd.DataFrame:
+    """Add the convergence columns (and ``feasible``), then the metric columns
+    (:data:`METRIC_COLUMNS`, :func:`case_metrics`), to an engine case table.
 
     ``cases`` needs ``segment_steps`` and ``commands_N``; ``burnout_step``, ``nonfinite``,
-    ``thrust_min_N`` and ``thrust_max_N`` are used when present.
+    ``thrust_min_N`` and ``thrust_max_N`` are used when present. ``dt`` is the sample time [s];
+    ``r_0`` [n_cases, n_steps] the applied cowl radius [m] (``actuator_travel_mm`` is NaN
+    without it) and ``rate_limited`` [n_cases, n_steps] the actuator's rate-limit flags (0 steps
+    without it).
     """
     rows = []
     for i, row in enumerate(cases.itertuples(index=False)):
@@ -170,6 +281,19 @@ def analyze_chunk(cases: pd.DataFrame, thrust: np.ndarray, command: np.ndarray, 
                                  strict=True)]
     else:
         out["feasible"] = True
+    mets = []
+    for i, row in enumerate(cases.itertuples(index=False)):
+        mets.append(case_metrics(
+            thrust[i], command[i], list(row.segment_steps), dt=dt,
+            burnout_step=int(getattr(row, "burnout_step", -1)), stop_at_burnout=stop_at_burnout,
+            r_0=None if r_0 is None else r_0[i],
+            rate_limited=None if rate_limited is None else rate_limited[i]))
+    mets = pd.DataFrame(mets, columns=list(METRIC_COLUMNS))
+    for col in METRIC_COLUMNS:
+        if col.startswith("segment_"):
+            out[col] = mets[col]
+        else:
+            out[col] = mets[col].to_numpy(np.int64 if col == "rate_limited_steps" else float)
     return out
 
 
@@ -210,7 +334,13 @@ def summarize(cases: pd.DataFrame, campaign: str) -> dict:
     | "lhs"`` ``"qmc-replicates (R=..., Student t)"`` (:func:`_replicate_cis`).
     ``settle_step_median`` is over converged cases (step from which a case stays in the band to
     the end); ``segment_settle_step_median`` over their segments, counted from each segment's
-    start (what a multi-command campaign wants)."""
+    start (what a multi-command campaign wants).
+
+    The metric medians (:data:`SUMMARY_METRICS`: ``overshoot_median, iae_N_s_median,
+    iae_rel_s_median, actuator_travel_mm_median, rate_limited_steps_median,
+    unstart_steps_median``) are over every case whose value is finite (NaN skipped, as pandas'
+    ``median``): unlike the settle step these are defined for failing cases too; None where no
+    case has one or the column is absent (results written before the metrics existed)."""
     n = int(len(cases))
     conv = cases["converged"].to_numpy(bool) if n else np.zeros(0, bool)
     feas = cases["feasible"].to_numpy(bool) if n else np.zeros(0, bool)
@@ -244,7 +374,22 @@ def summarize(cases: pd.DataFrame, campaign: str) -> dict:
         "settle_step_median": float(np.median(settle)) if settle.size else None,
         "segment_settle_step_median": float(np.median(seg)) if seg else None,
         "statuses": statuses,
+        **{f"{col}_median": _median(cases, col) for col in SUMMARY_METRICS},
     }
+
+
+#: the case columns :func:`summarize` gives the median of (as ``<column>_median``)
+SUMMARY_METRICS = ("overshoot", "iae_N_s", "iae_rel_s", "actuator_travel_mm",
+                   "rate_limited_steps", "unstart_steps")
+
+
+def _median(cases: pd.DataFrame, col: str) -> float | None:
+    """The median of the finite values of case column ``col``, None if none or no column."""
+    if col not in cases or not len(cases):
+        return None
+    x = cases[col].to_numpy(float)
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else None
 
 
 def _plain(x):

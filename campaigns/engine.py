@@ -2,8 +2,8 @@
 
 ``run_chunk(spec, cases, keep_histories=...)`` turns the sampled case table into one batched
 :class:`sfrj.loop.CaseInputs`, runs it in one compiled call per controller, and returns the
-per-step thrust and command arrays (for the analysis), the engine's per-case columns and, when
-asked, the long-format histories of docs/contracts.md §5.
+per-step thrust, command, applied cowl radius and rate-limit arrays (for the analysis), the
+engine's per-case columns and, when asked, the long-format histories of docs/contracts.md §5.
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ class ChunkResult(NamedTuple):
     thrust: np.ndarray  # [n_cases, n_steps] [N], NaN after burnout
     command: np.ndarray  # [n_cases, n_steps] [N]
     histories: pd.DataFrame | None
+    r_0: np.ndarray | None = None  # [n_cases, n_steps] [m] the applied cowl radius
+    rate_limited: np.ndarray | None = None  # [n_cases, n_steps] bool (only with the actuator)
 
 
 def table_hash() -> str:
@@ -234,6 +236,8 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
     n, n_steps = len(cases), int(spec["steps"])
     thrust = np.empty((n, n_steps))
     command = np.empty((n, n_steps))
+    r_0 = np.empty((n, n_steps))
+    rate_limited = None  # the actuator effect's flags, for the analysis' metrics
     extra = {k: np.empty(n, dt) for k, dt in [
         ("thrust_min_N", float), ("thrust_max_N", float), ("table_clamped_steps", np.int64),
         ("nonfinite", bool), ("burnout_step", np.int64), ("n_steps_run", np.int64),
@@ -271,6 +275,11 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)
         th = hist.thrust
         thrust[idx], command[idx] = th, hist.command
+        r_0[idx] = hist.r_0
+        if hist.rate_limited is not None:
+            if rate_limited is None:
+                rate_limited = np.zeros((n, n_steps), bool)
+            rate_limited[idx] = hist.rate_limited
         if along:
             # the command must be reachable all along the run: checked at knots (the first and
             # last step, and along a trajectory), with the case's own alpha and eta_c, its port
@@ -319,7 +328,7 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
     if keep_histories:
         hist_df = pd.concat(hist_parts, ignore_index=True).sort_values(
             ["case_id", "k"], kind="stable", ignore_index=True)
-    return ChunkResult(out, thrust, command, hist_df)
+    return ChunkResult(out, thrust, command, hist_df, r_0, rate_limited)
 
 
 def _histories(case_ids: np.ndarray, h: loop.StepOut, spec: dict) -> pd.DataFrame:

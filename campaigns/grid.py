@@ -101,7 +101,10 @@ def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
         c = cs["convergence"]
         cases = analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
                               tol=c["tol"], window=c["window"],
-                              stop_at_burnout=cs["stop_at_burnout"])
+                              stop_at_burnout=cs["stop_at_burnout"],
+                              dt=float(cs.get("dt_s", 0.05)), r_0=res.r_0[:n],
+                              rate_limited=None if res.rate_limited is None
+                              else res.rate_limited[:n])
         case_parts.append(cases)
         if keep and res.histories is not None:
             h = res.histories

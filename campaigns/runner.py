@@ -144,7 +144,10 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
     c = spec["convergence"]
     cases = analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
                           tol=c["tol"], window=c["window"],
-                          stop_at_burnout=spec["stop_at_burnout"])
+                          stop_at_burnout=spec["stop_at_burnout"],
+                          dt=float(spec.get("dt_s", 0.05)), r_0=res.r_0[:n],
+                          rate_limited=None if res.rate_limited is None
+                          else res.rate_limited[:n])
     hist = None
     if keep and res.histories is not None:
         h = res.histories

@@ -58,7 +58,8 @@ def test_to_xarray_is_the_case_table(sens):
     assert np.array_equal(ds["case_id"].values, cases["case_id"].to_numpy())
     lists = list_columns(cases)
     assert set(lists) == {"commands_N", "segment_steps", "segment_converged",
-                          "segment_settle_steps"}
+                          "segment_settle_steps", "segment_overshoot", "segment_iae_N_s",
+                          "segment_iae_rel_s"}
     assert set(ds.data_vars) == set(cases.columns) - {"case_id"}
     for col in cases.columns.drop("case_id"):
         got = ds[col].values

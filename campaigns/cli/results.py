@@ -25,6 +25,13 @@ def print_summary(s: dict, out=None) -> None:
     seg = s.get("segment_settle_step_median")
     print(f"  statuses: {st}; median settle step {_fmt(s['settle_step_median'], '.1f')}"
           + (f" (per segment {_fmt(seg, '.1f')})" if seg is not None else ""), file=out)
+    if "iae_N_s_median" in s:  # the metrics' medians over all cases (analysis.summarize)
+        os_ = s.get("overshoot_median")
+        print(f"  medians: overshoot {_fmt(None if os_ is None else 100 * os_, '.2f')} %, IAE "
+              f"{_fmt(s['iae_N_s_median'], '.2f')} N s ({_fmt(s.get('iae_rel_s_median'), '.4f')}"
+              f" s relative), actuator travel {_fmt(s.get('actuator_travel_mm_median'), '.2f')}"
+              f" mm, rate-limited {_fmt(s.get('rate_limited_steps_median'), '.0f')} steps, "
+              f"unstart {_fmt(s.get('unstart_steps_median'), '.0f')} steps", file=out)
     if s.get("stopped"):
         from ..stopping import describe
 
