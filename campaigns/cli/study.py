@@ -1,0 +1,65 @@
+"""``sfrj study adaptation --out DIR``: the adaptation study (campaigns/study.py,
+docs/studies.md §8)."""
+
+from __future__ import annotations
+
+import sys
+
+
+def _list(text: str) -> list[str]:
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _adaptation(args) -> int:
+    import time
+
+    from ..errors import BadInput
+    from ..study import DEFAULT_CONTROLLERS, run_study
+    from ._output import emit_json
+
+    for field, v, lo in (("--draws", args.draws, 1), ("--steps", args.steps, 60)):
+        if v < lo:
+            raise BadInput(field, v, f"an integer >= {lo}")
+    t0 = time.perf_counter()
+    s = run_study(args.out, controllers=_list(args.controllers) if args.controllers
+                  else DEFAULT_CONTROLLERS,
+                  effects=_list(args.effects) if args.effects else None, draws=args.draws,
+                  steps=args.steps, seed=args.seed, backend=args.backend, jobs=args.jobs,
+                  progress=not args.no_progress)
+    s["wall_s"] = time.perf_counter() - t0
+    if args.json:
+        emit_json({k: v for k, v in s.items() if k != "effects"}
+                  | {"holds_up_to": {e: v["holds_up_to"] for e, v in s["effects"].items()}})
+        return 0
+    print(f"adaptation study: {args.draws} draws x {args.steps} steps, controllers "
+          f"{', '.join(s['controllers'])}; {s['wall_s']:.0f} s; results in {args.out}")
+    print(f"largest magnitude with rate >= {s['threshold_rate']:.0%} (walking up; '-' = fails "
+          "at the first value):")
+    ctrls = s["controllers"]
+    print(f"  {'effect':<22}" + "".join(f"{c:>14}" for c in ctrls))
+    for e, v in s["effects"].items():
+        cells = ["-" if v["holds_up_to"][c] is None else f"{v['holds_up_to'][c]:g}"
+                 for c in ctrls]
+        print(f"  {e:<22}" + "".join(f"{x:>14}" for x in cells) + (f"  [{v['unit']}]"
+                                                                    if v["unit"] else ""))
+    sys.stdout.flush()
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="multi-campaign studies (the adaptation study)")
+    st = p.add_subparsers(dest="study_cmd", required=True)
+    a = st.add_parser("adaptation", help="each plant effect's magnitude x every controller")
+    a.add_argument("--out", required=True, metavar="DIR", help="results directory")
+    a.add_argument("--draws", type=int, default=200, help="(alpha, eta_c) draws per cell")
+    a.add_argument("--steps", type=int, default=1000, help="controller steps per case")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--controllers", default=None,
+                   help="comma-separated presets (default pi, dmac, dmac-paper)")
+    a.add_argument("--effects", default=None,
+                   help="comma-separated effects (default all: campaigns.study.EFFECTS)")
+    a.add_argument("--backend", default="local", choices=("local", "joblib", "dask"))
+    a.add_argument("--jobs", type=int, default=None)
+    a.add_argument("--no-progress", action="store_true")
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=_adaptation)

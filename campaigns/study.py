@@ -1,0 +1,183 @@
+"""The adaptation study (issue "Where adaptation pays"): for each plant effect, its magnitude
+swept from none until the controllers fail, x every controller x common random draws of
+(alpha, eta_c), as one grid campaign per effect (docs/studies.md §8).
+
+:data:`EFFECTS` holds each sweep as data: the spec it starts from (the MC1 draws, a 100 N step
+at 30 km, the effect switched on) and the swept magnitude (a grid axis). :func:`run_study` runs
+(or continues: each effect is a resumable campaign under ``OUT/<effect>``) every sweep and writes
+``OUT/summary.json``, ``OUT/thresholds.csv`` (per effect and controller: the largest magnitude up
+to which the rate stays at or above 95 %, walking up from the first value) and one figure per
+effect (``OUT/figures/<effect>.png``: rate with 95 % Wilson bands against the magnitude, a line
+per controller). Rates are over the feasible cases (the command reachable by that draw's plant
+throughout the run, with the effect: ``feasible``); the rate over all cases is kept too.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+#: the MC1 draws and the nominal 100 N step at 30 km every sweep starts from
+_BASE = {
+    "steps": 1000, "histories": "none",
+    "params": {"alpha": {"dist": "normal", "mean": 4.44e-7, "std": 4.44e-8},
+               "eta_c": {"dist": "normal", "mean": 0.75, "std": 0.05}},
+    "commands": {"rule": "fixed", "values_N": [100.0]},
+}
+
+#: effect -> (description, spec overrides over _BASE, swept key, values, unit); the first value
+#: is "no effect" (or the nominal), so each curve starts where the quasi-static plant is
+EFFECTS: dict[str, dict] = {
+    "actuator-lag": {
+        "what": "cowl actuator time constant tau_a (first-order lag, no rate limit)",
+        "spec": {"effects": {"actuator": True}},
+        "key": "params.tau_a_s", "values": [0.0, 0.05, 0.1, 0.2, 0.3, 0.4], "unit": "s"},
+    "effectiveness": {
+        "what": "cowl effectiveness k_e (unknown gain of the actuator)",
+        "spec": {"effects": {"actuator": True}},
+        "key": "params.k_e", "values": [0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 10.0], "unit": ""},
+    "actuator-delay": {
+        "what": "pure delay of the cowl command",
+        "spec": {"effects": {"actuator": True}},
+        "key": "effects.actuator_delay_steps", "values": [0, 1, 2, 3], "unit": "steps"},
+    "fuel-lag": {
+        "what": "fuel thermal lag kappa (tau = kappa / rdot^2), no instant share",
+        "spec": {"effects": {"fuel_lag": True}, "params": {"beta": 0.0}},
+        "key": "params.kappa_m2_s", "values": [1e-9, 5e-8, 1e-7, 2e-7, 4e-7], "unit": "m^2/s"},
+    "sensor-noise": {
+        "what": "relative noise of the thrust measurement (std)",
+        "spec": {"effects": {"sensors": True}},
+        "key": "params.noise_thrust", "values": [0.0, 0.005, 0.01, 0.02, 0.03, 0.05], "unit": ""},
+    "climb": {
+        "what": "climb from 23 km to the end altitude over the run, command at 40 % of the "
+                "reachable range along it, bounds following the flight condition",
+        "spec": {"effects": {"trajectory": "ramp"},
+                 "params": {"altitude_m": 23000.0},
+                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
+        "key": "params.altitude_end_m", "values": [23000.0, 26000.0, 30000.0, 33000.0, 36000.0],
+        "unit": "m"},
+    "effectiveness-fault": {
+        "what": "cowl effectiveness lost at step 500 (k_e x fault_ke)",
+        "spec": {"effects": {"faults": ["effectiveness"]}, "params": {"fault_step": 500.0}},
+        "key": "params.fault_ke", "values": [1.0, 0.8, 0.6, 0.4, 0.2], "unit": ""},
+}
+
+#: the controllers compared by default (every preset that exists when the study runs)
+DEFAULT_CONTROLLERS = ("pi", "dmac", "dmac-paper")
+#: the rate a controller must hold (the threshold table)
+THRESHOLD = 0.95
+
+
+def effect_spec(effect: str, controllers, draws: int, steps: int, seed: int = 0) -> dict:
+    """The raw grid spec of one effect's sweep: magnitude x controller x ``draws``."""
+    e = EFFECTS[effect]
+    spec = copy.deepcopy(_BASE)
+    for key, value in e["spec"].items():
+        if isinstance(value, dict) and key != "commands":  # a command rule replaces the step
+            spec.setdefault(key, {}).update(copy.deepcopy(value))
+        else:
+            spec[key] = copy.deepcopy(value)
+    spec.update(name=f"adaptation-{effect}", steps=int(steps), seed=int(seed),
+                description=f"adaptation study: {e['what']}")
+    spec["grid"] = {"draws": int(draws), e["key"]: list(e["values"]),
+                    "controller": list(controllers)}
+    return spec
+
+
+def thresholds(rows: list[dict], values: list) -> float | None:
+    """The largest swept value up to which the rate stays >= :data:`THRESHOLD` (walking up
+    from the first value); None if it fails already at the first."""
+    rate = {r["value"]: r["rate"] for r in rows}
+    ok = None
+    for v in values:
+        if rate.get(v) is None or rate[v] < THRESHOLD:
+            break
+        ok = v
+    return ok
+
+
+def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int = 200,
+              steps: int = 1000, seed: int = 0, backend: str = "local", jobs=None,
+              progress: bool = True) -> dict:
+    """Run every effect's sweep into ``out`` and write the summary, thresholds and figures."""
+    from . import api
+    from .analysis import summarize_by
+    from .errors import BadInput
+    from .spec import CONTROLLERS
+
+    out = Path(out)
+    effects = list(EFFECTS) if effects is None else list(effects)
+    for e in effects:
+        if e not in EFFECTS:
+            raise BadInput("--effects", e, "comma-separated effects: " + ", ".join(EFFECTS))
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise BadInput("--controllers", c, "comma-separated presets: " + ", ".join(CONTROLLERS))
+    summary = {"draws": draws, "steps": steps, "seed": seed, "controllers": list(controllers),
+               "threshold_rate": THRESHOLD, "effects": {}}
+    for e in effects:
+        spec = effect_spec(e, controllers, draws, steps, seed)
+        c = api.run(spec, out=out / e, backend=backend, jobs=jobs, progress=progress)
+        name = c.spec["grid"]["axes"][0]["name"]
+        rows = []
+        for g in summarize_by(c.cases, c.name, [name, "controller"]):
+            # the rate over the feasible cases: a command the plant cannot reach (with this
+            # draw's alpha, eta_c and the effect) fails every controller alike
+            rows.append({"value": g["group"][name], "controller": g["group"]["controller"],
+                         "cases": g["cases"], "feasible_cases": g["feasible_cases"],
+                         "converged": g["converged_feasible"], "rate": g["rate_feasible"],
+                         "ci95": g["ci95_feasible"], "rate_all": g["rate"],
+                         "settle_step_median": g["settle_step_median"]})
+        values = EFFECTS[e]["values"]
+        summary["effects"][e] = {
+            "what": EFFECTS[e]["what"], "key": EFFECTS[e]["key"], "unit": EFFECTS[e]["unit"],
+            "values": values, "rows": rows,
+            "holds_up_to": {ctrl: thresholds([r for r in rows if r["controller"] == ctrl],
+                                             values) for ctrl in controllers}}
+        figure(summary["effects"][e], e, out / "figures" / f"{e}.png")
+    _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
+    lines = ["effect,controller,holds_up_to,unit"]
+    for e, s in summary["effects"].items():
+        for ctrl, v in s["holds_up_to"].items():
+            lines.append(f"{e},{ctrl},{'' if v is None else v},{s['unit']}")
+    _write_text(out / "thresholds.csv", "\n".join(lines) + "\n")
+    return summary
+
+
+def _json(x):
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    return float(x) if hasattr(x, "__float__") else str(x)
+
+
+def _write_text(path: Path, text: str) -> None:
+    from .store import _atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic(path, lambda fh: fh.write(text.encode()))
+
+
+def figure(effect_summary: dict, effect: str, path: Path) -> Path:
+    """Rate (95 % Wilson band) against the magnitude, one line per controller."""
+    from .figures import _plt, _write
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    values = effect_summary["values"]
+    x = list(range(len(values)))
+    for ctrl in sorted({r["controller"] for r in effect_summary["rows"]}):
+        rows = {r["value"]: r for r in effect_summary["rows"] if r["controller"] == ctrl}
+        rate = [rows[v]["rate"] for v in values]
+        lo = [rows[v]["ci95"][0] for v in values]
+        hi = [rows[v]["ci95"][1] for v in values]
+        (line,) = ax.plot(x, rate, "o-", label=ctrl)
+        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+    ax.axhline(THRESHOLD, color="k", ls=":", lw=0.8)
+    ax.set_xticks(x, [f"{v:g}" for v in values])
+    unit = effect_summary["unit"]
+    ax.set(xlabel=f"{effect_summary['key']}" + (f" [{unit}]" if unit else ""),
+           ylabel="convergence rate", ylim=(-0.02, 1.02), title=f"{effect}: {effect_summary['what']}")
+    ax.legend(fontsize=8)
+    return _write(fig, path)
