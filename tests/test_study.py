@@ -1,0 +1,83 @@
+"""The adaptation study (docs/studies.md §8): its summary is the grid campaigns' case tables,
+recomputed here with pandas and scipy (exact: the same counts), its threshold rule on
+hand-made rows, its files, a rerun that does no work, and its bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import main_rc
+from scipy.stats import binomtest
+
+from campaigns import api
+from campaigns.study import EFFECTS, THRESHOLD, effect_spec, run_study, thresholds
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "s"
+    s = run_study(out, controllers=("pi", "dmac"), effects=["actuator-lag"], draws=4, steps=80,
+                  progress=False)
+    return out, s
+
+
+def test_summary_is_the_case_tables(study):
+    out, s = study
+    c = api.load(out / "actuator-lag")
+    assert c.complete and len(c.cases) == 6 * 2 * 4           # 6 lags x 2 controllers x 4
+    rows = s["effects"]["actuator-lag"]["rows"]
+    assert len(rows) == 12
+    for r in rows:
+        sub = c.cases[(c.cases["tau_a_s"] == r["value"]) & (c.cases["controller"] ==
+                                                             r["controller"])]
+        feas = sub[sub["feasible"]]
+        k, n = int(feas["converged"].sum()), len(feas)
+        assert (r["cases"], r["feasible_cases"], r["converged"]) == (len(sub), n, k)
+        assert r["rate"] == k / n
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        np.testing.assert_allclose(r["ci95"], [ci.low, ci.high], atol=1e-12)
+    # every cell saw the same draws (common random numbers)
+    a = c.cases.pivot(index="draw", columns="cell", values="alpha").to_numpy()
+    assert (a == a[:, :1]).all()
+    assert (out / "figures" / "actuator-lag.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "summary.json").read_text())["effects"]["actuator-lag"][
+        "holds_up_to"] == s["effects"]["actuator-lag"]["holds_up_to"]
+    lines = (out / "thresholds.csv").read_text().splitlines()
+    assert lines[0] == "effect,controller,holds_up_to,unit" and len(lines) == 3
+
+
+def test_rerun_does_no_work_and_agrees(study):
+    out, s = study
+    before = {p: p.stat().st_mtime_ns for p in (out / "actuator-lag" / "cases").iterdir()}
+    again = run_study(out, controllers=("pi", "dmac"), effects=["actuator-lag"], draws=4,
+                      steps=80, progress=False)
+    assert again["effects"] == s["effects"]
+    assert {p: p.stat().st_mtime_ns for p in (out / "actuator-lag" / "cases").iterdir()} == before
+
+
+def test_thresholds_walk_up_from_the_first_value():
+    rows = [{"value": v, "rate": r} for v, r in [(0, 1.0), (1, 0.96), (2, 0.5), (3, 1.0)]]
+    assert thresholds(rows, [0, 1, 2, 3]) == 1          # stops at the first failure
+    assert thresholds([{"value": 0, "rate": THRESHOLD - 1e-9}], [0]) is None
+    assert thresholds([{"value": 0, "rate": None}], [0]) is None   # no feasible case
+
+
+def test_every_sweep_resolves_as_a_grid():
+    from campaigns import spec as specmod
+
+    for e in EFFECTS:
+        s = specmod.resolve(effect_spec(e, ["pi", "dmac"], draws=2, steps=100))
+        assert specmod.n_cells(s) == 2 * len(EFFECTS[e]["values"]), e
+
+
+@pytest.mark.parametrize(("argv", "field"), [
+    (["--effects", "warp-drive"], "--effects"),
+    (["--controllers", "pi,lqr"], "--controllers"),
+    (["--draws", "0"], "--draws"),
+])
+def test_bad_study_input_exits_2(tmp_path, capsys, argv, field):
+    rc = main_rc(["study", "adaptation", "--out", str(tmp_path / "o"), *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and field in err and len(err.strip().splitlines()) == 1
