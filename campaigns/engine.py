@@ -8,7 +8,7 @@ asked, the long-format histories of docs/contracts.md §5.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import NamedTuple
 
 import jax
@@ -59,13 +59,17 @@ def effects_config(spec: dict) -> EffectsConfig:
 
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
     """The loop's static options: the spec's effects, and the preset ``controller``
-    (``sfrj.control.PRESETS``) with the spec's ``controller_options`` (DMAC fields such as
-    ``noise_variance``, ``gain``) over it."""
+    (``sfrj.control.PRESETS``) with the spec's ``controller_options`` over it: each option the
+    preset's config has as a field (``gain_scale``: the PI kinds; ``gain``: DMAC), except
+    ``noise_variance``, applied to DMAC only; the others are ignored."""
     cfg = loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
                           effects=effects_config(spec)).with_controller(controller)
-    options = spec.get("controller_options") or {}
-    if options and cfg.controller.kind == "dmac":
-        cfg = cfg.with_controller(replace(cfg.controller, **options))
+    ccfg = cfg.controller
+    names = {f.name for f in fields(ccfg)}
+    options = {k: v for k, v in (spec.get("controller_options") or {}).items()
+               if k in names and (ccfg.kind == "dmac" or k != "noise_variance")}
+    if options:
+        cfg = cfg.with_controller(replace(ccfg, **options))
     return cfg
 
 

@@ -46,12 +46,14 @@ Schema (every key optional unless noted; defaults in brackets)::
     #   G*j .. G*j+G-1 share one draw, taken from the stream of (seed, group id j = case_id // G)
     #   instead of (seed, case_id); e.g. the paper's MC2: 40 altitudes x 5 commands
 
-    [controller_options]           # [absent: the preset as it is] DMAC options over the preset
+    [controller_options]           # [absent: the preset as it is] options over the preset
     noise_variance = true          #   read sigma_v as a variance (true: dmac-paper's default, the
                                    #   paper's literal N(0, sigma_v I)) or a standard deviation
     gain = "hewer"                 #   hewer (warm Hewer + certificate, SDA-30 fallback) | sda
                                    #   (SDA-30 with the acceptance test at every step: the
                                    #   reference)
+    gain_scale = 0.5               #   PI kinds (pi, pi-raw, pi-normalized, pi-scheduled): a
+                                   #   factor > 0 on both gains [1]; the others ignore it
 
     [commands]                     # the command profile
     rule = "fixed"                 # ["fixed"] fixed | reachable-uniform
@@ -189,7 +191,9 @@ _TOP = {
     "design": object,
 }
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
-CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda"))}
+#: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12)
+CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda")),
+                      "gain_scale": (float, None)}
 MARGIN_MODES = ("width", "relative")
 _DIST_KEYS = {
     "normal": ("mean", "std"),
@@ -471,6 +475,8 @@ def _resolve_controller_options(raw) -> dict:
         value = _check_type(field, value, t)
         if allowed is not None and value not in allowed:
             raise BadInput(field, value, "one of " + ", ".join(allowed))
+        if key == "gain_scale" and not value > 0.0:
+            raise BadInput(field, value, "a number > 0")
         out[key] = value
     return out
 

@@ -11,7 +11,10 @@ excitation are inputs, shared with the batched loop (:func:`sfrj.loop.envelope_b
 :func:`sfrj.loop.excitation`).
 
 Supported controllers: ``dmac`` configs (any options; ``gain`` is ignored, the gain is always
-SciPy's) and ``pi``.
+SciPy's), ``pi`` and the baselines of :mod:`sfrj.control.baselines` (``pi-raw``,
+``pi-normalized``, ``pi-scheduled``: their laws written out here, the schedule interpolated with
+``scipy.interpolate.RegularGridInterpolator`` on the config's grid, none of
+:mod:`sfrj.control.baselines`'s code used).
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ from .physics import plant
 from .physics.params import R0_NOMINAL, R3_INITIAL, R3_MAX, U_MAX, U_MIN, U_SCALE
 
 _C = np.array([[0.0, 0.0, 1.0]])
+#: the kinds this loop knows
+KINDS = ("dmac", "pi", "pi-raw", "pi-normalized", "pi-scheduled")
 
 
 class ReferenceRun(NamedTuple):
@@ -73,11 +78,23 @@ def scipy_gain(Theta, Q, R, K_prev, sign_guard: bool):
     return (K if ok else K_prev), ok, g
 
 
+def reference_slope(altitude, mach, ccfg) -> float:
+    """s(h, M) [N/mm] of a ``pi-scheduled`` config: SciPy's linear interpolation of log(-s) on
+    the config's grid, the point clipped into the grid (the edge held outside)."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    H, M = np.asarray(ccfg.altitudes_m, float), np.asarray(ccfg.machs, float)
+    f = RegularGridInterpolator((H, M), np.log(-np.asarray(ccfg.slopes, float)))
+    pt = [np.clip(float(altitude), H[0], H[-1]), np.clip(float(mach), M[0], M[-1])]
+    return -float(np.exp(f([pt])[0]))
+
+
 def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> ReferenceRun:
     """Run every case of the batch ``cases`` on its own, step by step (see the module)."""
     ccfg = cfg.controller
-    if ccfg.kind not in ("dmac", "pi"):
-        raise ValueError(f"the reference loop knows 'dmac' and 'pi', not {ccfg.kind!r}")
+    if ccfg.kind not in KINDS:
+        raise ValueError("the reference loop knows 'dmac' and 'pi' (and 'pi-raw', "
+                         f"'pi-normalized', 'pi-scheduled'), not {ccfg.kind!r}")
     solve = jax.jit(lambda pr, r0, r3, g: plant.solve(pr, r0, r3, eq, cfg.plant, guess=g,
                                                       n_iter=cfg.warm_iters))
     cold = jax.jit(lambda pr: plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant))
@@ -101,6 +118,10 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
         noise = np.asarray(loop.excitation(case, n_steps, ccfg.noise_variance))
         cmd = np.asarray(case.command, float)
         dmac = ccfg.kind == "dmac"
+        if ccfg.kind == "pi-scheduled":
+            s_h = reference_slope(pr.altitude, pr.mach, ccfg)
+            kp_s = ccfg.lp * ccfg.gain_scale / s_h
+            ki_s = ccfg.li * ccfg.gain_scale / s_h
         n_reg = N_XI + 1 + int(dmac and ccfg.affine)
         Theta, P = np.zeros((N_XI, n_reg)), np.eye(n_reg) / float(case.R_theta)
         lam = float(case.lam)
@@ -129,10 +150,20 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
                 K_use = K if ccfg.timing == "paper" else K_old
                 u_raw = K_use[0, :N_XI] @ xi + K_use[0, N_XI] * q + noise[k]
                 kq = K_use[0, N_XI]
+            elif ccfg.kind == "pi-scheduled":  # integrates ki e (in mm)
+                e = cmd[k] - y[2]
+                K_use = np.array([[0.0, 0.0, 0.0, ki_s]])
+                u_raw = kp_s * e + (q + ki_s * e) + noise[k]
+                kq, e = 1.0, ki_s * e  # the integrator's increment
             else:
-                K_use = np.array([[0.0, 0.0, 0.0, ccfg.ki]])
-                u_raw = ccfg.kp * e + ccfg.ki * (q + e) + noise[k]
-                kq = ccfg.ki
+                if ccfg.kind == "pi-raw":
+                    e = cmd[k] - y[2]
+                elif ccfg.kind == "pi-normalized":
+                    e = (cmd[k] - y[2]) / cmd[k]
+                kp, ki = ccfg.kp * ccfg.gain_scale, ccfg.ki * ccfg.gain_scale
+                K_use = np.array([[0.0, 0.0, 0.0, ki]])
+                u_raw = kp * e + ki * (q + e) + noise[k]
+                kq = ki
             u = float(np.clip(u_raw, U_MIN, U_MAX))
             windup = ccfg.anti_windup and u != u_raw and (u_raw - u) * kq * e > 0
             q = q if windup else q + e

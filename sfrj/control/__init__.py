@@ -10,6 +10,8 @@ module             what it holds                                                
                    certificate + compacted SDA fallback) in entry-list algebra
 ``base``           the controller interface (:class:`Controller`), normalization       --
 ``dmac``, ``pi``   the controllers                                                     --
+``baselines``      the PI baselines without envelope normalization (``pi-raw``, ...)  --
+``tuning``         their reproducible tuning from the plant (not imported here)        --
 =================  ================================================================  ========
 
 Public API (contracts §3): ``sfrj.control.lqi_gain(A, B, C, Q, R)`` and the names below.
@@ -17,7 +19,7 @@ Adding a controller: a module with ``Config`` and ``CONTROLLER``, an entry in :d
 and optionally a preset in :data:`PRESETS` (docs/architecture.md).
 """
 
-from . import dmac, pi
+from . import baselines, dmac, pi
 from ._hewer import hewer_gain
 from .base import Bounds, Controller, ControllerConfig, ControlOut, normalize
 from .lqi import (
@@ -38,6 +40,9 @@ from .rls import RLSState, rls_init, rls_update
 
 #: controller kind -> its functions (the loop looks a config's controller up here)
 REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.kind: pi.CONTROLLER}
+REGISTRY.update({baselines.RawConfig.kind: baselines.RAW,
+                 baselines.RelativeConfig.kind: baselines.RELATIVE,
+                 baselines.ScheduledConfig.kind: baselines.SCHEDULED})
 
 #: named controller configurations (``--controller NAME``)
 PRESETS: dict[str, ControllerConfig] = {
@@ -50,6 +55,11 @@ PRESETS: dict[str, ControllerConfig] = {
     "dmac-paper": dmac.Config(noise_variance=True, gain="sda"),
     # the fixed-gain baseline, tuned once at 30 km (sfrj.control.pi)
     "pi": pi.Config(anti_windup=True),
+    # the baselines without envelope normalization, tuned at 30 km to pi's nominal poles
+    # (sfrj.control.baselines, sfrj.control.tuning; docs/controller.md §12)
+    "pi-raw": baselines.RawConfig(anti_windup=True),
+    "pi-normalized": baselines.RelativeConfig(anti_windup=True),
+    "pi-scheduled": baselines.ScheduledConfig(anti_windup=True),
 }
 
 
@@ -64,7 +74,8 @@ def controller_of(cfg: ControllerConfig) -> Controller:
 
 __all__ = [
     "CERT_TOL", "K_MAX_CAP", "PRESETS", "REGISTRY", "RESIDUAL_TOL", "X_NORM_CAP", "Bounds",
-    "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "controller_of",
+    "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "baselines",
+    "controller_of",
     "dare_residual", "dc_gain", "dmac", "dmac_gain", "hewer_gain", "lqi_augment", "lqi_gain",
     "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
 ]

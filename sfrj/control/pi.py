@@ -30,6 +30,7 @@ class Config(ControllerConfig):
     Attributes
     ----------
     kp, ki : proportional and integral gains on the normalized error [-]
+    gain_scale : factor on both gains (1: as tuned; the "PI family" of docs/controller.md §12) [-]
     (and ``noise_variance``, ``anti_windup``, ``centred_bounds`` of
     :class:`~sfrj.control.base.ControllerConfig`)
     """
@@ -37,6 +38,7 @@ class Config(ControllerConfig):
     kind: ClassVar[str] = "pi"
     kp: float = KP
     ki: float = KI
+    gain_scale: float = 1.0
 
 
 class Consts(NamedTuple):
@@ -77,12 +79,14 @@ def observe(k, consts: Consts, state: State, y, command, envelope, cfg: Config):
 
 
 def act(consts: Consts, state: State, obs: Obs, v, cfg: Config):
-    """u = kp e + ki (q + e) + v clipped to the cowl travel; the integrator (one case)."""
+    """u = s kp e + s ki (q + e) + v (s = ``gain_scale``) clipped to the cowl travel; the
+    integrator (one case)."""
     e = obs.e
-    u_raw = cfg.kp * e + cfg.ki * (state.q + e) + v
-    u, q_next = base.saturate(u_raw, state.q, e, jnp.asarray(cfg.ki), cfg.anti_windup)
+    kp, ki = cfg.kp * cfg.gain_scale, cfg.ki * cfg.gain_scale  # exact at gain_scale = 1
+    u_raw = kp * e + ki * (state.q + e) + v
+    u, q_next = base.saturate(u_raw, state.q, e, jnp.asarray(ki), cfg.anti_windup)
     out = ControlOut(z=e, gain_accepted=jnp.asarray(False), dc_gain=jnp.asarray(jnp.nan),
-                     K=jnp.array([0.0, 0.0, 0.0, cfg.ki]), Theta=_THETA)
+                     K=jnp.array([0.0, 0.0, 0.0, ki]), Theta=_THETA)
     return u, State(q_next), out
 
 
