@@ -211,7 +211,7 @@ def test_a_bad_gain_scale_is_refused(value):
 
 def test_a_bad_gain_scale_exits_2_with_one_line(tmp_path, capsys):
     p = tmp_path / "bad.toml"
-    p.write_text('name = "bad"\ncases = 4\nsteps = 40\ncontroller = "pi-raw"\n'
+    p.write_text('name = "bad"\ncases = 4\nsteps = 60\ncontroller = "pi-raw"\n'
                  "[controller_options]\ngain_scale = -1.0\n")
     rc = main_rc(["campaign", "run", str(p), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err

@@ -18,8 +18,9 @@ from . import base
 from .base import Bounds, Controller, ControllerConfig, ControlOut
 
 #: Gains tuned once at the nominal 30 km point: the plant is quasi-static with normalized slope
-#: g ~ -0.17 per unit u, so u_k = kp e_k + ki q_{k+1} with these gains places the loop's poles
-#: near 0.4 (about 6 steps to 1 %) (docs/controller.md §10).
+#: g ~ -0.167 per unit u, so u_k = kp e_k + ki q_{k+1} with these gains places the loop's poles
+#: at 0.750 and -0.334 (the roots of z^2 - (1 - g kp - g ki) z - g kp; docs/controller.md §10,
+#: §12).
 KP, KI = -1.5, -2.0
 
 
