@@ -232,3 +232,24 @@ def test_a_grid_traces_a_pi_family():
         c = engine.loop_config(cs, cs["controller"]).controller
         got.add((c.kind, c.gain_scale))
     assert got == {(k, s) for k in ("pi", "pi-raw") for s in (1.0, 0.5, 0.25)}
+
+
+def test_scheduled_gains_follow_a_trajectory(table):
+    """On a climb the scheduled PI's K_q at step k is li / s(h_k, M_k) of the profile (the slow
+    twin's SciPy interpolation: round-off, rtol 1e-12), and the fixed-gain kinds keep theirs."""
+    from sfrj.physics.effects import EffectsConfig
+
+    n = 40
+    alt = np.linspace([24e3, 26e3, 28e3, 30e3], [34e3, 33e3, 25e3, 30e3], n).T
+    mach = np.linspace([3.0, 3.3, 2.8, 2.6], [3.2, 3.7, 2.8, 3.8], n).T
+    cs = loop.make_cases(command=np.full((4, n), 100.0), altitude_profile=alt, mach_profile=mach)
+    cfg = loop.LoopConfig(n_steps=n, effects=EffectsConfig(trajectory=True))
+    sch = PRESETS["pi-scheduled"]
+    h, _ = loop.simulate(cs, cfg.with_controller(sch), table)
+    K = np.asarray(h.K)[..., 3]
+    want = np.array([[sch.li / reference_slope(a, b, sch) for a, b in zip(ra, rm, strict=True)]
+                     for ra, rm in zip(alt, mach, strict=True)])
+    np.testing.assert_allclose(K, want, rtol=1e-12)
+    assert np.isfinite(np.asarray(h.thrust)).all()
+    raw, _ = loop.simulate(cs, cfg.with_controller("pi-raw"), table)
+    assert (np.asarray(raw.K)[..., 3] == _pi_tuned.KI_RAW).all()
