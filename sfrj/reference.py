@@ -11,7 +11,9 @@ excitation are inputs, shared with the batched loop (:func:`sfrj.loop.envelope_b
 :func:`sfrj.loop.excitation`).
 
 Supported controllers: ``dmac`` configs (any options; ``gain`` is ignored, the gain is always
-SciPy's) and ``pi``.
+SciPy's), ``pi`` and ``dmac-incr`` configs (the incremental DMAC of docs/controller.md §13: the
+RLS on increments, one forgetting factor or one per parameter, written out here in NumPy; the
+gain of the increment model from SciPy as for ``dmac``; the velocity-form law).
 """
 
 from __future__ import annotations
@@ -76,8 +78,9 @@ def scipy_gain(Theta, Q, R, K_prev, sign_guard: bool):
 def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> ReferenceRun:
     """Run every case of the batch ``cases`` on its own, step by step (see the module)."""
     ccfg = cfg.controller
-    if ccfg.kind not in ("dmac", "pi"):
-        raise ValueError(f"the reference loop knows 'dmac' and 'pi', not {ccfg.kind!r}")
+    if ccfg.kind not in ("dmac", "pi", "dmac-incr"):
+        raise ValueError(f"the reference loop knows 'dmac' and 'pi' (and 'dmac-incr'), not "
+                         f"{ccfg.kind!r}")
     solve = jax.jit(lambda pr, r0, r3, g: plant.solve(pr, r0, r3, eq, cfg.plant, guess=g,
                                                       n_iter=cfg.warm_iters))
     cold = jax.jit(lambda pr: plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant))
@@ -101,13 +104,18 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
         noise = np.asarray(loop.excitation(case, n_steps, ccfg.noise_variance))
         cmd = np.asarray(case.command, float)
         dmac = ccfg.kind == "dmac"
-        n_reg = N_XI + 1 + int(dmac and ccfg.affine)
+        incr = ccfg.kind == "dmac-incr"
+        n_reg = N_XI + 1 + int((dmac or incr) and ccfg.affine)
         Theta, P = np.zeros((N_XI, n_reg)), np.eye(n_reg) / float(case.R_theta)
         lam = float(case.lam)
         Q, R = float(case.R_1) * np.eye(N_XI + 1), np.array([[float(case.R_2)]])
         K = np.zeros((1, N_XI + 1))
-        if dmac:
+        if dmac or incr:
             K[0, N_XI] = ccfg.kq_init
+        if incr:
+            Q = Q @ np.diag([1.0] * N_XI + [ccfg.error_weight])
+            lam_vec = np.array([lam] * (N_XI + 1) + [ccfg.lam_c or lam] * (n_reg - N_XI - 1))
+            dxi_prev, du_prev, e_prev = np.zeros(N_XI), 0.0, 0.0
         guess, r_3, burnt, q, xi_prev, u_prev = first.guess, R3_INITIAL, False, 0.0, None, 0.0
         jax.block_until_ready(solve(pr, R0_NOMINAL, r_3, guess))  # compile outside the clock
         t0 = time.perf_counter()
@@ -116,6 +124,28 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
             y = np.array([float(o.p_t4), float(o.X_CO), float(o.thrust)])
             xi = 2.0 * (y - lo) / (hi - lo) - 1.0
             e = 2.0 * (cmd[k] - lo[2]) / (hi[2] - lo[2]) - 1.0 - xi[2]
+            if incr:
+                dxi = xi - xi_prev if k >= 1 else np.zeros(N_XI)
+                if k >= 2:  # RLS on s-scaled increments, a forgetting factor per parameter
+                    sc = ccfg.increment_scale
+                    phi = np.concatenate([sc * dxi_prev, [sc * du_prev],
+                                          [1.0] * (n_reg - N_XI - 1)])
+                    Pt = P / np.sqrt(np.outer(lam_vec, lam_vec))
+                    Pphi = Pt @ phi
+                    P = Pt - np.outer(Pphi, Pphi) / (1.0 + phi @ Pphi)
+                    P = 0.5 * (P + P.T)
+                    Theta = Theta + np.outer(sc * dxi - Theta @ phi, phi @ P)
+                K, acc_hist[i, k], _ = scipy_gain(Theta, Q, R, K, ccfg.sign_guard)
+                u = float(np.clip(u_prev + K[0, :N_XI] @ dxi + K[0, N_XI] * e_prev + noise[k],
+                                  U_MIN, U_MAX))
+                thrust[i, k] = np.nan if burnt else y[2]
+                u_hist[i, k], K_hist[i, k] = u, K[0]
+                grown = r_3 + float(o.rdot) * cfg.dt
+                burnt = burnt or grown >= R3_MAX
+                r_3 = min(grown, R3_MAX)
+                dxi_prev, du_prev, e_prev = dxi, u - u_prev, e
+                guess, xi_prev, u_prev = o.guess, xi, u
+                continue
             if dmac:
                 if k >= 1:  # RLS with forgetting (docs/controller.md §3 step 2)
                     phi = np.concatenate([xi_prev, [u_prev], [1.0] * (n_reg - N_XI - 1)])

@@ -10,6 +10,7 @@ module             what it holds                                                
                    certificate + compacted SDA fallback) in entry-list algebra
 ``base``           the controller interface (:class:`Controller`), normalization       --
 ``dmac``, ``pi``   the controllers                                                     --
+``dmac_incr``      the incremental (velocity-form) DMAC                                --
 =================  ================================================================  ========
 
 Public API (contracts §3): ``sfrj.control.lqi_gain(A, B, C, Q, R)`` and the names below.
@@ -17,7 +18,7 @@ Adding a controller: a module with ``Config`` and ``CONTROLLER``, an entry in :d
 and optionally a preset in :data:`PRESETS` (docs/architecture.md).
 """
 
-from . import dmac, pi
+from . import dmac, dmac_incr, pi
 from ._hewer import hewer_gain
 from .base import Bounds, Controller, ControllerConfig, ControlOut, normalize
 from .lqi import (
@@ -37,7 +38,8 @@ from .lqi import (
 from .rls import RLSState, rls_init, rls_update
 
 #: controller kind -> its functions (the loop looks a config's controller up here)
-REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.kind: pi.CONTROLLER}
+REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.kind: pi.CONTROLLER,
+                                   dmac_incr.Config.kind: dmac_incr.CONTROLLER}
 
 #: named controller configurations (``--controller NAME``)
 PRESETS: dict[str, ControllerConfig] = {
@@ -50,6 +52,12 @@ PRESETS: dict[str, ControllerConfig] = {
     "dmac-paper": dmac.Config(noise_variance=True, gain="sda"),
     # the fixed-gain baseline, tuned once at 30 km (sfrj.control.pi)
     "pi": pi.Config(anti_windup=True),
+    # incremental (velocity-form) DMAC: RLS on increments (no operating-point bias), the
+    # known-sign guard, frozen scaling, the error state weighted 30 (docs/controller.md §13)
+    "dmac-incr": dmac_incr.Config(error_weight=30.0),
+    # the same with a constant in the increment model: the drift a trajectory causes at
+    # constant input (docs/controller.md §13)
+    "dmac-incr-affine": dmac_incr.Config(error_weight=30.0, affine=True),
 }
 
 
@@ -65,6 +73,6 @@ def controller_of(cfg: ControllerConfig) -> Controller:
 __all__ = [
     "CERT_TOL", "K_MAX_CAP", "PRESETS", "REGISTRY", "RESIDUAL_TOL", "X_NORM_CAP", "Bounds",
     "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "controller_of",
-    "dare_residual", "dc_gain", "dmac", "dmac_gain", "hewer_gain", "lqi_augment", "lqi_gain",
-    "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
+    "dare_residual", "dc_gain", "dmac", "dmac_gain", "dmac_incr", "hewer_gain", "lqi_augment",
+    "lqi_gain", "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
 ]
