@@ -5,18 +5,18 @@ against its slow twins.
    increments written out in NumPy, SciPy DARE gains with an eigenvalue test of the augmented
    closed loop, the velocity-form law), 4 cases x 80 steps with a command step, for the
    bias-free preset, the affine preset and an affine model whose constant has its own
-   forgetting. Tolerances: the gains of the two solvers agree to ~1e-12 per step
-   (tests/test_control.py) and the reference's RLS is an algebraically equal form (inflate, then
-   update) of the recursion, so the two loops differ by rounding only; the increment
-   regressors are ~1e-3 of the positional ones, which costs about three decades of relative
-   accuracy in Theta against the positional loop of tests/test_reference.py (observed thrust
-   difference ~1e-11 relative), so thrust to 1e-8 relative and u, K to 1e-6 leave margin; the
-   accept/reject decisions must be identical.
+   forgetting. The two gain solvers agree to ~1e-12 per step (tests/test_control.py) and the
+   reference's RLS is an algebraically equal form (inflate, then update) of the recursion, so
+   the loops differ by rounding only: observed thrust <= 5e-15 relative, u <= 9e-14 and
+   K <= 3e-13 absolute. Tolerances (thrust 1e-10 relative, u and K 1e-9 relative + 1e-11
+   absolute) leave about three decades for other CPUs and XLA versions; the accept/reject
+   decisions must be identical.
 2. The RLS on increments against the batch weighted least-squares minimizer on the same
-   regressors, rebuilt from the loop's histories: relative 1e-7 in Theta (the recursion's
-   rounding grows with the condition number of the information matrix, ~1e4-1e5 here).
+   regressors, rebuilt from the loop's histories: observed <= 1.4e-13 relative in Theta, with
+   information matrices of condition number <= 2e3; tolerance 1e-10 (rounding grows with that
+   condition number and the 80 recursions).
 3. The per-parameter-forgetting RLS with every factor equal against the ordinary recursion
-   (1e-12: the same algebra in another order).
+   (1e-12: the same algebra in another order, on well-conditioned random P).
 """
 
 import numpy as np
@@ -52,9 +52,9 @@ def test_batched_loop_equals_the_reference_loop(table, cases, name):
     fast, _ = loop.simulate(cases, cfg, table)
     ref = simulate_reference(cases, cfg, table)
     np.testing.assert_array_equal(np.asarray(fast.gain_accepted), ref.gain_accepted)
-    np.testing.assert_allclose(np.asarray(fast.thrust), ref.thrust, rtol=1e-8)
-    np.testing.assert_allclose(np.asarray(fast.u), ref.u, rtol=1e-6, atol=1e-8)
-    np.testing.assert_allclose(np.asarray(fast.K), ref.K, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(fast.thrust), ref.thrust, rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(fast.u), ref.u, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(np.asarray(fast.K), ref.K, rtol=1e-9, atol=1e-11)
     # the model learns: gains are accepted after the start-up, and the step is tracked where
     # 105 N is reachable (30 and 31 km; at 28 km the cowl cannot go low enough, at 33 km high)
     assert ref.gain_accepted[:, 10:].mean() > 0.9
@@ -85,7 +85,7 @@ def test_increment_rls_equals_batch_least_squares(table, cases, affine):
             info = lam ** m.sum() * R_theta * np.eye(phi.shape[1]) + (phi[m].T * w) @ phi[m]
             theta = np.linalg.solve(info, (phi[m].T * w) @ tgt[m]).T
             got = np.asarray(hist.Theta[i, last])
-            assert np.linalg.norm(got - theta) <= 1e-7 * np.linalg.norm(theta), (i, last)
+            assert np.linalg.norm(got - theta) <= 1e-10 * np.linalg.norm(theta), (i, last)
 
 
 def test_multi_forgetting_with_equal_factors_is_the_ordinary_rls():
@@ -115,3 +115,15 @@ def test_presets_are_registered_and_dmac_is_untouched():
     assert control.PRESETS["dmac"] == control.dmac.Config(
         sign_guard=True, centred_bounds=True, kq_init=-1.0, anti_windup=True)
     assert control.PRESETS["dmac-paper"] == control.dmac.Config(noise_variance=True, gain="sda")
+
+
+def test_cli_runs_the_preset_and_refuses_an_unknown_one(env, tmp_path):
+    from conftest import last_json, sfrj
+
+    out = last_json(sfrj(env, "campaign", "run", "climb-23-36", "--controller",
+                         "dmac-incr-affine", "--cases", "4", "--set", "steps=60",
+                         "--histories", "none", "--out", str(tmp_path / "c"), "--json").stdout)
+    assert out["cases"] == 4 and out["statuses"]["nonfinite"] == 0
+    p = sfrj(env, "campaign", "run", "step", "--controller", "dmac-incrx", "--out",
+             str(tmp_path / "d"), rc=2)
+    assert "dmac-incr" in p.stderr
