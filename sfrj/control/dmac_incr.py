@@ -67,13 +67,14 @@ class Config(ControllerConfig):
     error_weight : LQI weight of the tracking-error state relative to the increments,
         Q = R_1 diag(1, 1, 1, error_weight) over [dxi; e_{k-1}]; 1 is the paper's R_1 I. The
         velocity-form cost weights the *increments* of xi, so with 1 the loop is slow where the
-        identified slope |g| is small (closed-loop contraction ~ 1 - |g| per step, §5.3)
-    affine : regressor [dxi; du; 1], model [A B c] (the gain ignores c): c absorbs the drift of
+        identified slope |g| is small (closed-loop contraction ~ 1 - sqrt(w) |g| per step for
+        small w g^2, docs/controller.md §13.1)
+    affine : regressor [s dxi; s du; 1], model [A B c] (the gain ignores c): c absorbs the drift of
         xi that the flight condition causes at constant input (on a trajectory), which the
         bias-free increment model can only explain by a unit eigenvalue of A
     lam_c : forgetting factor of the constant c alone (``affine``); 0: the case's lambda (one
         ordinary RLS); otherwise the covariance is inflated by diag(1/lam, ..., 1/lam_c) before
-        each update (RLS with one forgetting factor per parameter)
+        each update (RLS with one forgetting factor per parameter); ignored without ``affine``
     follow_scaling : normalize with the trajectory's envelope at each step (``bounds = "follow"``
         of the spec); default False: the scaling stays frozen at step 0 whatever the spec says
         (a changing scale would itself be an increment of xi the model does not explain)
@@ -108,14 +109,14 @@ class Consts(NamedTuple):
     bounds: Bounds
     envelope0: Bounds
     lam: jax.Array
-    Q: jax.Array  # [4, 4] R_1 I over [dxi; e_{k-1}]
+    Q: jax.Array  # [4, 4] R_1 diag(1, 1, 1, error_weight) over [dxi; e_{k-1}]
     R: jax.Array  # [1, 1] R_2
 
 
 class State(NamedTuple):
     """Carried from step to step."""
 
-    rls: rls.RLSState  # Theta = [A B] of the increment model
+    rls: rls.RLSState  # Theta = [A B] (or [A B c]) of the increment model
     K: jax.Array  # [1, 4] last accepted gain (DMAC sign)
     g_ref: jax.Array  # DC gain at which K was accepted (NaN before)
     xi_prev: jax.Array  # [3] xi_{k-1}
