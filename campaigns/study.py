@@ -64,8 +64,12 @@ EFFECTS: dict[str, dict] = {
         "key": "params.fault_ke", "values": [1.0, 0.8, 0.6, 0.4, 0.2], "unit": ""},
 }
 
-#: the controllers compared by default (every preset that exists when the study runs)
-DEFAULT_CONTROLLERS = ("pi", "dmac", "dmac-paper")
+#: the controllers compared by default
+DEFAULT_CONTROLLERS = ("pi", "pi-raw", "pi-normalized", "pi-scheduled", "dmac", "dmac-paper")
+#: the PI family of the trade-off plane: ``pi-raw`` (fixed gains in physical units, the
+#: "fixed-gain controller" of most readers) with both gains times these factors, from
+#: aggressive to conservative (docs/controller.md §12.4)
+PI_FAMILY = ("pi-raw", (2.0, 0.5, 0.3))  # x 1: the pi-raw controller of the main sweep
 #: the rate a controller must hold (the threshold table)
 THRESHOLD = 0.95
 
@@ -86,6 +90,17 @@ def effect_spec(effect: str, controllers, draws: int, steps: int, seed: int = 0)
     return spec
 
 
+def family_spec(effect: str, draws: int, steps: int, seed: int = 0) -> dict:
+    """The raw grid spec of one effect's PI family: magnitude x ``gain_scale`` x ``draws``
+    (controller :data:`PI_FAMILY`'s preset)."""
+    spec = effect_spec(effect, [PI_FAMILY[0]], draws, steps, seed)
+    spec["name"] = f"adaptation-{effect}-pi-family"
+    spec["controller"] = PI_FAMILY[0]
+    del spec["grid"]["controller"]
+    spec["grid"]["controller_options"] = {"gain_scale": list(PI_FAMILY[1])}
+    return spec
+
+
 def thresholds(rows: list[dict], values: list) -> float | None:
     """The largest swept value up to which the rate stays >= :data:`THRESHOLD` (walking up
     from the first value); None if it fails already at the first."""
@@ -98,12 +113,27 @@ def thresholds(rows: list[dict], values: list) -> float | None:
     return ok
 
 
+def _rows(c, by: list[str]) -> list[dict]:
+    from .analysis import summarize_by
+
+    rows = []
+    for g in summarize_by(c.cases, c.name, by):
+        # the rate over the feasible cases: a command the plant cannot reach (with this
+        # draw's alpha, eta_c and the effect) fails every controller alike
+        rows.append({**{k: g["group"][k] for k in by}, "cases": g["cases"],
+                     "feasible_cases": g["feasible_cases"], "converged": g["converged_feasible"],
+                     "rate": g["rate_feasible"], "ci95": g["ci95_feasible"],
+                     "rate_all": g["rate"], "settle_step_median": g["settle_step_median"]})
+    return rows
+
+
 def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int = 200,
               steps: int = 1000, seed: int = 0, backend: str = "local", jobs=None,
-              progress: bool = True) -> dict:
-    """Run every effect's sweep into ``out`` and write the summary, thresholds and figures."""
+              progress: bool = True, pi_family: bool = True) -> dict:
+    """Run every effect's sweep into ``out`` and write the summary, thresholds and figures;
+    with ``pi_family`` also each effect's PI family (:data:`PI_FAMILY`) and the trade-off
+    plane (``OUT/figures/<effect>-tradeoff.png``)."""
     from . import api
-    from .analysis import summarize_by
     from .errors import BadInput
     from .spec import CONTROLLERS
 
@@ -121,22 +151,31 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
         spec = effect_spec(e, controllers, draws, steps, seed)
         c = api.run(spec, out=out / e, backend=backend, jobs=jobs, progress=progress)
         name = c.spec["grid"]["axes"][0]["name"]
-        rows = []
-        for g in summarize_by(c.cases, c.name, [name, "controller"]):
-            # the rate over the feasible cases: a command the plant cannot reach (with this
-            # draw's alpha, eta_c and the effect) fails every controller alike
-            rows.append({"value": g["group"][name], "controller": g["group"]["controller"],
-                         "cases": g["cases"], "feasible_cases": g["feasible_cases"],
-                         "converged": g["converged_feasible"], "rate": g["rate_feasible"],
-                         "ci95": g["ci95_feasible"], "rate_all": g["rate"],
-                         "settle_step_median": g["settle_step_median"]})
+        rows = [dict(r, value=r.pop(name)) for r in _rows(c, [name, "controller"])]
         values = EFFECTS[e]["values"]
-        summary["effects"][e] = {
+        es = summary["effects"][e] = {
             "what": EFFECTS[e]["what"], "key": EFFECTS[e]["key"], "unit": EFFECTS[e]["unit"],
             "values": values, "rows": rows,
             "holds_up_to": {ctrl: thresholds([r for r in rows if r["controller"] == ctrl],
                                              values) for ctrl in controllers}}
-        figure(summary["effects"][e], e, out / "figures" / f"{e}.png")
+        figure(es, e, out / "figures" / f"{e}.png")
+        if pi_family:
+            f = api.run(family_spec(e, draws, steps, seed), out=out / f"{e}-pi-family",
+                        backend=backend, jobs=jobs, progress=progress)
+            frows = [dict(r, value=r.pop(name), gain_scale=r.pop("controller_options_gain_scale"))
+                     for r in _rows(f, [name, "controller_options_gain_scale"])]
+            es["pi_family"] = {
+                "controller": PI_FAMILY[0], "rows": frows,
+                "points": [_plane_point(frows, values, "gain_scale", g)
+                           for g in PI_FAMILY[1]]}
+            if PI_FAMILY[0] in controllers:  # x 1 is the main sweep's own pi-raw
+                one = _plane_point(rows, values, "controller", PI_FAMILY[0])
+                one = {"gain_scale": 1.0, **{k: v for k, v in one.items() if k != "controller"}}
+                es["pi_family"]["points"] = sorted(es["pi_family"]["points"] + [one],
+                                                   key=lambda p: -p["gain_scale"])
+            es["adaptive_points"] = [_plane_point(rows, values, "controller", ctrl)
+                                     for ctrl in controllers]
+            tradeoff_figure(es, e, out / "figures" / f"{e}-tradeoff.png")
     _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
     lines = ["effect,controller,holds_up_to,unit"]
     for e, s in summary["effects"].items():
@@ -144,6 +183,47 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
             lines.append(f"{e},{ctrl},{'' if v is None else v},{s['unit']}")
     _write_text(out / "thresholds.csv", "\n".join(lines) + "\n")
     return summary
+
+
+def _plane_point(rows: list[dict], values: list, key: str, which) -> dict:
+    """One point of the trade-off plane: the nominal median settle step (at the first value,
+    the effect's absence) and the largest tolerated magnitude (:func:`thresholds`)."""
+    mine = [r for r in rows if r[key] == which]
+    first = next((r for r in mine if r["value"] == values[0]), None)
+    return {key: which, "nominal_settle_step": None if first is None else
+            first["settle_step_median"], "holds_up_to": thresholds(mine, values)}
+
+
+def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
+    """The trade-off plane: nominal median settle step against the largest magnitude held at
+    95 % (its index among the swept values: -1 where even the first fails), the PI family's
+    curve and each controller's point."""
+    from .figures import _plt, _write
+
+    plt = _plt()
+    values = es["values"]
+    idx = {v: i for i, v in enumerate(values)}
+
+    def y(p):
+        return -1 if p["holds_up_to"] is None else idx[p["holds_up_to"]]
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    fam = [p for p in es["pi_family"]["points"] if p["nominal_settle_step"] is not None]
+    ax.plot([p["nominal_settle_step"] for p in fam], [y(p) for p in fam], "k.-",
+            label=f"{es['pi_family']['controller']} x gain_scale")
+    for p in fam:
+        ax.annotate(f"x{p['gain_scale']:g}", (p["nominal_settle_step"], y(p)), fontsize=7,
+                    xytext=(3, 3), textcoords="offset points")
+    for p in es["adaptive_points"]:
+        if p["nominal_settle_step"] is not None:
+            ax.plot(p["nominal_settle_step"], y(p), "o", ms=8, label=p["controller"])
+    ax.set_yticks(range(-1, len(values)), ["fails"] + [f"{v:g}" for v in values])
+    unit = es["unit"]
+    ax.set(xlabel="nominal median settle step (no effect)",
+           ylabel="largest magnitude held at 95 %" + (f" [{unit}]" if unit else ""),
+           title=f"{effect}: speed against robustness")
+    ax.legend(fontsize=8)
+    return _write(fig, path)
 
 
 def _json(x):

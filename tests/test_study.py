@@ -19,7 +19,7 @@ from campaigns.study import EFFECTS, THRESHOLD, effect_spec, run_study, threshol
 def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study") / "s"
     s = run_study(out, controllers=("pi", "dmac"), effects=["actuator-lag"], draws=4, steps=80,
-                  progress=False)
+                  progress=False, pi_family=False)
     return out, s
 
 
@@ -52,7 +52,7 @@ def test_rerun_does_no_work_and_agrees(study):
     out, s = study
     before = {p: p.stat().st_mtime_ns for p in (out / "actuator-lag" / "cases").iterdir()}
     again = run_study(out, controllers=("pi", "dmac"), effects=["actuator-lag"], draws=4,
-                      steps=80, progress=False)
+                      steps=80, progress=False, pi_family=False)
     assert again["effects"] == s["effects"]
     assert {p: p.stat().st_mtime_ns for p in (out / "actuator-lag" / "cases").iterdir()} == before
 
@@ -81,3 +81,27 @@ def test_bad_study_input_exits_2(tmp_path, capsys, argv, field):
     rc = main_rc(["study", "adaptation", "--out", str(tmp_path / "o"), *argv])
     err = capsys.readouterr().err
     assert rc == 2 and field in err and len(err.strip().splitlines()) == 1
+
+
+def test_pi_family_and_tradeoff_plane(tmp_path):
+    from campaigns.study import PI_FAMILY
+
+    s = run_study(tmp_path / "f", controllers=("pi-raw",), effects=["actuator-delay"], draws=2,
+                  steps=80, progress=False)
+    es = s["effects"]["actuator-delay"]
+    fam = api.load(tmp_path / "f" / "actuator-delay-pi-family")
+    assert fam.spec["controller"] == PI_FAMILY[0]
+    assert len(fam.cases) == len(EFFECTS["actuator-delay"]["values"]) * len(PI_FAMILY[1]) * 2
+    # each family row is its cells' feasible counts; x1 is the main sweep's pi-raw
+    for r in es["pi_family"]["rows"]:
+        sub = fam.cases[(fam.cases["effects_actuator_delay_steps"] == r["value"])
+                        & (fam.cases["controller_options_gain_scale"] == r["gain_scale"])]
+        assert r["converged"] == int((sub["converged"] & sub["feasible"]).sum())
+    scales = [p["gain_scale"] for p in es["pi_family"]["points"]]
+    assert scales == sorted([*PI_FAMILY[1], 1.0], reverse=True)
+    one = next(p for p in es["pi_family"]["points"] if p["gain_scale"] == 1.0)
+    own = es["adaptive_points"][0]
+    assert own["controller"] == "pi-raw"
+    assert (one["holds_up_to"], one["nominal_settle_step"]) == (own["holds_up_to"],
+                                                                 own["nominal_settle_step"])
+    assert (tmp_path / "f" / "figures" / "actuator-delay-tradeoff.png").stat().st_size > 0

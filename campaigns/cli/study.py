@@ -25,7 +25,7 @@ def _adaptation(args) -> int:
                   else DEFAULT_CONTROLLERS,
                   effects=_list(args.effects) if args.effects else None, draws=args.draws,
                   steps=args.steps, seed=args.seed, backend=args.backend, jobs=args.jobs,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, pi_family=not args.no_pi_family)
     s["wall_s"] = time.perf_counter() - t0
     if args.json:
         emit_json({k: v for k, v in s.items() if k != "effects"}
@@ -55,11 +55,13 @@ def register(sub) -> None:
     a.add_argument("--steps", type=int, default=1000, help="controller steps per case")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--controllers", default=None,
-                   help="comma-separated presets (default pi, dmac, dmac-paper)")
+                   help="comma-separated presets (default: campaigns.study.DEFAULT_CONTROLLERS)")
     a.add_argument("--effects", default=None,
                    help="comma-separated effects (default all: campaigns.study.EFFECTS)")
     a.add_argument("--backend", default="local", choices=("local", "joblib", "dask"))
     a.add_argument("--jobs", type=int, default=None)
+    a.add_argument("--no-pi-family", action="store_true",
+                   help="skip the PI family (pi-raw x gain_scale) and the trade-off plane")
     a.add_argument("--no-progress", action="store_true")
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=_adaptation)

@@ -12,6 +12,7 @@ module             what it holds                                                
 ``dmac``, ``pi``   the controllers                                                     --
 ``baselines``      the PI baselines without envelope normalization (``pi-raw``, ...)  --
 ``tuning``         their reproducible tuning from the plant (not imported here)        --
+``dmac_incr``      the incremental (velocity-form) DMAC                                --
 =================  ================================================================  ========
 
 Public API (contracts §3): ``sfrj.control.lqi_gain(A, B, C, Q, R)`` and the names below.
@@ -19,7 +20,7 @@ Adding a controller: a module with ``Config`` and ``CONTROLLER``, an entry in :d
 and optionally a preset in :data:`PRESETS` (docs/architecture.md).
 """
 
-from . import baselines, dmac, pi
+from . import baselines, dmac, dmac_incr, pi
 from ._hewer import hewer_gain
 from .base import Bounds, Controller, ControllerConfig, ControlOut, normalize
 from .lqi import (
@@ -39,7 +40,8 @@ from .lqi import (
 from .rls import RLSState, rls_init, rls_update
 
 #: controller kind -> its functions (the loop looks a config's controller up here)
-REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.kind: pi.CONTROLLER}
+REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.kind: pi.CONTROLLER,
+                                   dmac_incr.Config.kind: dmac_incr.CONTROLLER}
 REGISTRY.update({baselines.RawConfig.kind: baselines.RAW,
                  baselines.RelativeConfig.kind: baselines.RELATIVE,
                  baselines.ScheduledConfig.kind: baselines.SCHEDULED})
@@ -60,6 +62,12 @@ PRESETS: dict[str, ControllerConfig] = {
     "pi-raw": baselines.RawConfig(anti_windup=True),
     "pi-normalized": baselines.RelativeConfig(anti_windup=True),
     "pi-scheduled": baselines.ScheduledConfig(anti_windup=True),
+    # incremental (velocity-form) DMAC: RLS on increments (no operating-point bias), the
+    # known-sign guard, frozen scaling, the error state weighted 30 (docs/controller.md §13)
+    "dmac-incr": dmac_incr.Config(error_weight=30.0),
+    # the same with a constant in the increment model: the drift a trajectory causes at
+    # constant input (docs/controller.md §13)
+    "dmac-incr-affine": dmac_incr.Config(error_weight=30.0, affine=True),
 }
 
 
@@ -78,4 +86,7 @@ __all__ = [
     "controller_of",
     "dare_residual", "dc_gain", "dmac", "dmac_gain", "hewer_gain", "lqi_augment", "lqi_gain",
     "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
+    "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "controller_of",
+    "dare_residual", "dc_gain", "dmac", "dmac_gain", "dmac_incr", "hewer_gain", "lqi_augment",
+    "lqi_gain", "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
 ]
