@@ -56,7 +56,7 @@ def effects_config(spec: dict) -> EffectsConfig:
         actuator=bool(e["actuator"]), actuator_delay=int(e["actuator_delay_steps"]),
         fuel_lag=bool(e["fuel_lag"]), sensors=bool(e["sensors"]),
         sensor_delay=tuple(int(d) for d in e["sensor_delay_steps"]),
-        faults=tuple(e["faults"]))
+        faults=tuple(e["faults"]), bounds_model=e.get("bounds_model", "nominal"))
 
 
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
@@ -101,14 +101,15 @@ def profiles(spec: dict, cases: pd.DataFrame):
 #: case-table column -> EffectParams field (per channel: three columns)
 _EFFECT_COLUMNS = {"tau_a_s": "tau_a", "rate_mm_s": "rate", "k_e": "k_e",
                    "kappa_m2_s": "kappa", "beta": "beta", "fault_step": "fault_step",
-                   "fault_ke": "fault_ke", "fault_throat": "fault_throat"}
+                   "fault_ke": "fault_ke", "fault_throat": "fault_throat",
+                   "model_alpha": "model_alpha", "model_eta_c": "model_eta_c"}
 _CHANNEL_COLUMNS = {"noise": ("noise_p_t4", "noise_X_CO", "noise_thrust"),
                     "tau_s": ("tau_p_t4_s", "tau_X_CO_s", "tau_thrust_s")}
 
 
 def effect_params(spec: dict, cases: pd.DataFrame):
     """The per-case :class:`EffectParams` of a case table (None without effects)."""
-    if not effects_config(spec).dynamic:
+    if not effects_config(spec).needs_params:
         return None
     vals = {field: cases[col].to_numpy(float) for col, field in _EFFECT_COLUMNS.items()
             if col in cases}

@@ -33,7 +33,7 @@ STREAMS = {"alpha": 1, "eta_c": 2, "altitude_m": 3, "lam": 4, "R_theta": 5, "R_1
            "altitude_end_m": 9, "mach_end": 10, "tau_a_s": 11, "rate_mm_s": 12, "k_e": 13,
            "kappa_m2_s": 14, "beta": 15, "noise_p_t4": 16, "noise_X_CO": 17, "noise_thrust": 18,
            "tau_p_t4_s": 19, "tau_X_CO_s": 20, "tau_thrust_s": 21, "fault_step": 22,
-           "fault_ke": 23, "fault_throat": 24}
+           "fault_ke": 23, "fault_throat": 24, "model_alpha": 25, "model_eta_c": 26}
 
 #: the columns the engine's ``run_chunk`` reads, in order
 ENGINE_COLUMNS = ("case_id", "seed", "alpha", "eta_c", "altitude_m", "commands_N",

@@ -165,11 +165,16 @@ EFFECT_PARAMS: dict[str, tuple[float, float | None, float | None, bool, str, str
     "fault_step": (500.0, 0.0, 1e7, False, "steps", "faults"),
     "fault_ke": (1.0, 0.0, 10.0, True, "", "effectiveness"),
     "fault_throat": (0.0, -0.5, 0.5, False, "", "throat"),
+    # the normalization bounds' own model (effects.bounds_model = "model", docs/dynamics.md §4.1)
+    "model_alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, "",
+                    "bounds_model"),
+    "model_eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, "",
+                    "bounds_model"),
 }
 TRAJECTORIES = ("constant", "ramp", "table")
 _EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "knots": int,
                 "actuator": bool, "actuator_delay_steps": int, "fuel_lag": bool, "sensors": bool,
-                "sensor_delay_steps": list, "faults": list}
+                "sensor_delay_steps": list, "faults": list, "bounds_model": str}
 
 #: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
 SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
@@ -544,6 +549,13 @@ def _resolve_effects(raw, steps: int) -> dict:
         raise BadInput("effects.trajectory", out["trajectory"], "one of " + ", ".join(TRAJECTORIES))
     if out["bounds"] not in ("follow", "frozen"):
         raise BadInput("effects.bounds", out["bounds"], "one of follow, frozen")
+    if "bounds_model" in val:  # recorded only where given (older specs keep their hash)
+        from sfrj.physics.effects import BOUNDS_MODELS
+
+        if val["bounds_model"] not in BOUNDS_MODELS:
+            raise BadInput("effects.bounds_model", val["bounds_model"],
+                           "one of " + ", ".join(BOUNDS_MODELS))
+        out["bounds_model"] = val["bounds_model"]
     if not 2 <= out["knots"] <= 1000:
         raise BadInput("effects.knots", out["knots"], "an integer in [2, 1000]")
     if not 0 <= out["actuator_delay_steps"] <= 100:
@@ -590,6 +602,8 @@ def effect_needs(effects: dict | None) -> set[str]:
     if not effects:
         return set()
     needs = {k for k in ("actuator", "fuel_lag", "sensors") if effects[k]}
+    if effects.get("bounds_model") == "model":
+        needs.add("bounds_model")
     if effects["trajectory"] == "ramp":
         needs.add("ramp")
     if effects["faults"]:
@@ -663,7 +677,9 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
             switch = {"ramp": 'effects.trajectory = "ramp"',
                       "effectiveness": 'effects.faults = ["effectiveness"]',
                       "throat": 'effects.faults = ["throat"]',
-                      "faults": "effects.faults (non-empty)"}.get(need, f"effects.{need} = true")
+                      "faults": "effects.faults (non-empty)",
+                      "bounds_model": 'effects.bounds_model = "model"'}.get(
+                          need, f"effects.{need} = true")
             raise BadInput(f"params.{name}", params[name], f"used only with {switch}")
     _unknown("params.", params, [*PARAMS, *active])
     spec["params"] = {name: _resolve_param(name, params.get(name, PARAMS[name][0]))

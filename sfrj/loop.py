@@ -131,12 +131,14 @@ def make_cases(*, command, altitude=None, mach=None, alpha=ALPHA_NOMINAL,
                       jnp.asarray(case_id, jnp.uint32), effects, *profiles)
 
 
-def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig) -> Bounds:
+def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig, model=None) -> Bounds:
     """Fixed a-priori min-max bounds of [p_t4, X_CO, thrust]: the plant at the case's altitude
     and Mach with *nominal* alpha and eta_c (the controller does not know the true values), over
-    the cowl travel x burn corners (docs/controller.md §2: never running min/max)."""
-    nominal = make_params(params.altitude, params.mach, ALPHA_NOMINAL, ETA_C_NOMINAL,
-                          params.T_t0_override)
+    the cowl travel x burn corners (docs/controller.md §2: never running min/max). ``model``:
+    ``(alpha, eta_c)`` of the model the bounds come from instead of the nominal ones
+    (``EffectsConfig.bounds_model``, docs/dynamics.md §4.1)."""
+    alpha, eta_c = (ALPHA_NOMINAL, ETA_C_NOMINAL) if model is None else model
+    nominal = make_params(params.altitude, params.mach, alpha, eta_c, params.T_t0_override)
     r0 = jnp.array([R0_MIN, R0_MIN, R0_MAX, R0_MAX])
     r3 = jnp.array([R3_INITIAL, R3_MAX, R3_INITIAL, R3_MAX])
     o = plant.solve(nominal, r0, r3, eq, pcfg)
@@ -240,14 +242,20 @@ def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
     fxc = cfg.effects
     pr = case.params
     knots = None
+    model = None  # the nominal model: the bounds exactly as without bounds_model
+    if fxc.bounds_model == "true":
+        model = (pr.alpha, pr.eta_c)
+    elif fxc.bounds_model == "model":
+        model = (case.effects.model_alpha, case.effects.model_eta_c)
     if fxc.trajectory:
         ks = knot_steps(cfg.n_steps, fxc.knots)
-        env = jax.vmap(lambda k: envelope_bounds(params_at(pr, case, k), eq, cfg.plant))(ks)
+        env = jax.vmap(lambda k: envelope_bounds(params_at(pr, case, k), eq, cfg.plant,
+                                                 model))(ks)
         knots = (jnp.asarray(ks, jnp.float64), env.lo, env.hi)
         envelope = Bounds(env.lo[0], env.hi[0])
         pr0 = params_at(pr, case, 0)
     else:
-        envelope = envelope_bounds(pr, eq, cfg.plant)
+        envelope = envelope_bounds(pr, eq, cfg.plant, model)
         pr0 = pr
     first = plant.solve(pr0, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)  # cold start at k = 0
     y0 = measured(first)
@@ -324,7 +332,7 @@ def _summary(hist: StepOut, bounds: Bounds) -> RunSummary:
 def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     ccfg, fxc = cfg.controller, cfg.effects
     ctrl = controller_of(ccfg)
-    if fxc.dynamic and cases.effects is None:
+    if fxc.needs_params and cases.effects is None:
         raise ValueError("LoopConfig.effects turns an effect on, but the cases carry no effect "
                          "magnitudes: make_cases(..., effects=dict(...))")
     if fxc.trajectory and cases.altitude_profile is None:

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 
 FAULTS = ("effectiveness", "stuck", "throat")
+BOUNDS_MODELS = ("nominal", "true", "model")
 N_CHANNELS = 3  # p_t4, X_CO, thrust
 
 
@@ -50,6 +51,10 @@ class EffectsConfig:
     sensors : sensor lag, delay and noise on (p_t4, X_CO, thrust)
     sensor_delay : per channel integer delay [steps]
     faults : subset of ``FAULTS`` active from each case's ``fault_step``
+    bounds_model : the model the normalization bounds come from (docs/dynamics.md §4.1):
+        'nominal' (nominal alpha and eta_c: the designer's a-priori model), 'true' (the case's
+        own alpha and eta_c: a perfect model) or 'model' (per-case ``model_alpha``,
+        ``model_eta_c`` of :class:`EffectParams`: a deliberately wrong one)
     """
 
     trajectory: bool = False
@@ -61,8 +66,12 @@ class EffectsConfig:
     sensors: bool = False
     sensor_delay: tuple[int, int, int] = (0, 0, 0)
     faults: tuple[str, ...] = ()
+    bounds_model: str = "nominal"
 
     def __post_init__(self):
+        if self.bounds_model not in BOUNDS_MODELS:
+            raise ValueError(f"bounds_model must be one of {', '.join(BOUNDS_MODELS)}, got "
+                             f"{self.bounds_model!r}")
         if len(self.sensor_delay) != N_CHANNELS:
             raise ValueError("sensor_delay needs one delay per channel (p_t4, X_CO, thrust)")
         if self.bounds not in ("follow", "frozen"):
@@ -84,6 +93,12 @@ class EffectsConfig:
         """Whether any effect with a state, or a fault, is on."""
         return self.actuator or self.fuel_lag or self.sensors or bool(self.faults)
 
+    @property
+    def needs_params(self) -> bool:
+        """Whether the cases must carry :class:`EffectParams` (a dynamic effect, or bounds
+        from a per-case model)."""
+        return self.dynamic or self.bounds_model == "model"
+
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
@@ -102,6 +117,8 @@ class EffectParams:
     fault_step : step of the fault [-] (a float holding an integer)
     fault_ke : effectiveness factor after the fault [-]
     fault_throat : relative throat-radius change after the fault [-]
+    model_alpha, model_eta_c : the normalization bounds' model with ``bounds_model = 'model'``
+        [m/s/Pa^n, -] (nominal by default)
     """
 
     tau_a: jax.Array = 0.0
@@ -114,6 +131,8 @@ class EffectParams:
     fault_step: jax.Array = jnp.inf
     fault_ke: jax.Array = 1.0
     fault_throat: jax.Array = 0.0
+    model_alpha: jax.Array = 4.44e-7  # = params.ALPHA_NOMINAL (effects imports no model)
+    model_eta_c: jax.Array = 0.75  # = params.ETA_C_NOMINAL
 
 
 def make_effect_params(n: int, **values) -> EffectParams:
@@ -121,7 +140,7 @@ def make_effect_params(n: int, **values) -> EffectParams:
     base = EffectParams()
     out = {}
     for name in ("tau_a", "rate", "k_e", "kappa", "beta", "noise", "tau_s", "fault_step",
-                 "fault_ke", "fault_throat"):
+                 "fault_ke", "fault_throat", "model_alpha", "model_eta_c"):
         v = jnp.asarray(values.pop(name, getattr(base, name)), jnp.float64)
         shape = (n, N_CHANNELS) if name in ("noise", "tau_s") else (n,)
         out[name] = jnp.broadcast_to(v, shape)
