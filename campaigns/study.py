@@ -27,8 +27,9 @@ _BASE = {
     "commands": {"rule": "fixed", "values_N": [100.0]},
 }
 
-#: effect -> (description, spec overrides over _BASE, swept key, values, unit); the first value
-#: is "no effect" (or the nominal), so each curve starts where the quasi-static plant is
+#: effect -> (description, spec overrides over _BASE, swept key, values, unit, and the value
+#: without the effect, ``nominal``: the first value unless given), each curve starting at the
+#: weakest (or absent) effect
 EFFECTS: dict[str, dict] = {
     "actuator-lag": {
         "what": "cowl actuator time constant tau_a (first-order lag, no rate limit)",
@@ -37,7 +38,8 @@ EFFECTS: dict[str, dict] = {
     "effectiveness": {
         "what": "cowl effectiveness k_e (unknown gain of the actuator)",
         "spec": {"effects": {"actuator": True}},
-        "key": "params.k_e", "values": [0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 10.0], "unit": ""},
+        "key": "params.k_e", "values": [0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 10.0], "unit": "",
+        "nominal": 1.0},
     "actuator-delay": {
         "what": "pure delay of the cowl command",
         "spec": {"effects": {"actuator": True}},
@@ -156,7 +158,7 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
         values = EFFECTS[e]["values"]
         es = summary["effects"][e] = {
             "what": EFFECTS[e]["what"], "key": EFFECTS[e]["key"], "unit": EFFECTS[e]["unit"],
-            "values": values, "rows": rows,
+            "values": values, "nominal": EFFECTS[e].get("nominal", values[0]), "rows": rows,
             "holds_up_to": {ctrl: thresholds([r for r in rows if r["controller"] == ctrl],
                                              values) for ctrl in controllers}}
         figure(es, e, out / "figures" / f"{e}.png")
@@ -167,15 +169,15 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
                      for r in _rows(f, [name, "controller_options_gain_scale"])]
             es["pi_family"] = {
                 "controller": PI_FAMILY[0], "rows": frows,
-                "points": [_plane_point(frows, values, "gain_scale", g)
+                "points": [_plane_point(frows, values, "gain_scale", g, es["nominal"])
                            for g in PI_FAMILY[1]]}
             if PI_FAMILY[0] in controllers:  # x 1 is the main sweep's own pi-raw
-                one = _plane_point(rows, values, "controller", PI_FAMILY[0])
+                one = _plane_point(rows, values, "controller", PI_FAMILY[0], es["nominal"])
                 one = {"gain_scale": 1.0, **{k: v for k, v in one.items() if k != "controller"}}
                 es["pi_family"]["points"] = sorted(es["pi_family"]["points"] + [one],
                                                    key=lambda p: -p["gain_scale"])
-            es["adaptive_points"] = [_plane_point(rows, values, "controller", ctrl)
-                                     for ctrl in controllers]
+            es["adaptive_points"] = [_plane_point(rows, values, "controller", ctrl,
+                                                  es["nominal"]) for ctrl in controllers]
             tradeoff_figure(es, e, out / "figures" / f"{e}-tradeoff.png")
     _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
     lines = ["effect,controller,holds_up_to,unit"]
@@ -186,11 +188,11 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
     return summary
 
 
-def _plane_point(rows: list[dict], values: list, key: str, which) -> dict:
-    """One point of the trade-off plane: the nominal median settle step (at the first value,
-    the effect's absence) and the largest tolerated magnitude (:func:`thresholds`)."""
+def _plane_point(rows: list[dict], values: list, key: str, which, nominal) -> dict:
+    """One point of the trade-off plane: the median settle step without the effect (at its
+    ``nominal`` value) and the largest tolerated magnitude (:func:`thresholds`)."""
     mine = [r for r in rows if r[key] == which]
-    first = next((r for r in mine if r["value"] == values[0]), None)
+    first = next((r for r in mine if r["value"] == nominal), None)
     return {key: which, "nominal_settle_step": None if first is None else
             first["settle_step_median"], "holds_up_to": thresholds(mine, values)}
 
@@ -220,7 +222,7 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
             ax.plot(p["nominal_settle_step"], y(p), "o", ms=8, label=p["controller"])
     ax.set_yticks(range(-1, len(values)), ["fails"] + [f"{v:g}" for v in values])
     unit = es["unit"]
-    ax.set(xlabel="nominal median settle step (no effect)",
+    ax.set(xlabel=f"median settle step without the effect ({es['key']} = {es['nominal']:g})",
            ylabel="largest magnitude held at 95 %" + (f" [{unit}]" if unit else ""),
            title=f"{effect}: speed against robustness")
     ax.legend(fontsize=8)
