@@ -23,7 +23,6 @@ import numpy as np
 import pandas as pd
 
 from . import spec as specmod
-from .analysis import analyze_chunk
 from .sampling import engine_columns, sample_cases
 
 #: resolved-spec keys that do not change the compiled batch (they are per-case columns, or
@@ -66,7 +65,7 @@ def _bucket(n: int, full: int) -> int:
 def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
     """Sample, simulate and analyze chunk ``index`` of a grid campaign: ``(index, cases,
     histories | None)``, as :func:`campaigns.runner.compute_chunk`."""
-    from .runner import _engine, reachable_fn
+    from .runner import _engine, analyze_result, reachable_fn
 
     engine = _engine()
     ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
@@ -98,13 +97,7 @@ def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
             rows = pd.concat([rows, filler], ignore_index=True)
         res = engine.run_chunk(cs, rows, keep_histories=keep)
         cases = res.cases.iloc[:n].reset_index(drop=True)
-        c = cs["convergence"]
-        cases = analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
-                              tol=c["tol"], window=c["window"],
-                              stop_at_burnout=cs["stop_at_burnout"],
-                              dt=float(cs.get("dt_s", 0.05)), r_0=res.r_0[:n],
-                              rate_limited=None if res.rate_limited is None
-                              else res.rate_limited[:n])
+        cases = analyze_result(cs, cases, res, n)
         case_parts.append(cases)
         if keep and res.histories is not None:
             h = res.histories

@@ -141,18 +141,22 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
     for col in inputs.columns:          # our own columns (sweep), which the engine never sees
         if col not in cases.columns:
             cases[col] = inputs[col].to_numpy()
-    c = spec["convergence"]
-    cases = analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
-                          tol=c["tol"], window=c["window"],
-                          stop_at_burnout=spec["stop_at_burnout"],
-                          dt=float(spec.get("dt_s", 0.05)), r_0=res.r_0[:n],
-                          rate_limited=None if res.rate_limited is None
-                          else res.rate_limited[:n])
+    cases = analyze_result(spec, cases, res, n)
     hist = None
     if keep and res.histories is not None:
         h = res.histories
         hist = h[h["case_id"].isin(ids)].reset_index(drop=True)
     return index, cases, hist
+
+
+def analyze_result(spec: dict, cases, res, n: int):
+    """The convergence columns and metrics (campaigns.analysis) of the first ``n`` rows of the
+    engine's result ``res`` for ``cases``, by ``spec``'s convergence rule."""
+    c = spec["convergence"]
+    return analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
+                         tol=c["tol"], window=c["window"], stop_at_burnout=spec["stop_at_burnout"],
+                         dt=float(spec.get("dt_s", 0.05)), r_0=res.r_0[:n],
+                         rate_limited=None if res.rate_limited is None else res.rate_limited[:n])
 
 
 def _concat(frames):

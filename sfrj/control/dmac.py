@@ -134,19 +134,25 @@ def observe(k, consts: Consts, state: State, y, command, envelope, cfg: Config):
     return state._replace(rls=est), obs
 
 
+def batch_gain(Theta, Q, R, K, g_ref, cfg):
+    """The LQI gain of the identified models of the whole BATCH: the SDA reference with its
+    acceptance test (``cfg.gain == "sda"``) or the warm Hewer iteration with its certificate;
+    ``(GainResult, g_ref)``, the reference DC gain updated where a gain was accepted. Shared by
+    the incremental DMAC (:mod:`sfrj.control.dmac_incr`)."""
+    if cfg.gain == "sda":
+        g = jax.vmap(lambda th, q, r, k: lqi.dmac_gain(
+            th, C_OUT, q, r, k, n_xi=N_XI, sign_guard=cfg.sign_guard, iters=cfg.sda_iters))(
+            Theta, Q, R, K)
+        return g, jnp.where(g.accepted, g.dc_gain, g_ref)
+    return _hewer.hewer_gain(Theta, C_OUT, Q, R, K, g_ref, n_xi=N_XI, sign_guard=cfg.sign_guard,
+                             iters=cfg.sda_iters)
+
+
 def design(consts: Consts, state: State, obs: Obs, cfg: Config):
     """The gain for the whole BATCH (every leaf with a leading case axis)."""
     if cfg.gain == "none":
         return state, obs
-    Theta = state.rls.Theta
-    if cfg.gain == "sda":
-        g = jax.vmap(lambda th, q, r, k: lqi.dmac_gain(
-            th, C_OUT, q, r, k, n_xi=N_XI, sign_guard=cfg.sign_guard, iters=cfg.sda_iters))(
-            Theta, consts.Q, consts.R, state.K)
-        g_ref = jnp.where(g.accepted, g.dc_gain, state.g_ref)
-    else:
-        g, g_ref = _hewer.hewer_gain(Theta, C_OUT, consts.Q, consts.R, state.K, state.g_ref,
-                                     n_xi=N_XI, sign_guard=cfg.sign_guard, iters=cfg.sda_iters)
+    g, g_ref = batch_gain(state.rls.Theta, consts.Q, consts.R, state.K, state.g_ref, cfg)
     # Variant A uses the fresh gain now; Variant B uses the carried one (from k-1)
     K_use = g.K if cfg.timing == "paper" else state.K
     return (state._replace(K=g.K, g_ref=g_ref),

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from ..physics.params import U_MAX, U_MIN
-from . import _hewer, lqi, rls
+from . import dmac, lqi, rls
 from .base import (
     N_XI,
     Bounds,
@@ -47,7 +47,6 @@ from .base import (
     initial_bounds,
     normalized_error,
 )
-from .dmac import C_OUT
 
 
 @dataclass(frozen=True)
@@ -202,16 +201,9 @@ def observe(k, consts: Consts, state: State, y, command, envelope, cfg: Config):
 
 
 def design(consts: Consts, state: State, obs: Obs, cfg: Config):
-    """The gain of the increment model for the whole BATCH (leading case axis)."""
-    Theta = state.rls.Theta
-    if cfg.gain == "sda":
-        g = jax.vmap(lambda th, q, r, k: lqi.dmac_gain(
-            th, C_OUT, q, r, k, n_xi=N_XI, sign_guard=cfg.sign_guard, iters=cfg.sda_iters))(
-            Theta, consts.Q, consts.R, state.K)
-        g_ref = jnp.where(g.accepted, g.dc_gain, state.g_ref)
-    else:
-        g, g_ref = _hewer.hewer_gain(Theta, C_OUT, consts.Q, consts.R, state.K, state.g_ref,
-                                     n_xi=N_XI, sign_guard=cfg.sign_guard, iters=cfg.sda_iters)
+    """The gain of the increment model for the whole BATCH (leading case axis): the same
+    gain machinery as DMAC's (:func:`sfrj.control.dmac.batch_gain`)."""
+    g, g_ref = dmac.batch_gain(state.rls.Theta, consts.Q, consts.R, state.K, state.g_ref, cfg)
     return (state._replace(K=g.K, g_ref=g_ref),
             obs._replace(K_use=g.K, accepted=g.accepted, dc_gain=g.dc_gain))
 
