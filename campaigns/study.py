@@ -60,6 +60,12 @@ EFFECTS: dict[str, dict] = {
                  "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
         "key": "params.altitude_end_m", "values": [23000.0, 26000.0, 30000.0, 33000.0, 36000.0],
         "unit": "m"},
+    "wrong-model": {
+        "what": "normalization bounds from a wrong combustion model: the bounds' alpha, x1 to x3 "
+                "the nominal (the plant's alpha ~ N(4.44e-7, 4.44e-8))",
+        "spec": {"effects": {"bounds_model": "model"}},
+        "key": "params.model_alpha", "values": [4.44e-7, 6.66e-7, 8.88e-7, 1.332e-6],
+        "unit": "m/s/Pa^n"},
     "effectiveness-fault": {
         "what": "cowl effectiveness lost at step 500 (k_e x fault_ke)",
         "spec": {"effects": {"faults": ["effectiveness"]}, "params": {"fault_step": 500.0}},
