@@ -60,6 +60,30 @@ EFFECTS: dict[str, dict] = {
                  "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
         "key": "params.altitude_end_m", "values": [23000.0, 26000.0, 30000.0, 33000.0, 36000.0],
         "unit": "m"},
+    "climb-frozen": {
+        "what": "the climb of 'climb' with the normalization bounds frozen at step 0 (effects.bounds "
+                "= frozen): what the controllers' robustness owes to bounds that follow the flight "
+                "condition",
+        "spec": {"effects": {"trajectory": "ramp", "bounds": "frozen"},
+                 "params": {"altitude_m": 23000.0},
+                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
+        "key": "params.altitude_end_m", "values": [23000.0, 26000.0, 30000.0, 33000.0, 36000.0],
+        "unit": "m"},
+    "descent": {
+        "what": "descent from 36 km to the end altitude over the run, command at 40 % of the "
+                "reachable range along it, bounds following the flight condition",
+        "spec": {"effects": {"trajectory": "ramp"},
+                 "params": {"altitude_m": 36000.0},
+                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
+        "key": "params.altitude_end_m", "values": [36000.0, 32000.0, 28000.0, 23000.0],
+        "unit": "m"},
+    "descent-frozen": {
+        "what": "the descent of 'descent' with the normalization bounds frozen at step 0",
+        "spec": {"effects": {"trajectory": "ramp", "bounds": "frozen"},
+                 "params": {"altitude_m": 36000.0},
+                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
+        "key": "params.altitude_end_m", "values": [36000.0, 32000.0, 28000.0, 23000.0],
+        "unit": "m"},
     "wrong-model": {
         "what": "normalization bounds from a wrong combustion model: the bounds' alpha, x1 to x3 "
                 "the nominal (the plant's alpha ~ N(4.44e-7, 4.44e-8))",
