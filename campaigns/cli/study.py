@@ -46,6 +46,34 @@ def _adaptation(args) -> int:
     return 0
 
 
+def _mechanisms(args) -> int:
+    import time
+
+    from ..errors import BadInput
+    from ..mechanisms import run_mechanisms
+    from ._output import emit_json
+
+    for field, v, lo in (("--draws", args.draws, 1), ("--steps", args.steps, 60)):
+        if v < lo:
+            raise BadInput(field, v, f"an integer >= {lo}")
+    t0 = time.perf_counter()
+    s = run_mechanisms(args.out, effects=_list(args.effects) if args.effects else None,
+                       draws=args.draws, steps=args.steps, seed=args.seed,
+                       progress=not args.no_progress)
+    s["wall_s"] = time.perf_counter() - t0
+    if args.json:
+        emit_json(s)
+        return 0
+    print(f"mechanisms: {args.draws} draws x {args.steps} steps; {s['wall_s']:.0f} s; figures in "
+          f"{args.out}/figures")
+    for e, v in s["effects"].items():
+        res = ", ".join(f"{c} {'ok' if o['converged'] else 'failed'}"
+                        for c, o in v["outcome"].items())
+        print(f"  {e:<22} draw {v['draw']}: {res}")
+    sys.stdout.flush()
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("study", help="multi-campaign studies (the adaptation study)")
     st = p.add_subparsers(dest="study_cmd", required=True)
@@ -65,3 +93,14 @@ def register(sub) -> None:
     a.add_argument("--no-progress", action="store_true")
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=_adaptation)
+    m = st.add_parser("mechanisms", help="history plots of the study's mechanisms, one per effect")
+    m.add_argument("--out", required=True, metavar="DIR", help="results directory")
+    m.add_argument("--draws", type=int, default=8,
+                   help="the study's first draws to rerun with histories")
+    m.add_argument("--steps", type=int, default=1000, help="controller steps per case")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--effects", default=None,
+                   help="comma-separated effects (default all: campaigns.mechanisms.MECHANISMS)")
+    m.add_argument("--no-progress", action="store_true")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=_mechanisms)
