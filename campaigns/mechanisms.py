@@ -12,7 +12,8 @@ random numbers: every stream takes the draw index, docs/studies.md §1). It then
 draw where the loser fails on a feasible case and the winner converges (draw 0 if there is
 none, which the figure and ``mechanisms.json`` say), and plots for each controller on that draw:
 
-1. the true thrust and the command (with the 1 % band of the convergence test);
+1. the relative tracking error of the true thrust, |F - r| / r, on a log axis (floored at 1e-7),
+   with the 1 % band of the convergence test;
 2. the cowl command u [mm];
 3. the identified DC gain of each DMAC (normalized thrust per mm, on a symmetric-log axis; its
    ``dc_gain`` history) and, where the normalization bounds stay those of step 0 and the flight
@@ -194,7 +195,9 @@ def figure(c, effect: str, chosen, info: dict, path: Path) -> Path:
         t = h["t_s"].to_numpy()
         tag = "converged" if case["converged"] else "failed"
         label = f"{case['controller']} ({tag})"
-        axes[0].plot(t, h["thrust_N"], color=color, lw=1, label=label)
+        err = np.abs(h["thrust_N"].to_numpy() - h["command_N"].to_numpy()) / np.abs(
+            h["command_N"].to_numpy())
+        axes[0].plot(t, np.maximum(err, 1e-7), color=color, lw=0.8, label=label)
         axes[1].plot(t, h["u"], color=color, lw=1, label=label)
         g = h["dc_gain"].to_numpy()
         if np.isfinite(g).any():
@@ -203,15 +206,10 @@ def figure(c, effect: str, chosen, info: dict, path: Path) -> Path:
             if s is not None and not slope_drawn:
                 axes[2].plot(t, s, "k--", lw=1, label="nominal plant's local slope")
                 slope_drawn = True
-    h0 = hist[hist["case_id"] == ids[0]].sort_values("k")
-    cmd = h0["command_N"].to_numpy()
-    t0 = h0["t_s"].to_numpy()
-    axes[0].plot(t0, cmd, "k--", lw=0.8, label="command")
-    axes[0].fill_between(t0, 0.99 * cmd, 1.01 * cmd, color="k", alpha=0.12, lw=0,
-                         label="1 % band")
-    lo, hi = np.nanmin(cmd), np.nanmax(cmd)
-    axes[0].set_ylim(lo - 0.6 * max(hi - lo, 0.3 * hi), hi + 0.6 * max(hi - lo, 0.3 * hi))
-    axes[0].set_ylabel("true thrust [N]")
+    axes[0].axhline(0.01, color="k", ls="--", lw=0.8, label="1 % (the convergence band)")
+    axes[0].set_yscale("log")
+    axes[0].set_ylim(1e-7, 2.0)
+    axes[0].set_ylabel("|F - r| / r (true thrust)")
     axes[1].set_ylabel("cowl command u [mm]")
     axes[2].set_yscale("symlog", linthresh=1e-2)
     axes[2].set_ylabel("DC gain [1/mm] (normalized)")
