@@ -9,8 +9,9 @@ controllers compared and the *loser* (the controller whose failure the figure sh
 :func:`campaigns.study.effect_spec` with the swept key fixed at that magnitude, ``draws`` draws
 x the controllers, histories kept) under ``OUT/<effect>``; draw i is the study's draw i (common
 random numbers: every stream takes the draw index, docs/studies.md §1). It then picks the first
-draw where the loser fails on a feasible case and the winner converges (draw 0 if there is
-none, which the figure and ``mechanisms.json`` say), and plots for each controller on that draw:
+draw where the loser fails on a feasible case and the winner converges (if there is none, the
+first draw where the winner converges, else draw 0, which the figure and ``mechanisms.json``
+say), and plots for each controller on that draw:
 
 1. the relative tracking error of the true thrust, |F - r| / r, on a log axis (floored at 1e-7),
    with the 1 % band of the convergence test;
@@ -44,9 +45,9 @@ MECHANISMS: dict[str, dict] = {
         "shows": "k_e x 6: pi's loop gain is 6x its tuning (oscillation); dmac's positional "
                  "model fits a secant; the increment model identifies the local slope"},
     "sensor-noise": {
-        "value": 0.02, "controllers": ["pi", "dmac", "dmac-incr-affine"],
-        "loser": "dmac", "winner": "dmac",
-        "shows": "2 % thrust noise: the measurement noise reaches the cowl through the loop gain"},
+        "value": 0.01, "controllers": ["pi", "dmac", "dmac-incr-affine"],
+        "loser": "pi", "winner": "dmac",
+        "shows": "1 % thrust noise: the measurement noise reaches the cowl through the loop gain"},
     "actuator-lag": {
         "value": 0.4, "controllers": ["pi", "dmac", "dmac-paper", "dmac-incr-affine"],
         "loser": "dmac-paper", "winner": "pi",
@@ -100,15 +101,18 @@ def mechanism_spec(effect: str, draws: int, steps: int, seed: int = 0) -> dict:
 
 
 def _pick_draw(cases, loser: str, winner: str) -> tuple[int, bool]:
-    """The first draw where ``loser`` fails a feasible case and ``winner`` converges; (0, False)
-    if there is none."""
+    """The first draw where ``loser`` fails a feasible case and ``winner`` converges, and True;
+    else the first draw where ``winner`` converges a feasible case (draw 0 if none), and
+    False."""
     lo = cases[cases["controller"] == loser].set_index("draw")
     wi = cases[cases["controller"] == winner].set_index("draw")
     for d in sorted(lo.index):
         if bool(lo.at[d, "feasible"]) and not bool(lo.at[d, "converged"]) and bool(
                 wi.at[d, "converged"]):
             return int(d), True
-    return 0, False
+    ok = [d for d in sorted(wi.index) if bool(wi.at[d, "feasible"]) and bool(
+        wi.at[d, "converged"])]
+    return (int(ok[0]) if ok else 0), False
 
 
 def _slope_table():
@@ -218,7 +222,8 @@ def figure(c, effect: str, chosen, info: dict, path: Path) -> Path:
         ax.legend(fontsize=7, loc="best")
     e = EFFECTS[effect]
     pick = (f"draw {info['draw']}" + ("" if info["loser_fails_here"] else
-                                      f" (no draw where {info['loser']} fails)"))
+                                      f" (no draw where {info['loser']} fails and "
+                                      f"{info['winner']} converges)"))
     head = (f"{effect}: {e['key']} = {info['value']:g}; {pick}: alpha = {info['alpha']:.3g}, "
             f"eta_c = {info['eta_c']:.3f}")
     fig.suptitle("\n".join([head, *textwrap.wrap(info["shows"], 110)]), fontsize=9)

@@ -46,7 +46,8 @@ def test_chosen_draw_follows_the_rule(mech):
     wi = cases[cases["controller"] == info["winner"]].set_index("draw")
     hits = [d for d in sorted(lo.index) if lo.at[d, "feasible"] and not lo.at[d, "converged"]
             and wi.at[d, "converged"]]
-    assert info["draw"] == (hits[0] if hits else 0)
+    wins = [d for d in sorted(wi.index) if wi.at[d, "feasible"] and wi.at[d, "converged"]]
+    assert info["draw"] == (hits[0] if hits else wins[0] if wins else 0)
     assert info["loser_fails_here"] == bool(hits)
     chosen = cases[cases["draw"] == info["draw"]]
     for _, r in chosen.iterrows():
