@@ -16,6 +16,7 @@ alone, and an unwritable location just leaves the cache off. Only programs that 
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from pathlib import Path
 
 MIN_COMPILE_S = 1.0
@@ -67,7 +68,19 @@ TRACED_PACKAGES = ("sfrj", "surrogate")
 #: executables kept (the least recently used beyond this are removed; ~4 MB each)
 MAX_EXECUTABLES = 32
 
-_memo: dict = {}
+#: compiled executables this process keeps in memory (least recently used evicted beyond this;
+#: ``SFRJ_EXE_MEMO`` overrides). The bound is what keeps a long process alive: an XLA CPU
+#: executable of the batched loop maps ~900 memory regions (its JIT code and data sections:
+#: 8 executables took a process from ~500 to ~8,400 entries of /proc/self/maps, and dropping
+#: them returned it to ~1,000), and Linux refuses new mappings beyond ``vm.max_map_count``
+#: (65,530 by default). An unbounded memo ran the adaptation study into "LLVM compilation error:
+#: Cannot allocate memory" and SIGSEGV/SIGABRT after ~70 executables, which is also the most
+#: likely cause of the SIGSEGV in ``backend_compile_and_load`` of one long pytest process
+#: (tests/run_files.py). An evicted executable is compiled again on its next use (from JAX's
+#: persistent cache, or the executable store): the same program, so the same results.
+MEMO_MAX = int(os.environ.get("SFRJ_EXE_MEMO", "24"))
+
+_memo: OrderedDict = OrderedDict()
 
 
 def executables_dir() -> Path | None:
@@ -141,6 +154,7 @@ def compiled(fn, args: tuple, static: tuple[int, ...] = (), *, store: bool = Tru
     """
     key = _key(fn, args, static)
     if key in _memo:
+        _memo.move_to_end(key)
         return _memo[key]
     where = executables_dir() if store else None
     path = where / f"{key}.exe" if where is not None else None
@@ -153,7 +167,21 @@ def compiled(fn, args: tuple, static: tuple[int, ...] = (), *, store: bool = Tru
             if fresh:
                 _store(path, exe)
     _memo[key] = exe
+    while len(_memo) > max(MEMO_MAX, 1):
+        _memo.popitem(last=False)
     return exe
+
+
+def release() -> None:
+    """Drop every executable this process keeps (the memo and JAX's own caches): their memory
+    mappings go back to the system (see :data:`MEMO_MAX`)."""
+    import gc
+
+    import jax
+
+    _memo.clear()
+    jax.clear_caches()
+    gc.collect()
 
 
 def _compile_bypassing_cache(fn, args):

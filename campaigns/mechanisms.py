@@ -151,7 +151,7 @@ def run_mechanisms(out, *, effects=None, draws: int = 8, steps: int = 1000, seed
                    progress: bool = True) -> dict:
     """Run each mechanism's campaign into ``OUT/<effect>``, plot its figure, write
     ``OUT/mechanisms.json``; return that summary."""
-    from . import api
+    from . import api, jaxcache
     from .errors import BadInput
     from .study import _json, _write_text
 
@@ -178,6 +178,7 @@ def run_mechanisms(out, *, effects=None, draws: int = 8, steps: int = 1000, seed
                                  "eta_c": float(chosen["eta_c"].iloc[0]),
                                  "outcome": outcome, "converged_of_draws": rates}
         figure(c, e, chosen, summary["effects"][e], out / "figures" / f"mechanism-{e}.png")
+        jaxcache.release()  # this effect's executables (campaigns/jaxcache.py, MEMO_MAX)
     _write_text(out / "mechanisms.json", json.dumps(summary, indent=1, default=_json))
     return summary
 

@@ -166,7 +166,7 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
     """Run every effect's sweep into ``out`` and write the summary, thresholds and figures;
     with ``pi_family`` also each effect's PI family (:data:`PI_FAMILY`) and the trade-off
     plane (``OUT/figures/<effect>-tradeoff.png``)."""
-    from . import api
+    from . import api, jaxcache
     from .errors import BadInput
     from .spec import CONTROLLERS
 
@@ -209,6 +209,7 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
             es["adaptive_points"] = [_plane_point(rows, values, "controller", ctrl,
                                                   es["nominal"]) for ctrl in controllers]
             tradeoff_figure(es, e, out / "figures" / f"{e}-tradeoff.png")
+        jaxcache.release()  # this effect's executables: their memory maps go back (jaxcache)
     _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
     lines = ["effect,controller,holds_up_to,unit"]
     for e, s in summary["effects"].items():

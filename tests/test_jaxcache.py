@@ -110,3 +110,34 @@ def test_second_process_skips_tracing_too(tmp_path):
     assert third.returncode == 0, third.stderr
     assert json.loads(third.stdout) == json.loads(first.stdout)
     assert all(f.stat().st_size > 1000 for f in stored)   # and stored again
+
+
+def test_the_executable_memo_is_bounded_and_eviction_changes_no_number(monkeypatch):
+    """The in-process memo keeps at most MEMO_MAX executables (least recently used evicted):
+    each CPU executable maps memory regions, and an unbounded memo ran a long study past the
+    kernel's vm.max_map_count (campaigns/jaxcache.py). An evicted executable, compiled again, gives
+    bitwise the same numbers; release() drops every kept executable and its mappings."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from campaigns import jaxcache
+
+    def maps() -> int:
+        with open("/proc/self/maps") as fh:
+            return sum(1 for _ in fh)
+
+    f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x) * jnp.exp(-x)) @ jnp.cos(x))
+    monkeypatch.setattr(jaxcache, "MEMO_MAX", 3)
+    monkeypatch.setattr(jaxcache, "_memo", type(jaxcache._memo)())
+    xs = [jnp.linspace(0.0, 1.0, n) for n in range(20, 30)]
+    first = np.asarray(jaxcache.compiled(f, (xs[0],), store=False)(xs[0]))
+    for x in xs[1:]:
+        jaxcache.compiled(f, (x,), store=False)(x)
+        assert len(jaxcache._memo) <= 3
+    # the first shape was evicted: compiled again, the same bits
+    again = np.asarray(jaxcache.compiled(f, (xs[0],), store=False)(xs[0]))
+    assert again.tobytes() == first.tobytes()
+    before = maps()
+    jaxcache.release()
+    assert len(jaxcache._memo) == 0 and maps() < before
