@@ -196,9 +196,11 @@ _TOP = {
     "design": object,
 }
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
-#: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12)
+#: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12;
+#: input_lags, output_lags: dmac-incr, integers in [1, 4], docs/controller.md §13.4)
 CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda")),
-                      "gain_scale": (float, None)}
+                      "gain_scale": (float, None), "input_lags": (int, None),
+                      "output_lags": (int, None)}
 MARGIN_MODES = ("width", "relative")
 _DIST_KEYS = {
     "normal": ("mean", "std"),
@@ -483,7 +485,26 @@ def _resolve_controller_options(raw) -> dict:
         if key == "gain_scale" and not value > 0.0:
             raise BadInput(field, value, "a number > 0")
         out[key] = value
+    _check_lags(out)
     return out
+
+
+def _check_lags(options: dict) -> None:
+    """``input_lags`` / ``output_lags`` (dmac-incr, docs/controller.md §13.4): integers in
+    [1, MAX_LAGS], and with ``gain = "hewer"`` (the default) a realized state of at most
+    HEWER_MAX_NZ = 3 output_lags + input_lags - 1 states."""
+    from sfrj.control import _hewer, dmac_incr
+
+    for key in ("input_lags", "output_lags"):
+        if key in options and not 1 <= options[key] <= dmac_incr.MAX_LAGS:
+            raise BadInput(f"controller_options.{key}", options[key],
+                           f"an integer in [1, {dmac_incr.MAX_LAGS}]")
+    n_z = 3 * options.get("output_lags", 1) + options.get("input_lags", 1) - 1
+    if options.get("gain", "hewer") == "hewer" and n_z > _hewer.HEWER_MAX_NZ:
+        key = "input_lags" if "input_lags" in options else "output_lags"
+        raise BadInput(f"controller_options.{key}", options[key],
+                       f"3 output_lags + input_lags - 1 <= {_hewer.HEWER_MAX_NZ} with gain = "
+                       "'hewer' (or controller_options.gain = 'sda')")
 
 
 #: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default

@@ -17,7 +17,9 @@ SciPy's), ``pi``, the baselines of :mod:`sfrj.control.baselines` (``pi-raw``,
 :mod:`sfrj.control.baselines`'s code used) and ``dmac-incr`` configs (the incremental DMAC of
 docs/controller.md §13: the RLS on increments, one forgetting factor or one per parameter,
 written out here in NumPy; the gain of the increment model from SciPy as for ``dmac``; the
-velocity-form law).
+velocity-form law), with ``output_lags`` / ``input_lags`` too (docs/controller.md §13.4: the
+regressor's histories, the realization built here in NumPy, its DC gain from the bordered
+determinant of the realization rather than the summed model's Cramer rule).
 """
 
 from __future__ import annotations
@@ -81,6 +83,60 @@ def scipy_gain(Theta, Q, R, K_prev, sign_guard: bool):
     return (K if ok else K_prev), ok, g
 
 
+def realize_lagged(Theta, n_y: int, n_u: int):
+    """``(A_ss, B_ss, C_ss)``: the realization of the lagged increment model Theta = [A_0 ..
+    A_{n_y-1}, B_0 .. B_{n_u-1} (, c)] on z = [dxi_k; ..; dxi_{k-n_y+1}; du_{k-1}; ..;
+    du_{k-n_u+1}] (docs/controller.md §13.4), in NumPy."""
+    n_z = N_XI * n_y + n_u - 1
+    A = np.zeros((n_z, n_z))
+    B = np.zeros((n_z, 1))
+    for i in range(n_y):
+        A[:N_XI, N_XI * i:N_XI * (i + 1)] = Theta[:, N_XI * i:N_XI * (i + 1)]
+        if i >= 1:
+            A[N_XI * i:N_XI * (i + 1), N_XI * (i - 1):N_XI * i] = np.eye(N_XI)
+    B[:N_XI, 0] = Theta[:, N_XI * n_y]
+    for j in range(1, n_u):  # slot of du_{k-j}
+        A[:N_XI, N_XI * n_y + j - 1] = Theta[:, N_XI * n_y + j]
+        if j == 1:
+            B[N_XI * n_y, 0] = 1.0
+        else:
+            A[N_XI * n_y + j - 1, N_XI * n_y + j - 2] = 1.0
+    C = np.zeros((1, n_z))
+    C[0, :N_XI] = _C[0]
+    return A, B, C
+
+
+def scipy_gain_ss(A, B, C, Q, R, K_prev, sign_guard: bool):
+    """:func:`scipy_gain` for any (A, B, C) of one input and one output."""
+    import scipy.linalg as sla
+
+    n = A.shape[0]
+    Aa = np.block([[A, np.zeros((n, 1))], [-C, np.ones((1, 1))]])
+    Ba = np.vstack([B, np.zeros((1, 1))])
+    M = np.eye(n) - A
+    den = np.linalg.det(M)
+    g = (-np.linalg.det(np.block([[M, B], [C, np.zeros((1, 1))]])) / den
+         if den != 0.0 else np.nan)
+    try:
+        X = sla.solve_discrete_are(Aa, Ba, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        return K_prev, False, g
+    S = R + Ba.T @ X @ Ba
+    BtXA = Ba.T @ X @ Aa
+    K = -np.linalg.solve(S, BtXA)
+    AtXA = Aa.T @ X @ Aa
+    corr = BtXA.T @ np.linalg.solve(S, BtXA)
+    res = np.linalg.norm(AtXA - X - corr + Q) / (
+        np.linalg.norm(AtXA) + np.linalg.norm(X) + np.linalg.norm(corr) + np.linalg.norm(Q))
+    rho = np.max(np.abs(np.linalg.eigvals(Aa + Ba @ K)))
+    ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(K)) and rho < 1.0
+              and res < RESIDUAL_TOL and np.linalg.norm(X) < X_NORM_CAP
+              and np.max(np.abs(K)) < K_MAX_CAP)
+    if sign_guard:
+        ok = ok and bool(np.isfinite(g) and g < 0.0)
+    return (K if ok else K_prev), ok, g
+
+
 def reference_slope(altitude, mach, ccfg) -> float:
     """s(h, M) [N/mm] of a ``pi-scheduled`` config: SciPy's linear interpolation of log(-s) on
     the config's grid, the point clipped into the grid (the edge held outside)."""
@@ -103,9 +159,12 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
     cold = jax.jit(lambda pr: plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant))
     env = jax.jit(lambda pr: loop.envelope_bounds(pr, eq, cfg.plant))
     n_cases, n_steps = cases.command.shape
+    n_y, n_u = getattr(ccfg, "output_lags", 1), getattr(ccfg, "input_lags", 1)
+    lagged = n_y > 1 or n_u > 1
+    n_z = N_XI * n_y + n_u - 1
     thrust = np.full((n_cases, n_steps), np.nan)
     u_hist = np.zeros((n_cases, n_steps))
-    K_hist = np.zeros((n_cases, n_steps, N_XI + 1))
+    K_hist = np.zeros((n_cases, n_steps, n_z + 1))
     acc_hist = np.zeros((n_cases, n_steps), bool)
     elapsed = 0.0
     for i in range(n_cases):
@@ -126,17 +185,21 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
             kp_s = ccfg.lp * ccfg.gain_scale / s_h
             ki_s = ccfg.li * ccfg.gain_scale / s_h
         incr = ccfg.kind == "dmac-incr"
-        n_reg = N_XI + 1 + int((dmac or incr) and ccfg.affine)
+        n_lin = N_XI * n_y + n_u  # the linear part of the regressor (N_XI + 1 without lags)
+        n_reg = n_lin + int((dmac or incr) and ccfg.affine)
         Theta, P = np.zeros((N_XI, n_reg)), np.eye(n_reg) / float(case.R_theta)
         lam = float(case.lam)
-        Q, R = float(case.R_1) * np.eye(N_XI + 1), np.array([[float(case.R_2)]])
-        K = np.zeros((1, N_XI + 1))
+        Q, R = float(case.R_1) * np.eye(n_z + 1), np.array([[float(case.R_2)]])
+        K = np.zeros((1, n_z + 1))
         if dmac or incr:
-            K[0, N_XI] = ccfg.kq_init
+            K[0, n_z] = ccfg.kq_init
         if incr:
-            Q = Q @ np.diag([1.0] * N_XI + [ccfg.error_weight])
-            lam_vec = np.array([lam] * (N_XI + 1) + [ccfg.lam_c or lam] * (n_reg - N_XI - 1))
-            dxi_prev, du_prev, e_prev = np.zeros(N_XI), 0.0, 0.0
+            Q = Q @ np.diag([1.0] * n_z + [ccfg.error_weight])
+            lam_vec = np.array([lam] * n_lin + [ccfg.lam_c or lam] * (n_reg - n_lin))
+            e_prev = 0.0
+            # histories, newest first: dxi_{k-1}, dxi_{k-2}, ..; du_{k-1}, du_{k-2}, .. (0
+            # before the start)
+            dxi_h, du_h = [np.zeros(N_XI)] * n_y, [0.0] * n_u
         guess, r_3, burnt, q, xi_prev, u_prev = first.guess, R3_INITIAL, False, 0.0, None, 0.0
         jax.block_until_ready(solve(pr, R0_NOMINAL, r_3, guess))  # compile outside the clock
         t0 = time.perf_counter()
@@ -149,22 +212,30 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
                 dxi = xi - xi_prev if k >= 1 else np.zeros(N_XI)
                 if k >= 2:  # RLS on s-scaled increments, a forgetting factor per parameter
                     sc = ccfg.increment_scale
-                    phi = np.concatenate([sc * dxi_prev, [sc * du_prev],
-                                          [1.0] * (n_reg - N_XI - 1)])
+                    phi = np.concatenate([sc * np.concatenate(dxi_h), sc * np.array(du_h),
+                                          [1.0] * (n_reg - n_lin)])
                     Pt = P / np.sqrt(np.outer(lam_vec, lam_vec))
                     Pphi = Pt @ phi
                     P = Pt - np.outer(Pphi, Pphi) / (1.0 + phi @ Pphi)
                     P = 0.5 * (P + P.T)
                     Theta = Theta + np.outer(sc * dxi - Theta @ phi, phi @ P)
-                K, acc_hist[i, k], _ = scipy_gain(Theta, Q, R, K, ccfg.sign_guard)
-                u = float(np.clip(u_prev + K[0, :N_XI] @ dxi + K[0, N_XI] * e_prev + noise[k],
+                if lagged:
+                    A_ss, B_ss, C_ss = realize_lagged(Theta, n_y, n_u)
+                    K, acc_hist[i, k], _ = scipy_gain_ss(A_ss, B_ss, C_ss, Q, R, K,
+                                                         ccfg.sign_guard)
+                    z = np.concatenate([dxi, *dxi_h[:n_y - 1], du_h[:n_u - 1]])
+                else:
+                    K, acc_hist[i, k], _ = scipy_gain(Theta, Q, R, K, ccfg.sign_guard)
+                    z = dxi
+                u = float(np.clip(u_prev + K[0, :n_z] @ z + K[0, n_z] * e_prev + noise[k],
                                   U_MIN, U_MAX))
                 thrust[i, k] = np.nan if burnt else y[2]
                 u_hist[i, k], K_hist[i, k] = u, K[0]
                 grown = r_3 + float(o.rdot) * cfg.dt
                 burnt = burnt or grown >= R3_MAX
                 r_3 = min(grown, R3_MAX)
-                dxi_prev, du_prev, e_prev = dxi, u - u_prev, e
+                e_prev = e
+                dxi_h, du_h = [dxi, *dxi_h[:-1]], [u - u_prev, *du_h[:-1]]
                 guess, xi_prev, u_prev = o.guess, xi, u
                 continue
             if dmac:

@@ -68,6 +68,9 @@ PRESETS: dict[str, ControllerConfig] = {
     # the same with a constant in the increment model: the drift a trajectory causes at
     # constant input (docs/controller.md §13)
     "dmac-incr-affine": dmac_incr.Config(error_weight=30.0, affine=True),
+    # the affine one with the last 4 input increments in the regressor: carries an actuator
+    # delay of up to 3 steps (du_{k-3} reaches dxi_{k+1}; docs/controller.md §13.4)
+    "dmac-incr-lag": dmac_incr.Config(error_weight=30.0, affine=True, input_lags=4),
 }
 
 

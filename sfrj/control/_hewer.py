@@ -17,7 +17,21 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .lqi import K_MAX_CAP, X_NORM_CAP, GainResult, _as2d, dmac_gain
+from .lqi import (
+    K_MAX_CAP,
+    X_NORM_CAP,
+    GainResult,
+    _as2d,
+    dmac_gain,
+    lagged_dims,
+    lagged_output_map,
+    lagged_realization,
+)
+
+#: the largest realized state dimension n_z (docs/controller.md §13.4) that :func:`hewer_gain`
+#: builds its entry-list kernels for: the Stein system has (n_z+1)(n_z+2)/2 unknowns, and its
+#: unrolled elimination's trace and compile time grow with their cube
+HEWER_MAX_NZ = 15
 
 # Entry-list kernels. A matrix is a nested list of its entries, a vector a list: each entry is an
 # (N,) array over the batch, or a Python float where the LQI augmentation fixes it (the last
@@ -116,13 +130,10 @@ def _stein_index(n):
     return [(a, b) for a in range(n) for b in range(a, n)]
 
 
-def _el_stein(F, M):
-    """Symmetric X with X - F^T X F = M: the n(n+1)/2 system (10 x 10 for n = 4) by Gaussian
-    elimination without pivoting and back substitution (docs/controller.md §11). A bad pivot gives a
-    non-finite or wrong X, which the a-posteriori certificate of :func:`_el_hewer` rejects (the
-    case then goes to SDA)."""
+def _stein_rows(F, M):
+    """Rows [coefficients of the unknowns x_ab (a <= b), right-hand side] of the symmetric Stein
+    system X - F^T X F = M, one per equation (i, j), i <= j (entry lists)."""
     pairs = _stein_index(len(F))
-    m = len(pairs)
     rows = []
     for r, (i, j) in enumerate(pairs):  # equation (i, j)
         row = []
@@ -132,6 +143,33 @@ def _el_stein(F, M):
             row.append(_sub(1.0, coef) if r == c else _sub(0.0, coef))
         row.append(M[i][j])
         rows.append(row)
+    return pairs, rows
+
+
+def _el_stein_dense(F, M, N):
+    """:func:`_el_stein` with the n(n+1)/2 system solved by a batched LU with partial pivoting
+    (``jnp.linalg.solve``, one factorization per case) instead of the unrolled elimination:
+    for the lagged realizations (n up to 16), whose unrolled elimination's trace and compile
+    time grow with the cube of n(n+1)/2 (docs/controller.md §13.4). The coefficients are built
+    from the entry lists as there, so the structural zeros still drop out of their products."""
+    pairs, rows = _stein_rows(F, M)
+    m = len(pairs)
+    S = _el_stack([r[:m] for r in rows], N)  # (m, m, N)
+    rhs = _el_stack([r[m] for r in rows], N)  # (m, N)
+    x = jnp.linalg.solve(jnp.moveaxis(S, -1, 0), jnp.moveaxis(rhs, -1, 0)[..., None])[..., 0]
+    X = [[None] * len(F) for _ in F]
+    for k, (a, b) in enumerate(pairs):
+        X[a][b] = X[b][a] = x[:, k]
+    return X
+
+
+def _el_stein(F, M):
+    """Symmetric X with X - F^T X F = M: the n(n+1)/2 system (10 x 10 for n = 4) by Gaussian
+    elimination without pivoting and back substitution (docs/controller.md §11). A bad pivot gives a
+    non-finite or wrong X, which the a-posteriori certificate of :func:`_el_hewer` rejects (the
+    case then goes to SDA)."""
+    pairs, rows = _stein_rows(F, M)
+    m = len(pairs)
     inv = []
     for k in range(m):
         inv.append(1.0 / rows[k][k])
@@ -188,16 +226,44 @@ def _lqi_lists(A, B, C):
     return Aa, [B[i] for i in range(n_xi)] + [0.0]
 
 
-def _el_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol):
+def _lagged_lists(Th, C, n_y, n_u):
+    """Entry lists of Aa = [[A_ss, 0], [-C_ss, 1]], Ba = [B_ss; 0] of the lagged realization
+    (:func:`sfrj.control.lqi.lagged_realization`) from batch-last Th (3, n_reg, N) and a
+    concrete C (1, 3): the shift rows' zeros and ones, C and the augmentation are Python
+    constants (they drop out at trace time)."""
+    n_xi = Th.shape[0]
+    n_z = lagged_dims(n_xi, n_y, n_u)
+    nb = n_xi * n_y
+    c = np.asarray(C, dtype=float).reshape(n_xi)
+    Aa = [[Th[r, j] for j in range(nb)] + [Th[r, nb + j] for j in range(1, n_u)] + [0.0]
+          for r in range(n_xi)]
+    for i in range(1, n_y):  # dxi_{k-i} <- dxi_{k-i+1}
+        for r in range(n_xi):
+            row = [0.0] * (n_z + 1)
+            row[n_xi * (i - 1) + r] = 1.0
+            Aa.append(row)
+    for j in range(1, n_u):  # du_{k-j} <- du_{k-j+1} (j = 1: the input, in Ba)
+        row = [0.0] * (n_z + 1)
+        if j >= 2:
+            row[nb + j - 2] = 1.0
+        Aa.append(row)
+    Aa.append([-float(v) for v in c] + [0.0] * (n_z - n_xi) + [1.0])
+    b = ([Th[r, nb] for r in range(n_xi)] + [0.0] * (nb - n_xi)
+         + ([1.0] + [0.0] * (n_u - 2) if n_u > 1 else []) + [0.0])
+    return Aa, b
+
+
+def _el_hewer(Aa, b, Q, R, K, steps, step_tol, res_tol, dense_stein=False):
     """``steps`` >= 1 Hewer (Newton-Kleinman) steps from K (LQR sign) and the certificate of
-    docs/controller.md §11 step 4, on entry lists: Aa (n x n), b (n), Q (n x n), R (N,), K (n)."""
+    docs/controller.md §11 step 4, on entry lists: Aa (n x n), b (n), Q (n x n), R (N,), K (n);
+    ``dense_stein``: the Stein systems by :func:`_el_stein_dense` (the lagged realizations)."""
     fence = lax.optimization_barrier  # keeps XLA from re-fusing (and recomputing) each stage
     n, N = len(b), R.shape[0]
     for s in range(steps):  # static and small: unrolled
         K_old = K
         F = _el_closed_loop(Aa, b, K)
         M = [[_add(Q[i][j], R * K[i] * K[j]) for j in range(n)] for i in range(n)]
-        X = fence(_el_stein(F, M))
+        X = fence(_el_stein_dense(F, M, N) if dense_stein else _el_stein(F, M))
         if s == 0:
             X0, F0 = X, F
         bX = [_add(*[_mul(b[i], X[i][j]) for i in range(n)]) for j in range(n)]
@@ -297,6 +363,8 @@ def hewer_gain(
     iters: int = 30,
     step_tol: float = 1e-6,
     res_tol: float = 1e-10,
+    output_lags: int = 1,
+    input_lags: int = 1,
 ):
     """Batched fast DMAC gain: warm Hewer steps, Lyapunov certificate, SDA fallback (docs/controller.md §11).
 
@@ -342,6 +410,12 @@ def hewer_gain(
         compacted SDA fallback.
     step_tol, res_tol : float
         Certification thresholds of step 4.
+    output_lags, input_lags : int, static
+        n_y, n_u of a lagged increment model (docs/controller.md §13.4): Theta = [A_0 ..
+        A_{n_y-1}, B_0 .. B_{n_u-1} (, c)], the gain that of its realization on
+        z = [dxi_k; ..; dxi_{k-n_y+1}; du_{k-1}; ..; du_{k-n_u+1}] (n_z = 3 n_y + n_u - 1 <=
+        :data:`HEWER_MAX_NZ`), K_prev (N, 1, n_z + 1), Q (n_z + 1) square and diagonal (only
+        its diagonal is read); the DC gain C (I - sum A_i)^-1 sum B_j. 1, 1: the model [A B].
 
     Returns
     -------
@@ -354,9 +428,15 @@ def hewer_gain(
     K_prev = jnp.asarray(K_prev, dtype=jnp.float64)
     g_prev = jnp.asarray(g_prev, dtype=jnp.float64)
     N = Theta.shape[0]
-    n = n_xi + 1
+    lagged = output_lags > 1 or input_lags > 1
+    n_z = lagged_dims(n_xi, output_lags, input_lags)
+    n = n_z + 1
     if n_xi != 3:
         raise NotImplementedError("hewer_gain: the batch-last kernels are written for n_xi = 3")
+    if n_z > HEWER_MAX_NZ:
+        raise ValueError(f"hewer_gain: a realized state of n_z = {n_z} > {HEWER_MAX_NZ} states "
+                         "(3 output_lags + input_lags - 1) is beyond the entry-list kernels; "
+                         "use gain='sda'")
     if isinstance(C, jax.core.Tracer):
         raise TypeError("hewer_gain: C must be concrete (its entries are built into the kernels)")
     C_np = np.asarray(C, dtype=np.float64).reshape(1, n_xi)
@@ -369,11 +449,16 @@ def hewer_gain(
 
     # 1.-2. DC gain, warm start (sign flip of K_q); the augmentation is built in the kernels
     Th = jnp.moveaxis(Theta, 0, -1)  # (n_xi, n_reg, N)
-    A, B = Th[:, :n_xi], Th[:, n_xi]
+    if lagged:  # the DC gain of the realization: C (I - sum A_i)^-1 sum B_j
+        nb = n_xi * output_lags
+        A = _add(*[Th[:, n_xi * i:n_xi * (i + 1)] for i in range(output_lags)])
+        B = _add(*[Th[:, nb + j] for j in range(input_lags)])
+    else:
+        A, B = Th[:, :n_xi], Th[:, n_xi]
     g = _bl_dc_gain(A, B, C)
     flip = jnp.isfinite(g_prev) & jnp.isfinite(g) & (jnp.sign(g) * jnp.sign(g_prev) < 0)
     K0 = -jnp.moveaxis(K_prev.reshape(N, n), 0, -1)  # (n, N), LQR sign
-    K0 = K0.at[n_xi].multiply(jnp.where(flip, -1.0, 1.0))
+    K0 = K0.at[n_z].multiply(jnp.where(flip, -1.0, 1.0))
     guard_ok = jnp.logical_or(~guard_flag, jnp.isfinite(g) & (g < 0.0))
     Qb, Rb = jnp.moveaxis(Q, 0, -1), R.reshape(N)
 
@@ -381,7 +466,13 @@ def hewer_gain(
     # where a stabilizing start has not yet converged
     def round_(state):
         i, hc, more = state
-        new = _bl_hewer(A, B, C_np, Qb, Rb, hc.K_lqr, steps, step_tol, res_tol)
+        if lagged:
+            Aa, b = _lagged_lists(Th, C_np, output_lags, input_lags)
+            Ql = [[Qb[i, i] if i == j else 0.0 for j in range(n)] for i in range(n)]
+            new = _el_hewer(Aa, b, Ql, Rb, [hc.K_lqr[i] for i in range(n)], steps, step_tol,
+                            res_tol, dense_stein=True)
+        else:
+            new = _bl_hewer(A, B, C_np, Qb, Rb, hc.K_lqr, steps, step_tol, res_tol)
         # the start's stability is the first round's (the warm start's) property
         new = new._replace(start_stable=jnp.where(i == 0, new.start_stable, hc.start_stable))
         hc = jax.tree_util.tree_map(lambda a, b: jnp.where(more, a, b), new, hc)
@@ -403,13 +494,25 @@ def hewer_gain(
     K = jnp.where(accepted[:, None, None], K_new, K_prev)
     result = GainResult(K, accepted, g, x_norm, hc.residual, jnp.zeros(N))
 
-    # 7. SDA-30 with the full acceptance test where no certificate was obtained.
+    # 7. SDA-30 with the full acceptance test where no certificate was obtained (lagged: on
+    # the realized [A_ss B_ss], C_ss, n_xi = n_z).
     fallback = guard_ok & ~hc.certified
+    if lagged:
+        C_sda = lagged_output_map(C, output_lags, input_lags)
+
+        def realized(t):
+            A_ss, B_ss = lagged_realization(t, output_lags, input_lags, n_xi)
+            return jnp.concatenate([A_ss, B_ss], axis=1)
+    else:
+        C_sda = C
+
+        def realized(t):
+            return t
 
     def sda(Th, q, r, Kp, gf):
         return jax.vmap(
-            lambda t, q_, r_, k, s: dmac_gain(t, C, q_, r_, k, n_xi=n_xi, sign_guard=s,
-                                              iters=iters)
+            lambda t, q_, r_, k, s: dmac_gain(realized(t), C_sda, q_, r_, k, n_xi=n_z,
+                                              sign_guard=s, iters=iters)
         )(Th, q, r, Kp, gf)
 
     result = _compact_map(fallback, sda, fallback_size, (Theta, Q, R, K_prev, guard_flag),

@@ -356,3 +356,60 @@ def dmac_gain(Theta, C, Q, R, K_prev, *, n_xi: int = 3, sign_guard=False, iters:
     K = jnp.where(accepted, K_cand, K_prev)
     return GainResult(K, accepted, g, x_norm, residual, cert)
 
+
+
+# --------------------------------------------------------------------------------------------
+# 7. The state-space realization of a lagged (ARX) increment model (docs/controller.md §13.4)
+# --------------------------------------------------------------------------------------------
+
+
+def lagged_dims(n_xi: int, output_lags: int, input_lags: int) -> int:
+    """n_z = n_xi n_y + n_u - 1, the state dimension of :func:`lagged_realization`."""
+    return n_xi * output_lags + input_lags - 1
+
+
+def lagged_realization(Theta, output_lags: int, input_lags: int, n_xi: int = 3):
+    """State-space realization (A_ss, B_ss) of the ARX model on increments (one case).
+
+    The model dxi_{k+1} = sum_i A_i dxi_{k-i} + sum_j B_j du_{k-j} (i < n_y, j < n_u) with
+    Theta = [A_0 .. A_{n_y-1}, B_0 .. B_{n_u-1} (, c)] (a further affine column is ignored),
+    realized on z_k = [dxi_k; dxi_{k-1}; ..; dxi_{k-n_y+1}; du_{k-1}; ..; du_{k-n_u+1}]:
+    the first n_xi rows [A_0 .. A_{n_y-1}, B_1 .. B_{n_u-1}], then the shift rows (identity
+    blocks moving each dxi one slot down, du_{k-1} <- the input, du_{k-j} <- du_{k-j+1});
+    B_ss = [B_0; 0; 1 at the du_{k-1} slot; 0]. With n_y = n_u = 1 this is (A, B).
+
+    Parameters
+    ----------
+    Theta : array, shape (n_xi, n_xi n_y + n_u (+ 1))
+    output_lags, input_lags : int, static
+        n_y >= 1 and n_u >= 1.
+    n_xi : int, static
+
+    Returns
+    -------
+    A_ss : jax.Array, shape (n_z, n_z)
+    B_ss : jax.Array, shape (n_z, 1)
+        n_z = :func:`lagged_dims` (n_xi, n_y, n_u).
+    """
+    Theta = jnp.asarray(Theta, dtype=jnp.float64)
+    n_y, n_u = output_lags, input_lags
+    n_z = lagged_dims(n_xi, n_y, n_u)
+    nb = n_xi * n_y  # first column of B_0
+    top = jnp.concatenate([Theta[:, :nb], Theta[:, nb + 1:nb + n_u]], axis=1)  # (n_xi, n_z)
+    A = jnp.zeros((n_z, n_z)).at[:n_xi].set(top)
+    for i in range(1, n_y):  # dxi_{k-i} <- dxi_{k-i+1}
+        r = n_xi * i
+        A = A.at[r:r + n_xi, r - n_xi:r].set(jnp.eye(n_xi))
+    for j in range(2, n_u):  # du_{k-j} <- du_{k-j+1}
+        A = A.at[nb + j - 1, nb + j - 2].set(1.0)
+    B = jnp.zeros((n_z, 1)).at[:n_xi, 0].set(Theta[:, nb])
+    if n_u > 1:
+        B = B.at[nb, 0].set(1.0)  # du_{k-1} <- du_k
+    return A, B
+
+
+def lagged_output_map(C, output_lags: int, input_lags: int):
+    """C_ss = [C, 0, .., 0] (1, n_z): the output is read from dxi_k alone."""
+    C = jnp.reshape(jnp.asarray(C, dtype=jnp.float64), (1, -1))
+    n_z = lagged_dims(C.shape[1], output_lags, input_lags)
+    return jnp.concatenate([C, jnp.zeros((1, n_z - C.shape[1]))], axis=1)
