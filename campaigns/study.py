@@ -98,7 +98,7 @@ EFFECTS: dict[str, dict] = {
 
 #: the controllers compared by default
 DEFAULT_CONTROLLERS = ("pi", "pi-raw", "pi-normalized", "pi-scheduled", "dmac", "dmac-paper",
-                       "dmac-incr", "dmac-incr-affine")
+                       "dmac-incr", "dmac-incr-affine", "dmac-incr-lag")
 #: the PI family of the trade-off plane: ``pi-raw`` (fixed gains in physical units, the
 #: "fixed-gain controller" of most readers) with both gains times these factors, from
 #: aggressive to conservative (docs/controller.md §12.4)

@@ -215,7 +215,7 @@ def test_spec_accepts_lags_and_changes_nothing_without_them():
                                            ({"input_lags": 5}, "input_lags"),
                                            ({"output_lags": "2"}, "output_lags"),
                                            ({"output_lags": 1.5}, "output_lags"),
-                                           ({"output_lags": 2, "input_lags": 3}, "input_lags")])
+                                           ({"output_lags": 3, "input_lags": 2}, "input_lags")])
 def test_spec_refuses_bad_lags(options, field):
     from campaigns import spec as specmod
     from campaigns.errors import BadInput
@@ -224,7 +224,7 @@ def test_spec_refuses_bad_lags(options, field):
         specmod.resolve({"name": "x", "controller": "dmac-incr", "controller_options": options})
     assert exc.value.field == f"controller_options.{field}"
     # with the SDA gain a large realization is allowed
-    if options == {"output_lags": 2, "input_lags": 3}:
+    if options == {"output_lags": 3, "input_lags": 2}:
         specmod.resolve({"name": "x", "controller_options": {**options, "gain": "sda"}})
 
 
@@ -232,7 +232,7 @@ def test_a_bad_lag_exits_2_with_one_line(tmp_path, capsys):
     from conftest import main_rc
 
     p = tmp_path / "bad.toml"
-    p.write_text('name = "bad"\ncases = 4\nsteps = 40\ncontroller = "dmac-incr"\n'
+    p.write_text('name = "bad"\ncases = 4\nsteps = 80\ncontroller = "dmac-incr"\n'
                  "[controller_options]\ninput_lags = 9\n")
     rc = main_rc(["campaign", "run", str(p), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err

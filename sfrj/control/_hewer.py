@@ -28,10 +28,11 @@ from .lqi import (
     lagged_realization,
 )
 
-#: the largest realized state dimension n_z (docs/controller.md §13.4) that :func:`hewer_gain`
-#: builds its entry-list kernels for: the Stein system has (n_z+1)(n_z+2)/2 unknowns, and its
-#: unrolled elimination's trace and compile time grow with their cube
-HEWER_MAX_NZ = 15
+#: the largest realized state dimension n_z = 3 n_y + n_u - 1 (docs/controller.md §13.4) that
+#: :func:`hewer_gain` builds its entry-list kernels for: their size grows with n^3 (n = n_z + 1),
+#: and a loop's compile time with it (measured, 4 cases x 60 steps, 2 shared cores: n_z = 3:
+#: 11 s, 6: 17-20 s, 7: 26 s, 8: 28 s, 10: 149 s, 15: 237 s); beyond it use gain='sda'
+HEWER_MAX_NZ = 8
 
 # Entry-list kernels. A matrix is a nested list of its entries, a vector a list: each entry is an
 # (N,) array over the batch, or a Python float where the LQI augmentation fixes it (the last
@@ -146,17 +147,47 @@ def _stein_rows(F, M):
     return pairs, rows
 
 
+def _batched_solve(Aug):
+    """Solve each case's system by Gaussian elimination with partial pivoting: Aug (N, m, m+1)
+    [matrix, right-hand side] -> x (N, m).
+
+    Array ops inside ``lax.fori_loop`` (rolled: the trace and compile time do not grow with m),
+    one independent elimination per case, no LAPACK custom call: ``jnp.linalg.solve`` (a batched
+    getrf) inside the loop's ``lax.scan`` / ``lax.while_loop`` hung the CPU backend at 40 cases
+    (no thread made progress) while 4 cases ran, so it is not used here.
+    """
+    N, m = Aug.shape[0], Aug.shape[1]
+    rows = jnp.arange(m)
+    cases = jnp.arange(N)
+
+    def eliminate(k, Aug):
+        col = jnp.abs(Aug[:, :, k])
+        p = jnp.argmax(jnp.where(rows[None, :] >= k, col, -1.0), axis=1)  # (N,) pivot row
+        row_k, row_p = Aug[:, k], Aug[cases, p]
+        Aug = Aug.at[cases, p].set(row_k).at[:, k].set(row_p)  # swap rows k and p
+        f = jnp.where(rows[None, :] > k, Aug[:, :, k] / Aug[:, k, k][:, None], 0.0)
+        return Aug - f[:, :, None] * Aug[:, k][:, None, :]
+
+    Aug = lax.fori_loop(0, m, eliminate, Aug)
+
+    def substitute(i, x):
+        k = m - 1 - i
+        r = Aug[:, k, m] - jnp.sum(Aug[:, k, :m] * x, axis=1)  # x_j = 0 for j <= k yet
+        return x.at[:, k].set(r / Aug[:, k, k])
+
+    return lax.fori_loop(0, m, substitute, jnp.zeros((N, m)))
+
+
 def _el_stein_dense(F, M, N):
-    """:func:`_el_stein` with the n(n+1)/2 system solved by a batched LU with partial pivoting
-    (``jnp.linalg.solve``, one factorization per case) instead of the unrolled elimination:
+    """:func:`_el_stein` with the n(n+1)/2 system solved by Gaussian elimination with partial
+    pivoting in a rolled loop (:func:`_batched_solve`, one per case) instead of the unrolled one:
     for the lagged realizations (n up to 16), whose unrolled elimination's trace and compile
     time grow with the cube of n(n+1)/2 (docs/controller.md §13.4). The coefficients are built
     from the entry lists as there, so the structural zeros still drop out of their products."""
     pairs, rows = _stein_rows(F, M)
     m = len(pairs)
-    S = _el_stack([r[:m] for r in rows], N)  # (m, m, N)
-    rhs = _el_stack([r[m] for r in rows], N)  # (m, N)
-    x = jnp.linalg.solve(jnp.moveaxis(S, -1, 0), jnp.moveaxis(rhs, -1, 0)[..., None])[..., 0]
+    S = _el_stack([r[:m] + [r[m]] for r in rows], N)  # (m, m + 1, N): [coefficients, rhs]
+    x = _batched_solve(jnp.moveaxis(S, -1, 0))
     X = [[None] * len(F) for _ in F]
     for k, (a, b) in enumerate(pairs):
         X[a][b] = X[b][a] = x[:, k]
