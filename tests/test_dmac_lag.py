@@ -3,14 +3,15 @@ sfrj/control/dmac_incr.py, docs/controller.md §13.4) against its slow twins.
 
 1. The lagged RLS against the batch weighted least-squares minimizer on the same regressors
    rebuilt from the loop's histories (zero before the start, as the loop's state), for
-   (n_y, n_u) = (1, 3) and (2, 2): observed <= 1e-12 relative in Theta; tolerance 1e-9 (the
-   information matrices have more and more collinear columns than without lags: rounding grows
-   with their condition number and the 80 recursions).
+   (n_y, n_u) = (1, 3) and (2, 2, affine), at steps 20 and 79: observed <= 1.5e-13 relative in
+   Theta, information matrices of condition number <= 2.7e3; tolerance 1e-10 (rounding grows
+   with that condition number and the 80 recursions; as tests/test_dmac_incr.py).
 2. The batched loop against :func:`sfrj.reference.simulate_reference` extended to lags (the
    regressor histories, the realization and its DC gain in NumPy, SciPy DARE gains with an
-   eigenvalue test): same accept/reject decisions; thrust 1e-10 relative, u and K 1e-8
-   relative + 1e-10 absolute (the two loops differ by the gain solvers' rounding, ~1e-12
-   per step, amplified through the closed loop; observed <= 1e-11).
+   eigenvalue test), 4 cases x 80 steps with a command step: same accept/reject decisions;
+   thrust 1e-10 relative, u and K 1e-9 relative + 1e-11 absolute (the two loops differ by the
+   gain solvers' rounding only, ~1e-12 per step; observed thrust <= 2.4e-15 relative, u <=
+   5e-14 and K <= 5.2e-13 absolute: about three decades left for other CPUs and XLA versions).
 3. The realization: lqi.lagged_realization equals the reference's NumPy one exactly (the same
    entries copied), and the entry lists of the Hewer kernels stack to the same augmented
    system (exact); the DC gain from the summed model C (I - sum A_i)^-1 sum B_j (Cramer) equals
@@ -88,7 +89,7 @@ def test_lagged_rls_equals_batch_least_squares(cases, runs, name):
             info = lam ** m.sum() * R_theta * np.eye(phi.shape[1]) + (phi[m].T * w) @ phi[m]
             theta = np.linalg.solve(info, (phi[m].T * w) @ tgt[m]).T
             got = np.asarray(hist.Theta[i, last])
-            assert np.linalg.norm(got - theta) <= 1e-9 * np.linalg.norm(theta), (i, last)
+            assert np.linalg.norm(got - theta) <= 1e-10 * np.linalg.norm(theta), (i, last)
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
@@ -99,8 +100,8 @@ def test_batched_lagged_loop_equals_the_reference_loop(table, cases, runs, name)
     assert ref.K.shape[-1] == CONFIGS[name].n_z + 1 == np.asarray(fast.K).shape[-1]
     np.testing.assert_array_equal(np.asarray(fast.gain_accepted), ref.gain_accepted)
     np.testing.assert_allclose(np.asarray(fast.thrust), ref.thrust, rtol=1e-10)
-    np.testing.assert_allclose(np.asarray(fast.u), ref.u, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(np.asarray(fast.K), ref.K, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(fast.u), ref.u, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(np.asarray(fast.K), ref.K, rtol=1e-9, atol=1e-11)
     assert ref.gain_accepted[:, 10:].mean() > 0.9
     assert np.all(np.abs(ref.thrust[1:3, -5:] - 105.0) < 1.05)
 

@@ -5,7 +5,9 @@ and an SDA-30 fallback (docs/controller.md §11), on entry lists.
 ``lax.scan``, not under ``vmap`` (its fallback is compacted across the batch). Everything else in
 this module is the entry-list algebra it is written in (private). Its slow twin is
 :func:`sfrj.control.lqi.dmac_gain` (SDA-30 with the acceptance test) on every case; the
-equivalence is tested in tests/test_perf_equivalence.py and tests/test_control.py.
+equivalence is tested in tests/test_perf_equivalence.py and tests/test_control.py. With
+``output_lags`` / ``input_lags`` it computes the gain of the realization of a lagged increment
+model (docs/controller.md §13.4; tests/test_dmac_lag.py).
 """
 
 from __future__ import annotations
@@ -29,9 +31,10 @@ from .lqi import (
 )
 
 #: the largest realized state dimension n_z = 3 n_y + n_u - 1 (docs/controller.md §13.4) that
-#: :func:`hewer_gain` builds its entry-list kernels for: their size grows with n^3 (n = n_z + 1),
-#: and a loop's compile time with it (measured, 4 cases x 60 steps, 2 shared cores: n_z = 3:
-#: 11 s, 6: 17-20 s, 7: 26 s, 8: 28 s, 10: 149 s, 15: 237 s); beyond it use gain='sda'
+#: :func:`hewer_gain` builds its entry-list kernels for: the Stein coefficients alone are
+#: O(n^4) entries (n = n_z + 1), and a loop's compile time grows with them (measured, 4 cases x
+#: 60 steps, 2 shared cores: n_z = 3: 10 s, 6: 15-17 s, 7: 23 s, 8: 59 s (loaded), 11: 59 s
+#: (loaded); docs/controller.md §13.4); beyond it use gain='sda'
 HEWER_MAX_NZ = 8
 
 # Entry-list kernels. A matrix is a nested list of its entries, a vector a list: each entry is an
