@@ -71,7 +71,16 @@ def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
     options = {k: v for k, v in (spec.get("controller_options") or {}).items()
                if k in names and (ccfg.kind == "dmac" or k != "noise_variance")}
     if options:
-        cfg = cfg.with_controller(replace(ccfg, **options))
+        try:
+            cfg = cfg.with_controller(replace(ccfg, **options))
+        except ValueError as exc:  # e.g. the preset's lags with the spec's (docs/controller.md §13.4)
+            from .errors import BadInput
+
+            key = next((k for k in ("input_lags", "output_lags") if k in options), None)
+            if key is None:
+                raise
+            raise BadInput(f"controller_options.{key}", options[key],
+                           f"a value the {controller} preset accepts: {exc}") from None
     return cfg
 
 
