@@ -96,9 +96,11 @@ EFFECTS: dict[str, dict] = {
         "key": "params.fault_ke", "values": [1.0, 0.8, 0.6, 0.4, 0.2], "unit": ""},
 }
 
-#: the controllers compared by default
+#: the controllers compared by default (the set of the README's full study; ``dmac-incr-lag``
+#: was measured beside it with ``--controllers dmac-incr-lag --no-pi-family``: the draws are the
+#: same, common random numbers)
 DEFAULT_CONTROLLERS = ("pi", "pi-raw", "pi-normalized", "pi-scheduled", "dmac", "dmac-paper",
-                       "dmac-incr", "dmac-incr-affine", "dmac-incr-lag")
+                       "dmac-incr", "dmac-incr-affine")
 #: the PI family of the trade-off plane: ``pi-raw`` (fixed gains in physical units, the
 #: "fixed-gain controller" of most readers) with both gains times these factors, from
 #: aggressive to conservative (docs/controller.md §12.4)
