@@ -53,9 +53,11 @@ MECHANISMS: dict[str, dict] = {
         "loser": "dmac-paper", "winner": "pi",
         "shows": "tau_a = 0.4 s: every loop slows; dmac-paper fails as it does without the lag"},
     "actuator-delay": {
-        "value": 3, "controllers": ["pi", "dmac", "dmac-incr-affine"],
-        "loser": "dmac-incr-affine", "winner": "pi",
-        "shows": "a 3-step delay of the cowl command"},
+        "value": 3, "controllers": ["pi", "dmac", "dmac-incr-affine", "dmac-incr-lag"],
+        "loser": "dmac-incr-affine", "winner": "dmac-incr-lag",
+        "shows": "a 3-step delay of the cowl command: the one-input increment model identifies "
+                 "B ~ 0 (du_k does not reach dxi_k+1); the lagged regressor (du_k..du_k-3) "
+                 "carries the delay"},
     "fuel-lag": {
         "value": 4e-7, "controllers": ["pi", "dmac", "dmac-incr-affine"],
         "loser": "dmac", "winner": "pi",
