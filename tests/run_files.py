@@ -40,8 +40,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-j", "--jobs", type=int, default=1)
     ap.add_argument("files", nargs="*")
-    args, extra = ap.parse_known_args(argv)
-    extra = [x for x in extra if x != "--"]
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # everything after "--" goes to pytest as is (``-k EXPR`` would otherwise leave EXPR as a file)
+    cut = argv.index("--") if "--" in argv else len(argv)
+    args, extra = ap.parse_known_args(argv[:cut])
+    extra = [*extra, *argv[cut + 1:]]
     files = ([Path(f).resolve() for f in args.files] if args.files
              else sorted((ROOT / "tests").glob("test_*.py")))
     t0 = time.perf_counter()
