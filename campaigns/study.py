@@ -52,6 +52,10 @@ EFFECTS: dict[str, dict] = {
         "what": "relative noise of the thrust measurement (std)",
         "spec": {"effects": {"sensors": True}},
         "key": "params.noise_thrust", "values": [0.0, 0.005, 0.01, 0.02, 0.03, 0.05], "unit": ""},
+    "sensor-lag": {
+        "what": "first-order lag of the thrust measurement (time constant tau_thrust_s)",
+        "spec": {"effects": {"sensors": True}},
+        "key": "params.tau_thrust_s", "values": [0.0, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0], "unit": "s"},
     "climb": {
         "what": "climb from 23 km to the end altitude over the run, command at 40 % of the "
                 "reachable range along it, bounds following the flight condition",
@@ -94,6 +98,10 @@ EFFECTS: dict[str, dict] = {
         "what": "cowl effectiveness lost at step 500 (k_e x fault_ke)",
         "spec": {"effects": {"faults": ["effectiveness"]}, "params": {"fault_step": 500.0}},
         "key": "params.fault_ke", "values": [1.0, 0.8, 0.6, 0.4, 0.2], "unit": ""},
+    "throat-fault": {
+        "what": "nozzle throat radius changed at step 500 by fault_throat (deposition: < 0)",
+        "spec": {"effects": {"faults": ["throat"]}, "params": {"fault_step": 500.0}},
+        "key": "params.fault_throat", "values": [0.0, -0.05, -0.1, -0.2, -0.3], "unit": ""},
 }
 
 #: the controllers compared by default (the set of the README's full study; ``dmac-incr-lag``
