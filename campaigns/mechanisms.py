@@ -62,6 +62,11 @@ MECHANISMS: dict[str, dict] = {
         "value": 4e-7, "controllers": ["pi", "dmac", "dmac-incr-affine"],
         "loser": "dmac", "winner": "pi",
         "shows": "fuel thermal lag: the thrust keeps drifting after the cowl has settled"},
+    "sensor-lag": {
+        "value": 10.0, "controllers": ["pi", "dmac", "dmac-incr-affine"],
+        "loser": "dmac", "winner": "pi",
+        "shows": "a 10 s lag of the thrust measurement: every loop waits for the lagged "
+                 "thrust, and the slowest do not settle within the run"},
     "climb": {
         "value": 36000.0, "controllers": ["pi", "dmac", "dmac-incr-affine"],
         "loser": "dmac", "winner": "pi",
@@ -88,6 +93,10 @@ MECHANISMS: dict[str, dict] = {
         "value": 0.2, "controllers": ["pi", "dmac", "dmac-incr-affine"],
         "loser": "dmac", "winner": "pi",
         "shows": "k_e x 0.2 from step 500"},
+    "throat-fault": {
+        "value": -0.2, "controllers": ["pi", "dmac", "dmac-incr-affine"],
+        "loser": "dmac", "winner": "pi",
+        "shows": "the throat radius x 0.8 from step 500: a thrust step the loops re-settle"},
 }
 
 
