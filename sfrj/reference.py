@@ -54,33 +54,7 @@ class ReferenceRun(NamedTuple):
 def scipy_gain(Theta, Q, R, K_prev, sign_guard: bool):
     """``(K, accepted, dc_gain)``: the LQI gain of Theta's (A, B) from SciPy's DARE with the
     acceptance test of docs/controller.md §5; ``K_prev`` where it fails."""
-    import scipy.linalg as sla
-
-    A, B = Theta[:, :N_XI], Theta[:, N_XI:N_XI + 1]
-    Aa = np.block([[A, np.zeros((N_XI, 1))], [-_C, np.ones((1, 1))]])
-    Ba = np.vstack([B, np.zeros((1, 1))])
-    M = np.eye(N_XI) - A
-    den = np.linalg.det(M)
-    g = (-np.linalg.det(np.block([[M, B], [_C, np.zeros((1, 1))]])) / den
-         if den != 0.0 else np.nan)
-    try:
-        X = sla.solve_discrete_are(Aa, Ba, Q, R)
-    except (np.linalg.LinAlgError, ValueError):
-        return K_prev, False, g
-    S = R + Ba.T @ X @ Ba
-    BtXA = Ba.T @ X @ Aa
-    K = -np.linalg.solve(S, BtXA)
-    AtXA = Aa.T @ X @ Aa
-    corr = BtXA.T @ np.linalg.solve(S, BtXA)
-    res = np.linalg.norm(AtXA - X - corr + Q) / (
-        np.linalg.norm(AtXA) + np.linalg.norm(X) + np.linalg.norm(corr) + np.linalg.norm(Q))
-    rho = np.max(np.abs(np.linalg.eigvals(Aa + Ba @ K)))
-    ok = bool(np.all(np.isfinite(X)) and np.all(np.isfinite(K)) and rho < 1.0
-              and res < RESIDUAL_TOL and np.linalg.norm(X) < X_NORM_CAP
-              and np.max(np.abs(K)) < K_MAX_CAP)
-    if sign_guard:
-        ok = ok and bool(np.isfinite(g) and g < 0.0)
-    return (K if ok else K_prev), ok, g
+    return scipy_gain_ss(Theta[:, :N_XI], Theta[:, N_XI:N_XI + 1], _C, Q, R, K_prev, sign_guard)
 
 
 def realize_lagged(Theta, n_y: int, n_u: int):
@@ -107,7 +81,8 @@ def realize_lagged(Theta, n_y: int, n_u: int):
 
 
 def scipy_gain_ss(A, B, C, Q, R, K_prev, sign_guard: bool):
-    """:func:`scipy_gain` for any (A, B, C) of one input and one output."""
+    """:func:`scipy_gain` for any (A, B, C) of one input and one output: the LQI augmentation,
+    SciPy's DARE and the acceptance test of docs/controller.md §5; ``K_prev`` where it fails."""
     import scipy.linalg as sla
 
     n = A.shape[0]
