@@ -27,6 +27,17 @@ _BASE = {
     "commands": {"rule": "fixed", "values_N": [100.0]},
 }
 
+def _ramp(what: str, start_m: float, ends_m: list[float], frozen: bool = False) -> dict:
+    """A trajectory sweep: a ramp from ``start_m`` to each end altitude over the run, the command
+    at 40 % of the reachable range along it, the normalization bounds following the flight
+    condition or (``frozen``) those of step 0."""
+    effects = {"trajectory": "ramp", **({"bounds": "frozen"} if frozen else {})}
+    return {"what": what,
+            "spec": {"effects": effects, "params": {"altitude_m": start_m},
+                     "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
+            "key": "params.altitude_end_m", "values": list(ends_m), "unit": "m"}
+
+
 #: effect -> (description, spec overrides over _BASE, swept key, values, unit, and the value
 #: without the effect, ``nominal``: the first value unless given), each curve starting at the
 #: weakest (or absent) effect
@@ -56,38 +67,18 @@ EFFECTS: dict[str, dict] = {
         "what": "first-order lag of the thrust measurement (time constant tau_thrust_s)",
         "spec": {"effects": {"sensors": True}},
         "key": "params.tau_thrust_s", "values": [0.0, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0], "unit": "s"},
-    "climb": {
-        "what": "climb from 23 km to the end altitude over the run, command at 40 % of the "
-                "reachable range along it, bounds following the flight condition",
-        "spec": {"effects": {"trajectory": "ramp"},
-                 "params": {"altitude_m": 23000.0},
-                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
-        "key": "params.altitude_end_m", "values": [23000.0, 26000.0, 30000.0, 33000.0, 36000.0],
-        "unit": "m"},
-    "climb-frozen": {
-        "what": "the climb of 'climb' with the normalization bounds frozen at step 0 (effects.bounds "
-                "= frozen): what the controllers' robustness owes to bounds that follow the flight "
-                "condition",
-        "spec": {"effects": {"trajectory": "ramp", "bounds": "frozen"},
-                 "params": {"altitude_m": 23000.0},
-                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
-        "key": "params.altitude_end_m", "values": [23000.0, 26000.0, 30000.0, 33000.0, 36000.0],
-        "unit": "m"},
-    "descent": {
-        "what": "descent from 36 km to the end altitude over the run, command at 40 % of the "
-                "reachable range along it, bounds following the flight condition",
-        "spec": {"effects": {"trajectory": "ramp"},
-                 "params": {"altitude_m": 36000.0},
-                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
-        "key": "params.altitude_end_m", "values": [36000.0, 32000.0, 28000.0, 23000.0],
-        "unit": "m"},
-    "descent-frozen": {
-        "what": "the descent of 'descent' with the normalization bounds frozen at step 0",
-        "spec": {"effects": {"trajectory": "ramp", "bounds": "frozen"},
-                 "params": {"altitude_m": 36000.0},
-                 "commands": {"rule": "reachable-fraction", "fractions": [0.4]}},
-        "key": "params.altitude_end_m", "values": [36000.0, 32000.0, 28000.0, 23000.0],
-        "unit": "m"},
+    "climb": _ramp("climb from 23 km to the end altitude over the run, command at 40 % of the "
+                   "reachable range along it, bounds following the flight condition",
+                   23000.0, [23000.0, 26000.0, 30000.0, 33000.0, 36000.0]),
+    "climb-frozen": _ramp("the climb of 'climb' with the normalization bounds frozen at step 0 "
+                          "(effects.bounds = frozen): what the controllers' robustness owes to "
+                          "bounds that follow the flight condition",
+                          23000.0, [23000.0, 26000.0, 30000.0, 33000.0, 36000.0], frozen=True),
+    "descent": _ramp("descent from 36 km to the end altitude over the run, command at 40 % of the "
+                     "reachable range along it, bounds following the flight condition",
+                     36000.0, [36000.0, 32000.0, 28000.0, 23000.0]),
+    "descent-frozen": _ramp("the descent of 'descent' with the normalization bounds frozen at "
+                            "step 0", 36000.0, [36000.0, 32000.0, 28000.0, 23000.0], frozen=True),
     "wrong-model": {
         "what": "normalization bounds from a wrong combustion model: the bounds' alpha, x1 to x3 "
                 "the nominal (the plant's alpha ~ N(4.44e-7, 4.44e-8))",
