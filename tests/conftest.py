@@ -20,6 +20,22 @@ import sfrj as _sfrj  # noqa: F401  (the import enables float64; `sfrj` below is
 _jax.config.update("jax_enable_compilation_cache", False)
 
 
+@pytest.fixture(scope="module")
+def cases():
+    """The 4 command-step cases (95 N then 105 N over 80 steps, MC1 draws of seed 1, 28-33 km)
+    of the loop-against-reference twins (test_reference, test_dmac_incr, test_dmac_lag); a module
+    that needs other cases defines its own ``cases`` (test_baselines)."""
+    import numpy as np
+
+    from sfrj import loop
+
+    rng = np.random.default_rng(1)
+    n = 4
+    cmd = np.repeat([[95.0] * 40 + [105.0] * 40], n, axis=0)
+    return loop.make_cases(command=cmd, alpha=rng.normal(4.44e-7, 4.44e-8, n),
+                           eta_c=rng.normal(0.75, 0.05, n), altitude=[28e3, 30e3, 31e3, 33e3])
+
+
 @pytest.fixture(scope="session")
 def cantera_eq():
     from surrogate import CanteraModel

@@ -33,15 +33,6 @@ from sfrj.reference import realize_lagged, simulate_reference
 STEPS = 80
 
 
-@pytest.fixture(scope="module")
-def cases():
-    rng = np.random.default_rng(1)
-    n = 4
-    cmd = np.repeat([[95.0] * 40 + [105.0] * 40], n, axis=0)
-    return loop.make_cases(command=cmd, alpha=rng.normal(4.44e-7, 4.44e-8, n),
-                           eta_c=rng.normal(0.75, 0.05, n), altitude=[28e3, 30e3, 31e3, 33e3])
-
-
 CONFIGS = {
     "n_y=1, n_u=3": dmac_incr.Config(error_weight=30.0, input_lags=3),
     "n_y=2, n_u=2, affine": dmac_incr.Config(error_weight=30.0, affine=True, output_lags=2,

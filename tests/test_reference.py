@@ -16,15 +16,6 @@ from sfrj.reference import simulate_reference
 STEPS = 80
 
 
-@pytest.fixture(scope="module")
-def cases():
-    rng = np.random.default_rng(1)
-    n = 4
-    cmd = np.repeat([[95.0] * 40 + [105.0] * 40], n, axis=0)
-    return loop.make_cases(command=cmd, alpha=rng.normal(4.44e-7, 4.44e-8, n),
-                           eta_c=rng.normal(0.75, 0.05, n), altitude=[28e3, 30e3, 31e3, 33e3])
-
-
 @pytest.mark.parametrize("preset", ["dmac", "pi", "dmac-paper"])
 def test_batched_loop_equals_the_reference_loop(table, cases, preset):
     cfg = loop.LoopConfig(n_steps=STEPS).with_controller(preset)
