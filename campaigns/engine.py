@@ -19,7 +19,7 @@ import pandas as pd
 from sfrj import commands, loop
 from sfrj.physics import params as P
 from sfrj.physics import plant
-from sfrj.physics.effects import EffectsConfig, make_effect_params
+from sfrj.physics.effects import FAULTS, EffectParams, EffectsConfig, make_effect_params
 
 from . import jaxcache
 from .plant_inputs import equilibrium_model
@@ -128,6 +128,114 @@ def effect_params(spec: dict, cases: pd.DataFrame):
     if "fault_step" not in vals:
         vals["fault_step"] = np.full(len(cases), np.inf)
     return make_effect_params(len(cases), **vals)
+
+
+#: the smallest delay buffer of the effects program: every delay up to it (and the study's
+#: 0..3 steps) runs in one program; a longer delay doubles it
+DELAY_CAPACITY = 4
+
+
+def _capacity(delay: int) -> int:
+    c = DELAY_CAPACITY
+    while c < delay:
+        c *= 2
+    return c
+
+
+def program_effects(fxc: EffectsConfig) -> EffectsConfig:
+    """The effect switches of the compiled program that runs a spec whose effects are ``fxc``
+    (docs/dynamics.md §10): the paper's lean program without effects; else *the effects
+    program*: every effect and fault on, the trajectory on (a constant flight is a constant
+    profile), the bounds from a per-case model, the delays as per-case indices into buffers of
+    :func:`_capacity`, the bounds following the trajectory or not by a per-case switch. What
+    the spec switches off is off in its cases' data, exactly (:func:`program_effect_params`),
+    so one program serves every effect campaign without sensors, and one every campaign with
+    them. The sensors stay structural: with them off by data (zero lag, delay and noise) the
+    measurement equals the plant's output exactly, yet the controller's arithmetic on it
+    compiles differently (XLA's CPU backend contracts a multiply and an add into one FMA
+    where they meet in one fused kernel, and the sensors' selects move those boundaries),
+    which moves the loop by ~1e-13 relative; so do the knots and the delay capacity
+    (shapes)."""
+    if fxc == EffectsConfig():
+        return fxc
+    return EffectsConfig(
+        trajectory=True, bounds="follow", knots=fxc.knots, actuator=True,
+        actuator_delay=_capacity(fxc.actuator_delay), fuel_lag=True, sensors=fxc.sensors,
+        sensor_delay=(_capacity(max(fxc.sensor_delay)) if fxc.sensors else 0,) * 3,
+        faults=FAULTS, bounds_model="model")
+
+
+def program_effect_params(spec: dict, cases: pd.DataFrame) -> EffectParams:
+    """The per-case effect data of the effects program (:func:`program_effects`) for a spec's
+    case table: the spec's magnitudes; the identity of every effect it leaves off, chosen so
+    that the program computes exactly (bitwise) what the spec's own switches would: the
+    actuator off by its switch (``actuator_on``: r_0 from u, as without it), the fuel lag by
+    beta = 1 (the fuel flow and port growth use ``1 rdot + 0 rdot_e``), the sensors by zero
+    lag, delay and noise, the faults by a fault step at infinity (and the stuck fault by its
+    switch), the bounds' model by its switch (``bounds_nominal``) or values (the case's own
+    alpha and eta_c with ``true``)."""
+    fxc = effects_config(spec)
+    n = len(cases)
+    vals = {field: cases[col].to_numpy(float) for col, field in _EFFECT_COLUMNS.items()
+            if col in cases}
+    for field, cols in _CHANNEL_COLUMNS.items():
+        if cols[0] in cases:
+            vals[field] = np.stack([cases[c].to_numpy(float) for c in cols], axis=1)
+    if not fxc.fuel_lag:
+        vals["beta"] = np.ones(n)
+    if not fxc.faults or "fault_step" not in vals:
+        vals["fault_step"] = np.full(n, np.inf)
+    if fxc.bounds_model == "true":
+        vals["model_alpha"] = cases["alpha"].to_numpy(float)
+        vals["model_eta_c"] = cases["eta_c"].to_numpy(float)
+    return make_effect_params(
+        n, **vals, actuator_on=fxc.actuator, stuck_on="stuck" in fxc.faults,
+        actuator_delay=fxc.actuator_delay if fxc.actuator else 0,
+        sensor_delay=fxc.sensor_delay if fxc.sensors else (0, 0, 0),
+        follow=fxc.trajectory and fxc.bounds == "follow",
+        bounds_nominal=fxc.bounds_model == "nominal")
+
+
+def program(spec: dict, controller: str, cases: pd.DataFrame, command=None):
+    """``(cfg, inputs)``: the compiled program's static options and its batched inputs for a
+    case table. The static options are :func:`loop_config`'s with what can be data lifted out
+    of them (issue "Every question in minutes"): the controller's batched options
+    (``ControllerConfig.batched``: their defaults in the config, the spec's values per case)
+    and the effects (:func:`program_effects`). The results are those of
+    ``loop.simulate(case_inputs(...), loop_config(...))`` bitwise (tests/test_program.py)."""
+    return lift(spec, cases, loop_config(spec, controller), case_inputs(spec, cases, command))
+
+
+def lift(spec: dict, cases: pd.DataFrame, cfg: loop.LoopConfig, ci: loop.CaseInputs):
+    """``(cfg, inputs)`` of :func:`program` from a spec's own static options ``cfg`` and inputs
+    ``ci`` (its case table ``cases``)."""
+    ccfg = cfg.controller
+    if ccfg.batched:
+        defaults = {f.name: f.default for f in fields(ccfg)}
+        options = {k: getattr(ccfg, k) for k in ccfg.batched}
+        cfg = cfg.with_controller(replace(ccfg, **{k: defaults[k] for k in ccfg.batched}))
+        ci = replace(ci, options={k: jnp.full(len(cases), float(v)) for k, v in options.items()})
+    fxp = program_effects(cfg.effects)
+    if fxp != cfg.effects:
+        if not cfg.effects.trajectory:  # a constant flight: its constant profile
+            shape = ci.command.shape
+            ci = replace(ci, altitude_profile=jnp.broadcast_to(ci.params.altitude[:, None], shape),
+                         mach_profile=jnp.broadcast_to(ci.params.mach[:, None], shape))
+        ci = replace(ci, effects=program_effect_params(spec, cases))
+        cfg = replace(cfg, effects=fxp)
+    return cfg, ci
+
+
+def semantic_history(hist: loop.StepOut, fxc: EffectsConfig) -> loop.StepOut:
+    """The histories of a spec whose effects are ``fxc`` from its program's (which has every
+    effect on): the fields of the effects the spec leaves off are None, as its own program's."""
+    return hist._replace(
+        altitude=hist.altitude if fxc.trajectory else None,
+        mach=hist.mach if fxc.trajectory else None,
+        r_0_cmd=hist.r_0_cmd if fxc.actuator else None,
+        rate_limited=hist.rate_limited if fxc.actuator else None,
+        y_meas=hist.y_meas if fxc.sensors else None,
+        rdot_e=hist.rdot_e if fxc.fuel_lag else None)
 
 
 def case_inputs(spec: dict, cases: pd.DataFrame, command=None) -> loop.CaseInputs:
@@ -277,15 +385,15 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         n_pad = loop.preferred_batch(len(sub)) - len(sub)
         rows = np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]
         padded = sub.iloc[rows]
-        ci = case_inputs(spec, padded, None if cmd_all is None else cmd_all[idx][rows])
+        cfg, ci = program(spec, ctrl, padded, None if cmd_all is None else cmd_all[idx][rows])
         # loop.simulate, its executable from the store when a process compiled it before
         # (campaigns/jaxcache.py: no tracing, no lowering; the same executable, bitwise); only
         # a batch split over several devices is stored, and only with SFRJ_EXEC_STORE=on
-        hist, summ = jaxcache.compiled(loop.simulate, (ci, loop_config(spec, ctrl), eq),
-                                       static=(1,), store=loop.shard_count(len(padded)) > 1
-                                       )(ci, eq)
+        hist, summ = jaxcache.compiled(loop.simulate, (ci, cfg, eq), static=(1,),
+                                       store=loop.shard_count(len(padded)) > 1)(ci, eq)
         keep = slice(0, len(sub))
         hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))
+        hist = semantic_history(hist, fxc)
         ci = jax.tree_util.tree_map(lambda a, k=keep: a[k], ci)
         th = hist.thrust
         thrust[idx], command[idx] = th, hist.command

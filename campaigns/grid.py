@@ -12,9 +12,11 @@ its own campaign bitwise (tests/test_grid.py).
 
 A chunk is a range of case ids as for any campaign (resume works per chunk). Its cells are
 grouped by their static configuration (:func:`static_key`: controller, effect switches,
-controller options, steps, ...): each group is one compiled batch, padded to a power-of-two
-fraction of the chunk size so that a campaign compiles a few batch shapes only. Cells that differ
-only in batched values (plant parameters, DMAC hyperparameters, effect magnitudes) share one.
+controller options, steps, ...), and each group runs in batches of one size per campaign
+(:func:`batch_size`: a cell's draws), the last padded. Cells that differ only in batched values
+(plant parameters, DMAC hyperparameters, effect magnitudes) share a group; cells whose groups
+differ only in what the compiled program takes as data (effect switches, delays, a PI's
+``gain_scale``: ``campaigns.engine.program``) share its program.
 """
 
 from __future__ import annotations
@@ -53,13 +55,12 @@ def coordinates(spec: dict, case_ids) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
-def _bucket(n: int, full: int) -> int:
-    """The batch size a group of ``n`` rows is padded to: the smallest ``full / 2^j`` (rounded
-    up) that holds it, so that a chunk's groups compile a few shapes only."""
-    size = full
-    while size > 1 and -(-size // 2) >= n:
-        size = -(-size // 2)
-    return max(size, n)
+def batch_size(spec: dict) -> int:
+    """The one batch shape of a grid campaign: a cell's draws (or the chunk, when smaller). A
+    chunk's group of rows runs in batches of this many, the last padded, so that every batch
+    of the campaign (and of every grid with as many draws: the adaptation study's sweeps)
+    reuses one compiled program per controller structure."""
+    return min(spec["chunk"], spec["cases"], spec["grid"]["draws"])
 
 
 def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
@@ -84,24 +85,27 @@ def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
         rows["draw"] = draws
         groups.setdefault(static_key(cs), []).append((cs, rows))
     keep = spec["histories"] == "all"
+    size = batch_size(spec)
     case_parts, hist_parts = [], []
     for members in groups.values():
         cs = members[0][0]
-        rows = pd.concat([r for _, r in members], ignore_index=True)
-        n = len(rows)
-        n_pad = _bucket(n, full) - n if pad else 0
-        if n_pad:
-            filler = rows.iloc[[n - 1] * n_pad].copy()
-            # spare ids beyond the campaign: never a real case, so nothing is duplicated
-            filler["case_id"] = spec["cases"] + np.arange(n_pad, dtype=np.int64)
-            rows = pd.concat([rows, filler], ignore_index=True)
-        res = engine.run_chunk(cs, rows, keep_histories=keep)
-        cases = res.cases.iloc[:n].reset_index(drop=True)
-        cases = analyze_result(cs, cases, res, n)
-        case_parts.append(cases)
-        if keep and res.histories is not None:
-            h = res.histories
-            hist_parts.append(h[h["case_id"] < spec["cases"]])
+        group = pd.concat([r for _, r in members], ignore_index=True)
+        for lo in range(0, len(group), size):
+            rows = group.iloc[lo:lo + size].reset_index(drop=True)
+            n = len(rows)
+            n_pad = size - n if pad else 0
+            if n_pad:
+                filler = rows.iloc[[n - 1] * n_pad].copy()
+                # spare ids beyond the campaign: never a real case, so nothing is duplicated
+                filler["case_id"] = spec["cases"] + np.arange(n_pad, dtype=np.int64)
+                rows = pd.concat([rows, filler], ignore_index=True)
+            res = engine.run_chunk(cs, rows, keep_histories=keep)
+            cases = res.cases.iloc[:n].reset_index(drop=True)
+            cases = analyze_result(cs, cases, res, n)
+            case_parts.append(cases)
+            if keep and res.histories is not None:
+                h = res.histories
+                hist_parts.append(h[h["case_id"] < spec["cases"]])
     out = pd.concat(case_parts, ignore_index=True).sort_values("case_id", kind="stable")
     out = out.reset_index(drop=True)
     if not np.array_equal(out["case_id"].to_numpy(), ids):

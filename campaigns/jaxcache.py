@@ -172,6 +172,35 @@ def compiled(fn, args: tuple, static: tuple[int, ...] = (), *, store: bool = Tru
     return exe
 
 
+def map_count() -> int | None:
+    """Memory mappings of this process (lines of ``/proc/self/maps``; None where unreadable)."""
+    try:
+        with open("/proc/self/maps", "rb") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return None
+
+
+def max_map_count() -> int:
+    """Linux's limit on a process's mappings (``vm.max_map_count``; 65,530 if unreadable)."""
+    try:
+        return int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return 65530
+
+
+def release_if_crowded(share: float = 0.5) -> bool:
+    """:func:`release` only when this process holds more than ``share`` of the mappings Linux
+    allows it (see :data:`MEMO_MAX`): a long run (the adaptation study) keeps its few programs
+    across its campaigns, which now share them, and still never reaches the limit. True if it
+    released."""
+    n = map_count()
+    if n is None or n < share * max_map_count():
+        return False
+    release()
+    return True
+
+
 def release() -> None:
     """Drop every executable this process keeps (the memo and JAX's own caches): their memory
     mappings go back to the system (see :data:`MEMO_MAX`)."""

@@ -189,7 +189,9 @@ def run_mechanisms(out, *, effects=None, draws: int = 8, steps: int = 1000, seed
                                  "eta_c": float(chosen["eta_c"].iloc[0]),
                                  "outcome": outcome, "converged_of_draws": rates}
         figure(c, e, chosen, summary["effects"][e], out / "figures" / f"mechanism-{e}.png")
-        jaxcache.release()  # this effect's executables (campaigns/jaxcache.py, MEMO_MAX)
+        # the effects share their programs (campaigns.engine.program): kept, unless the
+        # process's memory maps near Linux's limit (campaigns/jaxcache.py, MEMO_MAX)
+        jaxcache.release_if_crowded()
     _write_text(out / "mechanisms.json", json.dumps(summary, indent=1, default=_json))
     return summary
 

@@ -210,7 +210,9 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
             es["adaptive_points"] = [_plane_point(rows, values, "controller", ctrl,
                                                   es["nominal"]) for ctrl in controllers]
             tradeoff_figure(es, e, out / "figures" / f"{e}-tradeoff.png")
-        jaxcache.release()  # this effect's executables: their memory maps go back (jaxcache)
+        # the effects share their programs (campaigns.engine.program): kept, unless the
+        # process's memory maps near Linux's limit (campaigns/jaxcache.py, MEMO_MAX)
+        jaxcache.release_if_crowded()
     _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
     lines = ["effect,controller,holds_up_to,unit"]
     for e, s in summary["effects"].items():

@@ -91,17 +91,23 @@ class CaseInputs:
     effects: EffectParams | None = None  # per-case effect magnitudes (LoopConfig.effects)
     altitude_profile: jax.Array | None = None  # [n_steps] altitude [m] (trajectory only)
     mach_profile: jax.Array | None = None  # [n_steps] flight Mach (trajectory only)
+    # per-case values of the controller config's batched options (``ControllerConfig.batched``,
+    # e.g. the PI kinds' gain_scale): they replace the config's fields case by case, so that
+    # one compiled program serves every value (None: the config's own values)
+    options: dict | None = None
 
 
 def make_cases(*, command, altitude=None, mach=None, alpha=ALPHA_NOMINAL,
                eta_c=ETA_C_NOMINAL, lam=0.999,
                R_theta=1e2, R_1=1.0, R_2=1.0, sigma_v=1e-3, seed=0, case_id=None, effects=None,
-               altitude_profile=None, mach_profile=None) -> CaseInputs:
+               altitude_profile=None, mach_profile=None, options=None) -> CaseInputs:
     """A batch of cases from broadcastable per-case values; ``command`` is [n_cases, n_steps]
     (or [n_steps], shared). ``effects``: an :class:`~sfrj.physics.effects.EffectParams` with a
     leading case axis, or a dict of its fields (broadcast); ``altitude_profile`` and
     ``mach_profile`` [n_cases, n_steps] (or [n_steps]) for a trajectory (``altitude``/``mach``
-    are then their first values unless given; otherwise 30 km and Mach 3.25)."""
+    are then their first values unless given; otherwise 30 km and Mach 3.25). ``options``: a
+    dict of the controller's batched options (``ControllerConfig.batched``), each broadcast to
+    the cases."""
     command = np.atleast_2d(np.asarray(command, float))
     profs = [None if p is None else np.atleast_2d(np.asarray(p, float))
              for p in (altitude_profile, mach_profile)]
@@ -126,9 +132,18 @@ def make_cases(*, command, altitude=None, mach=None, alpha=ALPHA_NOMINAL,
         effects = make_effect_params(n, **effects)
     profiles = [None if p is None else jnp.asarray(np.broadcast_to(p, (n, command.shape[1])))
                 for p in profs]
+    if options:
+        options = {k: jnp.asarray(np.broadcast_to(np.asarray(v, float), (n,)))
+                   for k, v in options.items()}
     return CaseInputs(make_params(altitude, mach, alpha, eta_c), jnp.asarray(command), lam,
                       R_theta, R_1, R_2, sigma_v, jnp.asarray(seed, jnp.uint32),
-                      jnp.asarray(case_id, jnp.uint32), effects, *profiles)
+                      jnp.asarray(case_id, jnp.uint32), effects, *profiles, options or None)
+
+
+def case_config(ccfg: ControllerConfig, options: dict | None) -> ControllerConfig:
+    """The controller config with the batched ``options`` (one case's values, or the batch's)
+    in place of its fields."""
+    return ccfg if not options else replace(ccfg, **options)
 
 
 def envelope_bounds(params: PlantParams, eq, pcfg: PlantConfig, model=None) -> Bounds:
@@ -247,15 +262,27 @@ def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
         model = (pr.alpha, pr.eta_c)
     elif fxc.bounds_model == "model":
         model = (case.effects.model_alpha, case.effects.model_eta_c)
+    def envelope_of(model):
+        if fxc.trajectory:
+            ks = knot_steps(cfg.n_steps, fxc.knots)
+            return jax.vmap(lambda k: envelope_bounds(params_at(pr, case, k), eq, cfg.plant,
+                                                      model))(ks)
+        return envelope_bounds(pr, eq, cfg.plant, model)
+
+    env = envelope_of(model)
+    nominal = None if case.effects is None else case.effects.bounds_nominal
+    if model is not None and nominal is not None:
+        # the nominal model by a per-case switch: its own envelope (the nominal alpha and eta_c
+        # as constants, as without bounds_model: XLA folds them, so data of the same value
+        # would compile to other roundings), selected exactly
+        env0 = envelope_of(None)
+        env = Bounds(jnp.where(nominal, env0.lo, env.lo), jnp.where(nominal, env0.hi, env.hi))
     if fxc.trajectory:
-        ks = knot_steps(cfg.n_steps, fxc.knots)
-        env = jax.vmap(lambda k: envelope_bounds(params_at(pr, case, k), eq, cfg.plant,
-                                                 model))(ks)
-        knots = (jnp.asarray(ks, jnp.float64), env.lo, env.hi)
+        knots = (jnp.asarray(knot_steps(cfg.n_steps, fxc.knots), jnp.float64), env.lo, env.hi)
         envelope = Bounds(env.lo[0], env.hi[0])
         pr0 = params_at(pr, case, 0)
     else:
-        envelope = envelope_bounds(pr, eq, cfg.plant, model)
+        envelope = env
         pr0 = pr
     first = plant.solve(pr0, R0_NOMINAL, R3_INITIAL, eq, cfg.plant)  # cold start at k = 0
     y0 = measured(first)
@@ -264,10 +291,10 @@ def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
     if fxc.dynamic:
         dyn = fx.init_state(fxc, case.effects, y0, first.rdot)
     if fxc.sensors:
-        y0 = y0 * (1.0 + case.effects.noise * eps[0])  # the controller's initial reading
+        y0 = fx.noisy(y0, case.effects.noise, eps[0])  # the controller's initial reading
         eps = eps[1:]
-    consts, cstate, bounds = controller_of(cfg.controller).init(case, y0, envelope,
-                                                                cfg.controller)
+    consts, cstate, bounds = controller_of(cfg.controller).init(
+        case, y0, envelope, case_config(cfg.controller, case.options))
     noise = excitation(case, cfg.n_steps, cfg.controller.noise_variance)
     pstate = PlantState(first.guess, jnp.asarray(R3_INITIAL), jnp.asarray(False),
                         jnp.asarray(0.0), dyn)
@@ -281,6 +308,8 @@ def _plant_solve(pr: PlantParams, ps: PlantState, k, fx_p, cfg: LoopConfig, eq):
         # the cowl cannot leave its physical travel, whatever the effectiveness k_e
         r_0 = jnp.clip(R0_NOMINAL - U_SCALE * fx.cowl_input(fxc, fx_p, ps.dyn, k), R0_MIN,
                        R0_MAX)
+        if fx_p.actuator_on is not None:  # the switch as data: off is exactly the plain cowl
+            r_0 = jnp.where(fx_p.actuator_on, r_0, R0_NOMINAL - U_SCALE * ps.u)
     else:
         r_0 = R0_NOMINAL - U_SCALE * ps.u
     mods = None
@@ -300,6 +329,8 @@ def _plant_advance(ps: PlantState, o: plant.PlantOutput, u, k, fx_p, cfg: LoopCo
     dyn, limited = ps.dyn, None
     if fxc.actuator:
         dyn, limited = fx.actuate(fxc, fx_p, dyn, u, k, cfg.dt)
+        if fx_p.actuator_on is not None:
+            limited = limited & fx_p.actuator_on
     rdot = o.rdot
     if fxc.fuel_lag:
         rdot = o.rdot_fuel  # the surface regresses at the rate the fuel flow used
@@ -338,15 +369,21 @@ def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     if fxc.trajectory and cases.altitude_profile is None:
         raise ValueError("LoopConfig.effects.trajectory needs make_cases(..., altitude_profile="
                          "..., mach_profile=...)")
+    bad = set(cases.options or ()) - set(ccfg.batched)
+    if bad:
+        raise ValueError(f"make_cases(options=...): {sorted(bad)} are not batched options of "
+                         f"the {ccfg.kind} controller (batched: {list(ccfg.batched)})")
+    opts = cases.options
     (pr, consts, bounds, knots), carry0, (noise, eps) = jax.vmap(
         _init_case, in_axes=(0, None, None))(cases, cfg, eq)
     fx_p = cases.effects
     follow = fxc.trajectory and fxc.bounds == "follow"
     solve = jax.vmap(lambda p, s, k, e: _plant_solve(p, s, k, e, cfg, eq),
                      in_axes=(0, 0, None, 0))
-    observe = jax.vmap(lambda k, c, s, y, r, env: ctrl.observe(k, c, s, y, r, env, ccfg),
-                       in_axes=(None, 0, 0, 0, 0, 0))
-    act = jax.vmap(lambda c, s, ob, v: ctrl.act(c, s, ob, v, ccfg))
+    observe = jax.vmap(lambda k, c, s, y, r, env, o: ctrl.observe(k, c, s, y, r, env,
+                                                                  case_config(ccfg, o)),
+                       in_axes=(None, 0, 0, 0, 0, 0, 0))
+    act = jax.vmap(lambda c, s, ob, v, o: ctrl.act(c, s, ob, v, case_config(ccfg, o)))
     advance = jax.vmap(lambda s, o, u, k, e: _plant_advance(s, o, u, k, e, cfg),
                        in_axes=(0, 0, 0, None, 0))
     sense = jax.vmap(lambda e, d, y, n: fx.sense(fxc, e, d, y, n, cfg.dt))
@@ -365,10 +402,12 @@ def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
             extra["y_meas"] = y
         env = (jax.vmap(_interp_bounds, in_axes=(None, 0, 0, 0))(k, *knots) if follow
                else None)
-        cs, ob = observe(k, consts, cs, y, cmd, env)
+        if env is not None and fx_p is not None and fx_p.follow is not None:
+            env = control.base.Envelope(env.lo, env.hi, fx_p.follow)  # follow or not: data
+        cs, ob = observe(k, consts, cs, y, cmd, env, opts)
         if ctrl.design is not None:
-            cs, ob = ctrl.design(consts, cs, ob, ccfg)
-        u, cs, co = act(consts, cs, ob, v)
+            cs, ob = ctrl.design(consts, cs, ob, case_config(ccfg, opts))
+        u, cs, co = act(consts, cs, ob, v, opts)
         ps_next, limited = advance(ps, o, u, k, fx_p)
         if fxc.trajectory:
             extra.update(altitude=h_k, mach=M_k)

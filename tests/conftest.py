@@ -19,6 +19,26 @@ import sfrj as _sfrj  # noqa: F401  (the import enables float64; `sfrj` below is
 
 _jax.config.update("jax_enable_compilation_cache", False)
 
+# --- profile (benchmarks/profile_compile.py suite): with SFRJ_PROFILE_DIR set, each test file's
+# process records JAX's compile events and writes them to DIR/<file>.json at the end
+_PROFILE = os.environ.get("SFRJ_PROFILE_DIR")
+if _PROFILE:
+    import time as _time
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    from profile_compile import Recorder as _Recorder
+
+    _RECORDER, _T0 = _Recorder(), _time.perf_counter()
+
+    def pytest_sessionfinish(session, exitstatus):
+        files = sorted({os.path.basename(str(item.fspath)) for item in session.items})
+        name = files[0] if len(files) == 1 else "session"
+        out = {"file": name, "wall_s": _time.perf_counter() - _T0, "exit": int(exitstatus),
+               **_RECORDER.snapshot()}
+        os.makedirs(_PROFILE, exist_ok=True)
+        with open(os.path.join(_PROFILE, name.replace(".py", ".json")), "w") as fh:
+            json.dump(out, fh)
+
 
 @pytest.fixture(scope="module")
 def cases():

@@ -59,6 +59,10 @@ class ControllerConfig:
     """
 
     kind: ClassVar[str] = ""
+    #: numeric fields that may be per-case data (``CaseInputs.options``): the controller reads
+    #: them only in its per-case functions (or broadcasts them in ``design``), so one compiled
+    #: program serves every value
+    batched: ClassVar[tuple[str, ...]] = ()
     noise_variance: bool = False
     anti_windup: bool = False
     centred_bounds: bool = False
@@ -71,7 +75,22 @@ def following(envelope: Bounds, envelope0: Bounds, bounds0: Bounds) -> Bounds:
     width, width0 = envelope.hi - envelope.lo, envelope0.hi - envelope0.lo
     shift = (0.5 * (bounds0.lo + bounds0.hi) - 0.5 * (envelope0.lo + envelope0.hi)) * (
         width / width0)
-    return Bounds(envelope.lo + shift, envelope.hi + shift)
+    out = Bounds(envelope.lo + shift, envelope.hi + shift)
+    follow = getattr(envelope, "follow", None)
+    if follow is not None:  # an Envelope whose case keeps its start's bounds: exactly bounds0
+        out = Bounds(jnp.where(follow, out.lo, bounds0.lo), jnp.where(follow, out.hi, bounds0.hi))
+    return out
+
+
+class Envelope(NamedTuple):
+    """The a-priori bounds at a step of a trajectory that the loop hands ``observe``, with
+    whether the case follows them (``follow``, per case: its ``bounds = "follow"`` as data; a
+    case that does not keeps its start's bounds, exactly as with no envelope: see
+    :func:`following`). A controller reads it as :class:`Bounds` (``lo``, ``hi``)."""
+
+    lo: jax.Array  # [3]
+    hi: jax.Array
+    follow: jax.Array | None = None  # bool
 
 
 def initial_bounds(y0, envelope: Bounds, cfg: ControllerConfig) -> Bounds:

@@ -53,6 +53,7 @@ class RawConfig(ControllerConfig):
     """
 
     kind: ClassVar[str] = "pi-raw"
+    batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     kp: float = tuned.KP_RAW
     ki: float = tuned.KI_RAW
     gain_scale: float = 1.0
@@ -69,6 +70,7 @@ class RelativeConfig(ControllerConfig):
     """
 
     kind: ClassVar[str] = "pi-normalized"
+    batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     kp: float = tuned.KP_REL
     ki: float = tuned.KI_REL
     gain_scale: float = 1.0
@@ -87,6 +89,7 @@ class ScheduledConfig(ControllerConfig):
     """
 
     kind: ClassVar[str] = "pi-scheduled"
+    batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     lp: float = tuned.LP
     li: float = tuned.LI
     gain_scale: float = 1.0

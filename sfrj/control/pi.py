@@ -37,6 +37,7 @@ class Config(ControllerConfig):
     """
 
     kind: ClassVar[str] = "pi"
+    batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     kp: float = KP
     ki: float = KI
     gain_scale: float = 1.0

@@ -133,10 +133,25 @@ class EffectParams:
     fault_throat: jax.Array = 0.0
     model_alpha: jax.Array = 4.44e-7  # = params.ALPHA_NOMINAL (effects imports no model)
     model_eta_c: jax.Array = 0.75  # = params.ETA_C_NOMINAL
+    # The switches and delays as data (None: as the static EffectsConfig says). With them one
+    # compiled program serves every effect campaign (docs/dynamics.md §10): the config's switch
+    # on, its delays the buffers' capacity, and each case's own values here.
+    actuator_on: jax.Array | None = None  # bool: the cowl actuator acts (else r_0 from u)
+    stuck_on: jax.Array | None = None  # bool: the stuck fault is one of the case's faults
+    actuator_delay: jax.Array | None = None  # int: delay [steps] <= EffectsConfig.actuator_delay
+    sensor_delay: jax.Array | None = None  # int (3,): per channel, <= max(EffectsConfig's)
+    follow: jax.Array | None = None  # bool: the bounds follow the trajectory (bounds="follow")
+    bounds_nominal: jax.Array | None = None  # bool: the bounds' model is the nominal one
+
+
+#: the optional per-case switches and delays of :class:`EffectParams` (None unless given)
+SWITCHES = {"actuator_on": jnp.bool_, "stuck_on": jnp.bool_, "actuator_delay": jnp.int32,
+            "sensor_delay": jnp.int32, "follow": jnp.bool_, "bounds_nominal": jnp.bool_}
 
 
 def make_effect_params(n: int, **values) -> EffectParams:
-    """:class:`EffectParams` for ``n`` cases: each value broadcast to (n,) ((n, 3) per channel)."""
+    """:class:`EffectParams` for ``n`` cases: each value broadcast to (n,) ((n, 3) per channel);
+    the switches and delays of :data:`SWITCHES` only where given."""
     base = EffectParams()
     out = {}
     for name in ("tau_a", "rate", "k_e", "kappa", "beta", "noise", "tau_s", "fault_step",
@@ -144,6 +159,10 @@ def make_effect_params(n: int, **values) -> EffectParams:
         v = jnp.asarray(values.pop(name, getattr(base, name)), jnp.float64)
         shape = (n, N_CHANNELS) if name in ("noise", "tau_s") else (n,)
         out[name] = jnp.broadcast_to(v, shape)
+    for name, dtype in SWITCHES.items():
+        if name in values:
+            shape = (n, N_CHANNELS) if name == "sensor_delay" else (n,)
+            out[name] = jnp.broadcast_to(jnp.asarray(values.pop(name), dtype), shape)
     if values:
         raise TypeError(f"unknown effect parameters {sorted(values)}")
     return EffectParams(**out)
@@ -204,15 +223,26 @@ def sense(cfg: EffectsConfig, p: EffectParams, st: DynState, y_true, eps, dt):
     y_lag = jnp.where(p.tau_s > 0.0, y_lag, y_true)  # no lag: exactly the true value
     full = jnp.concatenate([st.y_buf, y_lag[None]], axis=0)  # [D + 1, 3], newest last
     D = full.shape[0] - 1
-    delayed = jnp.stack([full[D - d, i] for i, d in enumerate(cfg.sensor_delay)])
-    return delayed * (1.0 + p.noise * eps), st._replace(y_lag=y_lag, y_buf=full[1:])
+    if p.sensor_delay is None:
+        delayed = jnp.stack([full[D - d, i] for i, d in enumerate(cfg.sensor_delay)])
+    else:  # each channel's own delay (<= D, the buffer's capacity): an exact selection
+        delayed = full[D - p.sensor_delay, jnp.arange(N_CHANNELS)]
+    return noisy(delayed, p.noise, eps), st._replace(y_lag=y_lag, y_buf=full[1:])
+
+
+def noisy(y, noise, eps):
+    """``y (1 + noise eps)``, and ``y`` itself (exactly, whatever XLA fuses) where a channel
+    has no noise."""
+    return jnp.where(noise > 0.0, y * (1.0 + noise * eps), y)
 
 
 def actuate(cfg: EffectsConfig, p: EffectParams, st: DynState, u, k, dt):
     """``(state, rate_limited)``: the actuator after the command ``u`` of step ``k``."""
     if cfg.actuator_delay:
         full = jnp.concatenate([st.u_buf, jnp.reshape(u, (1,))])
-        u_d, buf = full[0], full[1:]
+        # the case's own delay (<= the buffer's capacity) or the config's: full[0] is u[k - d]
+        u_d = full[0] if p.actuator_delay is None else full[cfg.actuator_delay - p.actuator_delay]
+        buf = full[1:]
     else:
         u_d, buf = u, st.u_buf
     move = _blend(p.tau_a, dt) * (u_d - st.a)
@@ -220,7 +250,7 @@ def actuate(cfg: EffectsConfig, p: EffectParams, st: DynState, u, k, dt):
     limited = jnp.abs(move) > lim
     a = st.a + jnp.clip(move, -lim, lim)
     if "stuck" in cfg.faults:
-        stuck = faulted(p, k)
+        stuck = faulted(p, k) if p.stuck_on is None else faulted(p, k) & p.stuck_on
         a, limited = jnp.where(stuck, st.a, a), limited & ~stuck
     return st._replace(a=a, u_buf=buf), limited
 
