@@ -30,7 +30,11 @@ Usage::
     python benchmarks/profile_compile.py study [--draws 4] [--steps 1000] [--effects a,b]
         [--controllers pi,dmac] [--no-pi-family] [--out DIR] [--json]
     python benchmarks/profile_compile.py campaign mc-alpha-eta [--out DIR] [--json]
+    python benchmarks/profile_compile.py kernel [--controller dmac] [--cases 200] [--steps 1000]
     python benchmarks/profile_compile.py suite DIR [--json]
+
+``kernel`` times the effects programs (campaigns.engine.program: without and with sensors)
+against the lean one on the same cases, warm: the per case-step cost of the data switches.
 
 Use ``SFRJ_CACHE_DIR=$(mktemp -d)`` for a cold start (an empty persistent cache).
 """
@@ -202,6 +206,48 @@ def _campaign(args) -> None:
            {"cases": len(c.cases)})
 
 
+def _kernel(args) -> None:
+    """Per case-step cost of the effects program against the lean one, same cases, warm."""
+    import jax
+    import numpy as np
+
+    from campaigns import engine
+    from campaigns import spec as S
+    from campaigns.plant_inputs import equilibrium_model
+    from campaigns.sampling import engine_columns, sample_cases
+    from sfrj import loop
+
+    eq = equilibrium_model("table")
+    out = {}
+    for label, over in (("lean", {}), ("effects", {"effects": {"actuator": True}}),
+                        ("effects+sensors", {"effects": {"sensors": True}})):
+        spec = S.load("mc-alpha-eta", {"cases": args.cases, "steps": args.steps, **over})
+        rows = sample_cases(spec, np.arange(args.cases))[list(engine_columns(spec))]
+        cfg, ci = engine.program(spec, args.controller, rows.reset_index(drop=True))
+        t0 = time.perf_counter()
+        exe = loop.simulate.lower(ci, cfg, eq).compile()
+        compile_s = time.perf_counter() - t0
+        runs = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(exe(ci, eq))
+            runs.append(time.perf_counter() - t0)
+        best = sorted(runs)[len(runs) // 2]
+        out[label] = {"compile_s": compile_s, "run_s": best,
+                      "case_steps_per_s": args.cases * args.steps / best}
+    for k in out:
+        out[k]["vs_lean"] = out[k]["run_s"] / out["lean"]["run_s"]
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return
+    print(f"{args.controller}, {args.cases} cases x {args.steps} steps, median of "
+          f"{args.repeats} warm runs")
+    print(f"{'program':<16} {'compile s':>9} {'run s':>7} {'Mcase-steps/s':>13} {'vs lean':>8}")
+    for k, v in out.items():
+        print(f"{k:<16} {v['compile_s']:9.1f} {v['run_s']:7.3f} "
+              f"{v['case_steps_per_s'] / 1e6:13.3f} {v['vs_lean']:8.2f}")
+
+
 def _suite(args) -> None:
     files = sorted(Path(args.dir).glob("*.json"))
     if not files:
@@ -242,11 +288,17 @@ def main(argv=None) -> None:
     c.add_argument("name")
     c.add_argument("--out")
     c.add_argument("--json", action="store_true")
+    k = sub.add_parser("kernel")
+    k.add_argument("--controller", default="dmac")
+    k.add_argument("--cases", type=int, default=200)
+    k.add_argument("--steps", type=int, default=1000)
+    k.add_argument("--repeats", type=int, default=5)
+    k.add_argument("--json", action="store_true")
     t = sub.add_parser("suite")
     t.add_argument("dir")
     t.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    {"study": _study, "campaign": _campaign, "suite": _suite}[args.what](args)
+    {"study": _study, "campaign": _campaign, "kernel": _kernel, "suite": _suite}[args.what](args)
 
 
 if __name__ == "__main__":

@@ -146,23 +146,22 @@ def program_effects(fxc: EffectsConfig) -> EffectsConfig:
     """The effect switches of the compiled program that runs a spec whose effects are ``fxc``
     (docs/dynamics.md §10): the paper's lean program without effects; else *the effects
     program*: every effect and fault on, the trajectory on (a constant flight is a constant
-    profile), the bounds from a per-case model, the delays as per-case indices into buffers of
-    :func:`_capacity`, the bounds following the trajectory or not by a per-case switch. What
-    the spec switches off is off in its cases' data, exactly (:func:`program_effect_params`),
-    so one program serves every effect campaign without sensors, and one every campaign with
-    them. The sensors stay structural: with them off by data (zero lag, delay and noise) the
-    measurement equals the plant's output exactly, yet the controller's arithmetic on it
-    compiles differently (XLA's CPU backend contracts a multiply and an add into one FMA
-    where they meet in one fused kernel, and the sensors' selects move those boundaries),
-    which moves the loop by ~1e-13 relative; so do the knots and the delay capacity
-    (shapes)."""
+    profile), the bounds from a per-case model, the actuator delay a per-case index into a
+    buffer of :func:`_capacity`, the bounds following the trajectory or not by a per-case
+    switch. What the spec switches off is off in its cases' data, exactly
+    (:func:`program_effect_params`), so one program serves every effect campaign without
+    sensors, and one every campaign with sensors of the same delays. The sensors and their
+    delays stay structural: with them off by data (zero lag, delay and noise) the measurement
+    equals the plant's output exactly, yet the arithmetic on it compiles differently (XLA's
+    CPU backend contracts a multiply and an add into one FMA where they meet in one fused
+    kernel, and the sensors' selections and buffers move those boundaries), which moves the
+    loop by ~1e-13 relative; so do the knots and the actuator delay's capacity (shapes)."""
     if fxc == EffectsConfig():
         return fxc
     return EffectsConfig(
         trajectory=True, bounds="follow", knots=fxc.knots, actuator=True,
         actuator_delay=_capacity(fxc.actuator_delay), fuel_lag=True, sensors=fxc.sensors,
-        sensor_delay=(_capacity(max(fxc.sensor_delay)) if fxc.sensors else 0,) * 3,
-        faults=FAULTS, bounds_model="model")
+        sensor_delay=fxc.sensor_delay, faults=FAULTS, bounds_model="model")
 
 
 def program_effect_params(spec: dict, cases: pd.DataFrame) -> EffectParams:
@@ -191,7 +190,6 @@ def program_effect_params(spec: dict, cases: pd.DataFrame) -> EffectParams:
     return make_effect_params(
         n, **vals, actuator_on=fxc.actuator, stuck_on="stuck" in fxc.faults,
         actuator_delay=fxc.actuator_delay if fxc.actuator else 0,
-        sensor_delay=fxc.sensor_delay if fxc.sensors else (0, 0, 0),
         follow=fxc.trajectory and fxc.bounds == "follow",
         bounds_nominal=fxc.bounds_model == "nominal")
 

@@ -7,17 +7,24 @@ import shutil
 import subprocess
 import sys
 
-# No persistent compilation cache inside the test process: in this session the long-lived suite
-# process segfaulted or aborted twice in XLA compiles in test_plant.py (never alone), always on
-# the cache's compile-and-write path; executables deserialized from that cache are the suspect
-# (a one-device one crashed after loading, issue "Performance: time to first result"). Subprocess
-# tests (the CLI, test_jaxcache, test_readme) keep their own cache settings.
+# The persistent compilation cache of the suite run (tests/run_files.py sets SFRJ_TEST_CACHE):
+# a program another file compiled is loaded, not compiled again (results are bitwise the same).
+# Without it (pytest run by hand) the test process uses no persistent cache. The crashes that
+# once kept it off were the executables' memory maps (campaigns/jaxcache.py, MEMO_MAX), not the
+# cache. Subprocess tests (the CLI, test_jaxcache, test_readme) keep their own cache settings.
 import jax as _jax  # noqa: E402
 import pytest
 
 import sfrj as _sfrj  # noqa: F401  (the import enables float64; `sfrj` below is the CLI)
 
-_jax.config.update("jax_enable_compilation_cache", False)
+#: the suite run's shared compilation cache (None: pytest run alone)
+SUITE_CACHE = (os.path.join(os.environ["SFRJ_TEST_CACHE"], "jax")
+               if os.environ.get("SFRJ_TEST_CACHE") else None)
+if SUITE_CACHE:
+    _jax.config.update("jax_compilation_cache_dir", SUITE_CACHE)
+    _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+else:
+    _jax.config.update("jax_enable_compilation_cache", False)
 
 # --- profile (benchmarks/profile_compile.py suite): with SFRJ_PROFILE_DIR set, each test file's
 # process records JAX's compile events and writes them to DIR/<file>.json at the end
@@ -132,9 +139,9 @@ def last_json(out: str) -> dict:
 @pytest.fixture(scope="session")
 def env(tmp_path_factory):
     """The environment of every ``sfrj`` subprocess: one persistent JAX compilation cache for the
-    session (each batch shape compiles once; results are bitwise the same with or without it),
-    storing every program, and no fault hook."""
-    cache = tmp_path_factory.mktemp("jax-cache")
+    session, or for the whole suite run (``SUITE_CACHE``: each batch shape compiles once; results
+    are bitwise the same with or without it), storing every program, and no fault hook."""
+    cache = SUITE_CACHE or tmp_path_factory.mktemp("jax-cache")
     e = {k: v for k, v in os.environ.items() if k != KILL}
     e.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
              JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")

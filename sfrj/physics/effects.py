@@ -139,14 +139,13 @@ class EffectParams:
     actuator_on: jax.Array | None = None  # bool: the cowl actuator acts (else r_0 from u)
     stuck_on: jax.Array | None = None  # bool: the stuck fault is one of the case's faults
     actuator_delay: jax.Array | None = None  # int: delay [steps] <= EffectsConfig.actuator_delay
-    sensor_delay: jax.Array | None = None  # int (3,): per channel, <= max(EffectsConfig's)
     follow: jax.Array | None = None  # bool: the bounds follow the trajectory (bounds="follow")
     bounds_nominal: jax.Array | None = None  # bool: the bounds' model is the nominal one
 
 
 #: the optional per-case switches and delays of :class:`EffectParams` (None unless given)
 SWITCHES = {"actuator_on": jnp.bool_, "stuck_on": jnp.bool_, "actuator_delay": jnp.int32,
-            "sensor_delay": jnp.int32, "follow": jnp.bool_, "bounds_nominal": jnp.bool_}
+            "follow": jnp.bool_, "bounds_nominal": jnp.bool_}
 
 
 def make_effect_params(n: int, **values) -> EffectParams:
@@ -161,8 +160,7 @@ def make_effect_params(n: int, **values) -> EffectParams:
         out[name] = jnp.broadcast_to(v, shape)
     for name, dtype in SWITCHES.items():
         if name in values:
-            shape = (n, N_CHANNELS) if name == "sensor_delay" else (n,)
-            out[name] = jnp.broadcast_to(jnp.asarray(values.pop(name), dtype), shape)
+            out[name] = jnp.broadcast_to(jnp.asarray(values.pop(name), dtype), (n,))
     if values:
         raise TypeError(f"unknown effect parameters {sorted(values)}")
     return EffectParams(**out)
@@ -223,10 +221,7 @@ def sense(cfg: EffectsConfig, p: EffectParams, st: DynState, y_true, eps, dt):
     y_lag = jnp.where(p.tau_s > 0.0, y_lag, y_true)  # no lag: exactly the true value
     full = jnp.concatenate([st.y_buf, y_lag[None]], axis=0)  # [D + 1, 3], newest last
     D = full.shape[0] - 1
-    if p.sensor_delay is None:
-        delayed = jnp.stack([full[D - d, i] for i, d in enumerate(cfg.sensor_delay)])
-    else:  # each channel's own delay (<= D, the buffer's capacity): an exact selection
-        delayed = full[D - p.sensor_delay, jnp.arange(N_CHANNELS)]
+    delayed = jnp.stack([full[D - d, i] for i, d in enumerate(cfg.sensor_delay)])
     return noisy(delayed, p.noise, eps), st._replace(y_lag=y_lag, y_buf=full[1:])
 
 
