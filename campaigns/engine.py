@@ -384,11 +384,9 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         rows = np.r_[np.arange(len(sub)), np.full(n_pad, len(sub) - 1)]
         padded = sub.iloc[rows]
         cfg, ci = program(spec, ctrl, padded, None if cmd_all is None else cmd_all[idx][rows])
-        # loop.simulate, its executable from the store when a process compiled it before
-        # (campaigns/jaxcache.py: no tracing, no lowering; the same executable, bitwise); only
-        # a batch split over several devices is stored, and only with SFRJ_EXEC_STORE=on
-        hist, summ = jaxcache.compiled(loop.simulate, (ci, cfg, eq), static=(1,),
-                                       store=loop.shard_count(len(padded)) > 1)(ci, eq)
+        # loop.simulate, through its exported program when a process exported it before
+        # (campaigns/jaxcache.py: no tracing; the same program, bitwise)
+        hist, summ = jaxcache.compiled(loop.simulate, (ci, cfg, eq), static=(1,))(ci, eq)
         keep = slice(0, len(sub))
         hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))
         hist = semantic_history(hist, fxc)

@@ -55,18 +55,20 @@ def enable() -> Path | None:
 # ----------------------------------------------------------------------------- executables
 #
 # The persistent cache above is keyed on the lowered program, so every process still traces and
-# lowers the loop (1.4-1.8 s on 2 cores) before it finds the executable. The executable store
-# below keys the *compiled* executable on what determines it without tracing (the source of the
-# traced packages, the JAX/XLA versions and flags, the devices, the static configuration and the
-# inputs' shapes, dtypes and tree), and a second process deserializes it directly
-# (``jax.experimental.serialize_executable``): no tracing, no lowering, no compilation. The
-# executable is the one ``jax.jit`` would run, so results are bitwise the same
-# (tests/test_jaxcache.py).
+# lowers the loop (3-4 s of a warm campaign on 2 cores) before it finds the executable. The
+# exported programs below skip that with JAX's supported serialization, ``jax.export``: the
+# first process exports the jitted program (its StableHLO, the static arguments baked in) and
+# stores it under a key of what determines it without tracing (the source of the traced
+# packages, the JAX/XLA versions and flags, the devices, the static configuration and the
+# inputs' shapes, dtypes and tree); a later process deserializes and compiles it, which the
+# persistent cache turns into a load. The program is the one ``jax.jit`` would compile, so the
+# numbers are bitwise the same (tests/test_jaxcache.py). (It replaces an opt-in store of
+# compiled executables that relied on private JAX APIs and crashed on one-device programs.)
 
 #: packages whose source the stored executables are traced from (a change recompiles)
 TRACED_PACKAGES = ("sfrj", "surrogate")
-#: executables kept (the least recently used beyond this are removed; ~4 MB each)
-MAX_EXECUTABLES = 32
+#: exported programs kept (the least recently used beyond this are removed)
+MAX_EXPORTS = 64
 
 #: compiled executables this process keeps in memory (least recently used evicted beyond this;
 #: ``SFRJ_EXE_MEMO`` overrides). The bound is what keeps a long process alive: an XLA CPU
@@ -77,31 +79,10 @@ MAX_EXECUTABLES = 32
 #: Cannot allocate memory" and SIGSEGV/SIGABRT after ~70 executables, which is also the most
 #: likely cause of the SIGSEGV in ``backend_compile_and_load`` of one long pytest process
 #: (tests/run_files.py). An evicted executable is compiled again on its next use (from JAX's
-#: persistent cache, or the executable store): the same program, so the same results.
+#: persistent cache, or its exported program): the same program, so the same results.
 MEMO_MAX = int(os.environ.get("SFRJ_EXE_MEMO", "24"))
 
 _memo: OrderedDict = OrderedDict()
-
-
-def executables_dir() -> Path | None:
-    """Where compiled executables are stored: ``cache_dir()/executables`` with
-    ``SFRJ_EXEC_STORE=on``; None by default, when the cache is off (``SFRJ_JAX_CACHE=off``) or
-    the place is unwritable.
-
-    Opt-in (experimental): it needs private JAX APIs (``jax.experimental.serialize_executable``
-    and a reset of ``jax._src.compilation_cache``), and a one-device executable crashed after
-    deserializing on jaxlib 0.10.2 while it was developed; JAX's own persistent cache, the
-    default, saves the compilation but not the tracing (~2 s of a warm campaign here)."""
-    if os.environ.get("SFRJ_EXEC_STORE", "").lower() not in ("1", "on", "true", "yes"):
-        return None
-    if os.environ.get("SFRJ_JAX_CACHE", "").lower() in ("0", "off", "false", "no"):
-        return None
-    path = cache_dir() / "executables"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return None
-    return path if os.access(path, os.W_OK) else None
 
 
 def _source_hash() -> str:
@@ -144,28 +125,110 @@ def _key(fn, args: tuple, static: tuple[int, ...]) -> str:
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:40]
 
 
-def compiled(fn, args: tuple, static: tuple[int, ...] = (), *, store: bool = True):
+def exports_dir() -> Path | None:
+    """Where exported programs are stored: ``cache_dir()/exported`` while the persistent cache
+    is on (not with ``SFRJ_JAX_CACHE=off`` or ``SFRJ_EXPORT=off``); None where unwritable."""
+    off = ("0", "off", "false", "no")
+    if (os.environ.get("SFRJ_JAX_CACHE", "").lower() in off
+            or os.environ.get("SFRJ_EXPORT", "").lower() in off):
+        return None
+    path = cache_dir() / "exported"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return path if os.access(path, os.W_OK) else None
+
+
+class _FromExport:
+    """The compiled executable of an exported program, called like the jitted function on the
+    non-static arguments (pytrees in, the original output pytree out)."""
+
+    def __init__(self, exe, out_tree):
+        self.exe, self.out_tree = exe, out_tree
+
+    def __call__(self, *dyn):
+        import jax
+
+        return jax.tree_util.tree_unflatten(self.out_tree,
+                                            self.exe(*jax.tree_util.tree_leaves(dyn)))
+
+
+def _exported(fn, args: tuple, static: tuple[int, ...], path: Path):
+    """``fn`` for ``args`` through its exported program at ``path`` (loaded, or exported now and
+    stored): a :class:`_FromExport`, or None if this program cannot be exported here."""
+    import pickle
+
+    import jax
+
+    dyn = [a for i, a in enumerate(args) if i not in static]
+    leaves, in_tree = jax.tree_util.tree_flatten(dyn)
+    try:
+        exp_bytes, out_tree = pickle.loads(path.read_bytes())
+        exp = jax.export.deserialize(exp_bytes)
+        os.utime(path)  # least recently used goes first
+    except Exception:  # noqa: BLE001 - absent, damaged or from another build: export afresh
+        out = {}
+
+        def flat(*xs):
+            it = iter(jax.tree_util.tree_unflatten(in_tree, xs))
+            full = [args[i] if i in static else next(it) for i in range(len(args))]
+            res, out["tree"] = jax.tree_util.tree_flatten(fn(*full))
+            return tuple(res)
+
+        try:
+            exp = jax.export.export(jax.jit(flat))(*leaves)
+            out_tree = out["tree"]
+            _write_atomic(path, pickle.dumps((exp.serialize(), out_tree)))
+        except Exception:  # noqa: BLE001 - not exportable (a custom call, ...): the usual path
+            return None
+    call = jax.jit(exp.call)
+    if exp.nr_devices > 1:  # a program split over devices runs on as many (a mesh of them)
+        # (its inputs and outputs whole on each: the program splits them itself, shard_map)
+        import numpy as np
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        devices = jax.devices()
+        if len(devices) < exp.nr_devices:
+            return None
+        whole = NamedSharding(Mesh(np.array(devices[:exp.nr_devices]), ("devices",)),
+                              PartitionSpec())
+        call = jax.jit(exp.call, in_shardings=whole, out_shardings=whole)
+    return _FromExport(call.lower(*leaves).compile(), out_tree)
+
+
+def _write_atomic(path: Path, blob: bytes) -> None:
+    """Write ``blob`` to ``path`` atomically; a failure only means the next process exports
+    again."""
+    import tempfile
+
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+        with os.fdopen(fd, "wb") as f:
+            f.write(blob)
+        os.replace(tmp, path)
+        files = sorted(path.parent.glob("*.export"), key=lambda p: p.stat().st_mtime)
+        for old in files[:-MAX_EXPORTS]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def compiled(fn, args: tuple, static: tuple[int, ...] = (), *, export: bool = True):
     """``fn`` (a ``jax.jit`` function) compiled for ``args``, as a callable of the arguments at
-    the positions not in ``static``: from this process's memo, else the executable store (see
-    above), else compiled now (with JAX's persistent cache bypassed, so that the executable is a
-    fresh one that can be serialized) and stored. Without a store, or with ``store=False`` (the
-    caller knows the program runs on one device of several, which this store does not keep: see
-    :func:`_store`): ``fn.lower(...).compile()`` (JAX's persistent cache as usual).
-    """
+    the positions not in ``static``: from this process's memo, else through its exported
+    program (:func:`_exported`: loaded from :func:`exports_dir` when a process exported it
+    before, so no tracing), else (``export=False``, no exports folder, or a program that cannot
+    be exported) ``fn.lower(...).compile()``. JAX's persistent cache serves the compilation in
+    every case; the numbers are the same whichever way."""
     key = _key(fn, args, static)
     if key in _memo:
         _memo.move_to_end(key)
         return _memo[key]
-    where = executables_dir() if store else None
-    path = where / f"{key}.exe" if where is not None else None
-    exe = _load(path) if path is not None else None
+    where = exports_dir() if export else None
+    exe = _exported(fn, args, static, where / f"{key}.export") if where is not None else None
     if exe is None:
-        if path is None:
-            exe = fn.lower(*args).compile()
-        else:
-            exe, fresh = _compile_bypassing_cache(fn, args)
-            if fresh:
-                _store(path, exe)
+        exe = fn.lower(*args).compile()
     _memo[key] = exe
     while len(_memo) > max(MEMO_MAX, 1):
         _memo.popitem(last=False)
@@ -211,87 +274,3 @@ def release() -> None:
     _memo.clear()
     jax.clear_caches()
     gc.collect()
-
-
-def _compile_bypassing_cache(fn, args):
-    """``(fn.lower(*args).compile(), fresh)``: compiled with JAX's persistent cache off, so that
-    ``fresh`` (the executable never went through that cache, and can be serialized whole).
-
-    An executable that JAX's cache wrote or loaded serializes without its object code (running
-    it after loading fails or crashes), and JAX decides whether to use its cache once per process
-    (``compilation_cache.is_cache_used``, memoized): hence the flag off *and* that decision reset,
-    around this compile only, then both restored."""
-    import jax
-
-    try:
-        from jax._src import compilation_cache as cc
-    except ImportError:  # another JAX layout: compile as usual, store nothing
-        return fn.lower(*args).compile(), False
-    was = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
-    cc.reset_cache()
-    try:
-        fresh = not cc.is_cache_used(jax.devices()[0].client)
-        exe = fn.lower(*args).compile()
-    finally:
-        jax.config.update("jax_enable_compilation_cache", was)
-        cc.reset_cache()
-    return exe, fresh
-
-
-def _load(path: Path):
-    """The executable stored at ``path``, or None (absent, damaged, or from another build)."""
-    import pickle
-
-    import jax
-
-    try:
-        blob = path.read_bytes()
-    except OSError:
-        return None
-    try:
-        from jax.experimental import serialize_executable
-
-        payload, in_tree, out_tree, device_ids = pickle.loads(blob)
-        by_id = {d.id: d for d in jax.devices()}
-        exe = serialize_executable.deserialize_and_load(
-            payload, in_tree, out_tree, execution_devices=[by_id[i] for i in device_ids])
-    except Exception:  # noqa: BLE001 - any failure: compile afresh (and overwrite it)
-        return None
-    try:
-        os.utime(path)  # least recently used goes first
-    except OSError:
-        pass
-    return exe
-
-
-def _store(path: Path, exe) -> None:
-    """Write ``exe`` atomically (a temporary name, then rename); trim the store to
-    :data:`MAX_EXECUTABLES`. A failure only means the next process compiles again."""
-    import pickle
-    import tempfile
-
-    try:
-        import jax
-        from jax.experimental import serialize_executable
-
-        # the devices it runs on, in its order. Only programs split over every device (of
-        # several) are stored: a one-device program of a multi-device process was seen to crash
-        # after loading (the loop at 4 cases, jaxlib 0.10.2 CPU), and one-device processes are
-        # not tested here; those compile as before.
-        devices = exe._executable._unloaded_executable.device_list
-        if not 1 < len(devices) == jax.device_count():
-            return
-        blob = pickle.dumps((*serialize_executable.serialize(exe), [d.id for d in devices]))
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".exe")
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
-        os.replace(tmp, path)
-        files = sorted(path.parent.glob("*.exe"), key=lambda p: p.stat().st_mtime)
-        for old in files[:-MAX_EXECUTABLES]:
-            old.unlink(missing_ok=True)
-    except Exception:  # noqa: BLE001 - an unserializable executable, a full disk: not stored
-        try:
-            os.unlink(tmp)
-        except (OSError, UnboundLocalError):
-            pass

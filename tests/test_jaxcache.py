@@ -13,8 +13,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
 SCRIPT = """
 import json, sys, time
 t0 = time.perf_counter()
@@ -81,35 +79,29 @@ print(json.dumps(c.cases[["final_abs_error_N", "max_plant_residual", "bound_lo_t
 
 
 def test_second_process_skips_tracing_too(tmp_path):
-    """The executable store (campaigns/jaxcache.py, opt-in with SFRJ_EXEC_STORE=on): the first
-    process stores the compiled loop,
-    a second one runs it without tracing the loop at all (its Python body is replaced by one that
-    raises), bitwise the same numbers; a damaged entry is compiled afresh."""
-    import jax
+    """The exported programs (campaigns/jaxcache.py, jax.export): the first process exports the
+    loop it compiled, a second one runs it without tracing the loop at all (its Python body is
+    replaced by one that raises), bitwise the same numbers; a damaged entry is exported
+    afresh; with SFRJ_EXPORT=off nothing is exported."""
+    env = dict(os.environ, SFRJ_CACHE_DIR=str(tmp_path / "cache"))
 
-    if jax.device_count() < 2:
-        pytest.skip("the store keeps programs split over several devices only")
-    env = dict(os.environ, SFRJ_CACHE_DIR=str(tmp_path / "cache"), SFRJ_EXEC_STORE="on")
-
-    def run(name, mode):
+    def run(name, mode, **extra):
         p = subprocess.run([sys.executable, "-c", NO_TRACE, str(tmp_path / name), mode],
-                           env=env, capture_output=True, text=True, timeout=600)
-        return p
+                           env={**env, **extra}, capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr
+        return json.loads(p.stdout)
 
     first = run("a", "trace")
-    assert first.returncode == 0, first.stderr
-    stored = sorted((tmp_path / "cache" / "executables").glob("*.exe"))
-    assert len(stored) == 1                      # the loop (split over 2 devices; one-device
-    #                                              programs are not stored)
-    second = run("b", "forbid")
-    assert second.returncode == 0, second.stderr
-    assert json.loads(second.stdout) == json.loads(first.stdout)
+    stored = sorted((tmp_path / "cache" / "exported").glob("*.export"))
+    assert len(stored) == 1                      # the loop
+    assert run("b", "forbid") == first
     for f in stored:
-        f.write_bytes(b"not an executable")
-    third = run("c", "trace")                    # damaged: compiled again, same numbers
-    assert third.returncode == 0, third.stderr
-    assert json.loads(third.stdout) == json.loads(first.stdout)
+        f.write_bytes(b"not an exported program")
+    assert run("c", "trace") == first            # damaged: exported again, same numbers
     assert all(f.stat().st_size > 1000 for f in stored)   # and stored again
+    off = tmp_path / "off"
+    assert run("d", "trace", SFRJ_CACHE_DIR=str(off), SFRJ_EXPORT="off") == first
+    assert not list(off.glob("exported/*.export"))
 
 
 def test_the_executable_memo_is_bounded_and_eviction_changes_no_number(monkeypatch):
@@ -131,12 +123,12 @@ def test_the_executable_memo_is_bounded_and_eviction_changes_no_number(monkeypat
     monkeypatch.setattr(jaxcache, "MEMO_MAX", 3)
     monkeypatch.setattr(jaxcache, "_memo", type(jaxcache._memo)())
     xs = [jnp.linspace(0.0, 1.0, n) for n in range(20, 30)]
-    first = np.asarray(jaxcache.compiled(f, (xs[0],), store=False)(xs[0]))
+    first = np.asarray(jaxcache.compiled(f, (xs[0],), export=False)(xs[0]))
     for x in xs[1:]:
-        jaxcache.compiled(f, (x,), store=False)(x)
+        jaxcache.compiled(f, (x,), export=False)(x)
         assert len(jaxcache._memo) <= 3
     # the first shape was evicted: compiled again, the same bits
-    again = np.asarray(jaxcache.compiled(f, (xs[0],), store=False)(xs[0]))
+    again = np.asarray(jaxcache.compiled(f, (xs[0],), export=False)(xs[0]))
     assert again.tobytes() == first.tobytes()
     before = maps()
     jaxcache.release()
