@@ -184,16 +184,21 @@ def _exported(fn, args: tuple, static: tuple[int, ...], path: Path):
             return None
     call = jax.jit(exp.call)
     if exp.nr_devices > 1:  # a program split over devices runs on as many (a mesh of them)
-        # (its inputs and outputs whole on each: the program splits them itself, shard_map)
+        # (its inputs whole on each: the program splits them itself, shard_map; its outputs
+        # left split along their first axis, as the program made them, not gathered onto
+        # every device: that copy cost the loop ~25 %)
         import numpy as np
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
         devices = jax.devices()
         if len(devices) < exp.nr_devices:
             return None
-        whole = NamedSharding(Mesh(np.array(devices[:exp.nr_devices]), ("devices",)),
-                              PartitionSpec())
-        call = jax.jit(exp.call, in_shardings=whole, out_shardings=whole)
+        mesh = Mesh(np.array(devices[:exp.nr_devices]), ("devices",))
+        whole = NamedSharding(mesh, PartitionSpec())
+        split = NamedSharding(mesh, PartitionSpec("devices"))
+        outs = tuple(split if a.ndim and a.shape[0] % exp.nr_devices == 0 else whole
+                     for a in exp.out_avals)
+        call = jax.jit(exp.call, in_shardings=whole, out_shardings=outs)
     return _FromExport(call.lower(*leaves).compile(), out_tree)
 
 
