@@ -116,15 +116,21 @@ _CHANNEL_COLUMNS = {"noise": ("noise_p_t4", "noise_X_CO", "noise_thrust"),
                     "tau_s": ("tau_p_t4_s", "tau_X_CO_s", "tau_thrust_s")}
 
 
-def effect_params(spec: dict, cases: pd.DataFrame):
-    """The per-case :class:`EffectParams` of a case table (None without effects)."""
-    if not effects_config(spec).needs_params:
-        return None
+def _effect_values(cases: pd.DataFrame) -> dict:
+    """The effect magnitudes a case table carries, as :class:`EffectParams` fields."""
     vals = {field: cases[col].to_numpy(float) for col, field in _EFFECT_COLUMNS.items()
             if col in cases}
     for field, cols in _CHANNEL_COLUMNS.items():
         if cols[0] in cases:
             vals[field] = np.stack([cases[c].to_numpy(float) for c in cols], axis=1)
+    return vals
+
+
+def effect_params(spec: dict, cases: pd.DataFrame):
+    """The per-case :class:`EffectParams` of a case table (None without effects)."""
+    if not effects_config(spec).needs_params:
+        return None
+    vals = _effect_values(cases)
     if "fault_step" not in vals:
         vals["fault_step"] = np.full(len(cases), np.inf)
     return make_effect_params(len(cases), **vals)
@@ -175,11 +181,7 @@ def program_effect_params(spec: dict, cases: pd.DataFrame) -> EffectParams:
     alpha and eta_c with ``true``)."""
     fxc = effects_config(spec)
     n = len(cases)
-    vals = {field: cases[col].to_numpy(float) for col, field in _EFFECT_COLUMNS.items()
-            if col in cases}
-    for field, cols in _CHANNEL_COLUMNS.items():
-        if cols[0] in cases:
-            vals[field] = np.stack([cases[c].to_numpy(float) for c in cols], axis=1)
+    vals = _effect_values(cases)
     if not fxc.fuel_lag:
         vals["beta"] = np.ones(n)
     if not fxc.faults or "fault_step" not in vals:
