@@ -291,7 +291,7 @@ def _init_case(case: CaseInputs, cfg: LoopConfig, eq):
     if fxc.dynamic:
         dyn = fx.init_state(fxc, case.effects, y0, first.rdot)
     if fxc.sensors:
-        y0 = fx.noisy(y0, case.effects.noise, eps[0])  # the controller's initial reading
+        y0 = y0 * (1.0 + case.effects.noise * eps[0])  # the controller's initial reading
         eps = eps[1:]
     consts, cstate, bounds = controller_of(cfg.controller).init(
         case, y0, envelope, case_config(cfg.controller, case.options))

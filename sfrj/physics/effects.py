@@ -135,7 +135,7 @@ class EffectParams:
     model_eta_c: jax.Array = 0.75  # = params.ETA_C_NOMINAL
     # The switches and delays as data (None: as the static EffectsConfig says). With them one
     # compiled program serves every effect campaign (docs/dynamics.md §10): the config's switch
-    # on, its delays the buffers' capacity, and each case's own values here.
+    # on, its actuator delay the buffer's capacity, and each case's own values here.
     actuator_on: jax.Array | None = None  # bool: the cowl actuator acts (else r_0 from u)
     stuck_on: jax.Array | None = None  # bool: the stuck fault is one of the case's faults
     actuator_delay: jax.Array | None = None  # int: delay [steps] <= EffectsConfig.actuator_delay
@@ -222,13 +222,7 @@ def sense(cfg: EffectsConfig, p: EffectParams, st: DynState, y_true, eps, dt):
     full = jnp.concatenate([st.y_buf, y_lag[None]], axis=0)  # [D + 1, 3], newest last
     D = full.shape[0] - 1
     delayed = jnp.stack([full[D - d, i] for i, d in enumerate(cfg.sensor_delay)])
-    return noisy(delayed, p.noise, eps), st._replace(y_lag=y_lag, y_buf=full[1:])
-
-
-def noisy(y, noise, eps):
-    """``y (1 + noise eps)``, and ``y`` itself (exactly, whatever XLA fuses) where a channel
-    has no noise."""
-    return jnp.where(noise > 0.0, y * (1.0 + noise * eps), y)
+    return delayed * (1.0 + p.noise * eps), st._replace(y_lag=y_lag, y_buf=full[1:])
 
 
 def actuate(cfg: EffectsConfig, p: EffectParams, st: DynState, u, k, dt):
