@@ -23,6 +23,11 @@ MIN_COMPILE_S = 1.0
 MAX_BYTES = 1 << 30
 
 
+def _off(name: str) -> bool:
+    """Whether the environment variable ``name`` turns something off (0, off, false, no)."""
+    return os.environ.get(name, "").lower() in ("0", "off", "false", "no")
+
+
 def cache_dir() -> Path:
     env = os.environ.get("SFRJ_CACHE_DIR")
     if env:
@@ -35,7 +40,7 @@ def enable() -> Path | None:
     """Turn the persistent cache on (see the module docstring); the directory, or None."""
     import jax
 
-    if os.environ.get("SFRJ_JAX_CACHE", "").lower() in ("0", "off", "false", "no"):
+    if _off("SFRJ_JAX_CACHE"):
         return None
     if jax.config.jax_compilation_cache_dir:  # the user's own setting wins
         return Path(jax.config.jax_compilation_cache_dir)
@@ -128,9 +133,7 @@ def _key(fn, args: tuple, static: tuple[int, ...]) -> str:
 def exports_dir() -> Path | None:
     """Where exported programs are stored: ``cache_dir()/exported`` while the persistent cache
     is on (not with ``SFRJ_JAX_CACHE=off`` or ``SFRJ_EXPORT=off``); None where unwritable."""
-    off = ("0", "off", "false", "no")
-    if (os.environ.get("SFRJ_JAX_CACHE", "").lower() in off
-            or os.environ.get("SFRJ_EXPORT", "").lower() in off):
+    if _off("SFRJ_JAX_CACHE") or _off("SFRJ_EXPORT"):
         return None
     path = cache_dir() / "exported"
     try:
