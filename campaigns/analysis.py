@@ -72,6 +72,21 @@ def _settle(band: np.ndarray) -> int:
     return int(out_idx[-1] + 1) if out_idx.size else 0
 
 
+def _band_margin(err: np.ndarray, band: np.ndarray, scale: np.ndarray) -> float:
+    """The worst ``(err - band) / scale`` of a window: <= 0 iff every ``err <= band`` exactly.
+
+    The sign of ``err - band`` is exact in IEEE arithmetic (a difference of finite numbers is 0
+    only when they are equal) and division by a positive scale keeps it; a positive quotient
+    that underflows to 0 is lifted to the smallest positive number, so that the equivalence
+    holds for every input. A zero command scales by 1 (its band is ``err <= 0``); NaN (a
+    thrust lost at burnout) is +inf."""
+    d = err - band
+    q = d / np.where(scale > 0.0, scale, 1.0)
+    q = np.where((d > 0.0) & (q <= 0.0), np.nextafter(0.0, 1.0), q)
+    q = np.where(np.isnan(q), math.inf, q)
+    return float(np.max(q)) if q.size else math.inf
+
+
 def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol: float,
                  window: int, burnout_step: int = -1, nonfinite: bool = False,
                  stop_at_burnout: bool = False, unstart_steps: int = 0) -> dict:
@@ -96,9 +111,13 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
 
     Returns
     -------
-    dict with ``status, converged, segment_converged (list), settle_step,
+    dict with ``status, converged, margin, segment_converged (list), settle_step,
     segment_settle_steps (list: steps from each segment's start until it stays in the band to the
     segment's end, -1 if it does not), final_abs_error_N, max_abs_error_late_N, n_steps_valid``.
+    ``margin`` is the failure margin (docs/contracts.md §4, Convergence): the worst relative
+    tracking error over every segment's convergence window less the band, ``max_k (|F_k - r_k|
+    - tol |r_k|) / |r_k|`` (negative: converged with that much room), +inf for ``nonfinite``,
+    ``unstart``, ``burnout`` and a segment that did not run; ``converged == (margin <= 0)``.
     """
     y = np.asarray(thrust, float)
     r = np.asarray(command, float)
@@ -109,7 +128,7 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
     band = err <= tol * np.abs(r[:end])          # False where y is NaN
     finite = bool(np.all(np.isfinite(y[:end]))) and bool(np.all(np.isfinite(r[:end])))
     bounds = _segment_bounds(segment_steps)
-    seg_ok, seg_settle, late = [], [], []
+    seg_ok, seg_settle, late, worst = [], [], [], []
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         a, b = int(a), min(int(b), end)
         if b <= a:
@@ -117,10 +136,12 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
                 continue       # a segment entirely after burnout is not run
             seg_ok.append(False)
             seg_settle.append(-1)
+            worst.append(math.inf)
             continue
         w = min(window, b - a)
         seg_ok.append(bool(np.all(band[b - w:b])))
         late.append(err[b - w:b])
+        worst.append(_band_margin(err[b - w:b], tol * np.abs(r[b - w:b]), np.abs(r[b - w:b])))
         seg_settle.append(_settle(band[a:b]))
     settle = _settle(band)
     late_all = np.concatenate(late) if late else np.array([])
@@ -138,9 +159,14 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
         status = "converged"
     else:
         status = "not_converged"
+    if status in ("nonfinite", "unstart", "burnout") or not seg_ok:
+        margin = math.inf
+    else:
+        margin = max(worst)
     return {
         "status": status,
         "converged": status == "converged",
+        "margin": margin,
         "segment_converged": seg_ok,
         "settle_step": settle,
         "segment_settle_steps": seg_settle,

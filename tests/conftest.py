@@ -36,12 +36,24 @@ if _PROFILE:
     from profile_compile import Recorder as _Recorder
 
     _RECORDER, _T0 = _Recorder(), _time.perf_counter()
+    _TESTS: dict = {}  # per test: wall seconds (setup + call + teardown), compile seconds, programs
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        t, before = _time.perf_counter(), _RECORDER.snapshot()
+        yield
+        after = _RECORDER.snapshot()
+        _TESTS[item.nodeid] = {
+            "wall_s": _time.perf_counter() - t,
+            "compile_s": (after["seconds"].get("compile", 0.0)
+                          - before["seconds"].get("compile", 0.0)),
+            "programs": len(after["compiles"]) - len(before["compiles"])}
 
     def pytest_sessionfinish(session, exitstatus):
         files = sorted({os.path.basename(str(item.fspath)) for item in session.items})
         name = files[0] if len(files) == 1 else "session"
         out = {"file": name, "wall_s": _time.perf_counter() - _T0, "exit": int(exitstatus),
-               **_RECORDER.snapshot()}
+               **_RECORDER.snapshot(), "tests": _TESTS}
         os.makedirs(_PROFILE, exist_ok=True)
         with open(os.path.join(_PROFILE, name.replace(".py", ".json")), "w") as fh:
             json.dump(out, fh)

@@ -60,11 +60,15 @@ def cases(table):
                                           ("pi-scheduled", 1.0), ("pi-raw", 0.5),
                                           ("pi-scheduled", 0.3), ("pi", 0.5)])
 def test_batched_loop_equals_the_reference_loop(table, cases, preset, scale):
+    """The batch takes ``gain_scale`` as per-case data (``ControllerConfig.batched``, as the
+    campaigns' PI family does), so the six cases compile four programs, one per kind; the slow
+    twin takes it as the config's number."""
     from dataclasses import replace
 
+    fast, _ = loop.simulate(loop.replace(cases, options={"gain_scale": np.full(4, scale)}),
+                            loop.LoopConfig(n_steps=STEPS).with_controller(preset), table)
     cfg = loop.LoopConfig(n_steps=STEPS).with_controller(
         replace(PRESETS[preset], gain_scale=scale))
-    fast, _ = loop.simulate(cases, cfg, table)
     ref = simulate_reference(cases, cfg, table)
     u = np.asarray(fast.u)
     assert np.ptp(u, axis=1).min() > 0.1  # every case moves the cowl
@@ -141,11 +145,14 @@ def test_the_tuning_reproduces_the_presets(table):
 @pytest.fixture(scope="module")
 def nominal(table):
     """Every PI preset on 4 cases at 30 km, Mach 3.25 (nominal and perturbed alpha, eta_c), a
-    95 -> 105 N step, 120 steps."""
-    cmd = np.repeat([[95.0] * 60 + [105.0] * 60], 4, axis=0)
+    95 -> 105 N step, 80 steps: the shape and per-case ``gain_scale`` (1) of
+    test_batched_loop_equals_the_reference_loop, so these runs reuse its programs. Each
+    segment is 40 steps, twice the 20-step window the convergence check needs after settling
+    (the presets settle in <= 20 steps, asserted below)."""
+    cmd = np.repeat([[95.0] * 40 + [105.0] * 40], 4, axis=0)
     cs = loop.make_cases(command=cmd, alpha=[4.44e-7, 4.0e-7, 4.9e-7, 4.44e-7],
-                         eta_c=[0.75, 0.72, 0.78, 0.70])
-    cfg = loop.LoopConfig(n_steps=120)
+                         eta_c=[0.75, 0.72, 0.78, 0.70], options={"gain_scale": 1.0})
+    cfg = loop.LoopConfig(n_steps=STEPS)
     return {p: loop.simulate(cs, cfg.with_controller(p), table)[0]
             for p in ("pi", *KINDS)}
 
@@ -154,7 +161,7 @@ def test_each_preset_converges_on_a_nominal_step(nominal):
     for p, h in nominal.items():
         th, cmd = np.asarray(h.thrust), np.asarray(h.command)
         for i in range(th.shape[0]):
-            a = analysis.analyze_case(th[i], cmd[i], [60, 60], tol=0.01, window=20)
+            a = analysis.analyze_case(th[i], cmd[i], [40, 40], tol=0.01, window=20)
             assert a["converged"], (p, i)
             assert 0 < a["segment_settle_steps"][1] <= 20, (p, i, a)
 

@@ -43,8 +43,10 @@ def test_bench_no_e2e_skips_them(capsys, monkeypatch):
 
     monkeypatch.setattr(bench, "end_to_end", lambda *a, **k: (_ for _ in ()).throw(
         AssertionError("ran the end-to-end figures")))
-    rc = main(["bench", "--json", "--cases", "4", "--steps", "8", "--repeats", "1",
-               "--ref-cases", "1", "--ref-steps", "2", "--no-sda", "--no-e2e"])
+    # the sizes of test_bench_tiny_reports_every_kernel: its programs are reused (in this
+    # process's caches), so this test pays no compilation of its own
+    rc = main(["bench", "--json", "--cases", "8", "--steps", "12", "--repeats", "1",
+               "--ref-cases", "1", "--ref-steps", "4", "--no-sda", "--no-e2e"])
     assert rc == 0
     r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert "campaign_warm_s" not in r

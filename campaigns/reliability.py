@@ -1,0 +1,486 @@
+"""The probability that a controller fails, down to 1e-6 (issue "Rare failures"; docs/contracts.md
+§8): ``P(margin > 0)`` over a spec's random inputs, by subset simulation on the batched engine.
+
+The failure margin is the case column ``margin`` (:func:`campaigns.analysis.analyze_case`):
+the worst relative tracking error over each segment's convergence window less the band, +inf for
+a non-finite run, an unstart or a burnout; ``converged == (margin <= 0)``. By default the event is
+a failure *of a reachable command* (``feasible_only``: an infeasible case counts as not failing,
+margin -inf, as the campaigns' rate over feasible cases does); ``feasible_only=False`` counts it.
+
+**Standard space.** The spec's random parameters (:func:`campaigns.sampling.random_params`, in
+that order) are mapped from independent standard normals u through the same quantile functions
+the QMC designs use (docs/studies.md §2): ``x_j = F_j^-1(Phi(u_j))``, with a ``[correlation]``
+block's Gaussian copula first (``u -> L u`` on its parameters). A normal law's tail beyond the
+parameter's physical range (e.g. eta_c > 1 at u > 5 for N(0.75, 0.05)) is evaluated at the
+range's edge and counted (``clipped_cases``); a ``truncnorm`` law has no such tail.
+
+**Subset simulation** (Au & Beck 2001) with adaptive conditional sampling (aCS, Papaioannou,
+Betz, Zwirglmaier & Straub 2015): level 0 is ``n`` independent points; each level keeps the
+``n p0`` points of largest margin as seeds, sets the next threshold b_j at the largest margin
+below them, and grows ``n p0`` Markov chains of length ``1 / p0`` (seeds included) inside
+``{margin > b_j}``. A candidate is ``rho u + sigma xi`` per dimension (``rho^2 + sigma^2 = 1``:
+reversible for the standard normal, so the acceptance test is the threshold alone), ``sigma_i =
+min(1, lambda s_i)`` with ``s_i`` the seeds' spread, and ``lambda`` adapted after every chain step
+towards an acceptance rate of 0.44. All chains advance together, so each chain step is **one
+batch** of ``n p0`` cases through one compiled program (every call has the same chunk, so the
+same batch shape). The estimate is ``prod_j p_j`` times the last level's failure fraction; its
+coefficient of variation is Au & Beck's ``delta^2 = sum_j (1 - p_j) / (n p_j) (1 + gamma_j)``
+with ``gamma_j`` from the chains' indicator autocorrelation (levels taken as uncorrelated: the
+usual approximation, checked against repeated runs in tests/test_failure_probability.py).
+
+Why our own and not OpenTURNS' ``SubsetSampling``: on the linear limit state with P_f = 1.0e-6
+(d = 2, 2000 points per level, 40 seeds) OpenTURNS 1.27's estimate scattered with an empirical
+CoV of 0.87 while it reported 0.29 (its chains make one move per level); this implementation's
+scatter and its reported CoV agree (the test above), and every chain step is a batch.
+
+When no failure is found in ``max_levels`` levels the result is a 95 % upper bound, ``bound =
+True``: the probability of the last level's domain, ``prod_j p_j``, times the rule of three on
+that level's effective samples (``n / (1 + gamma)`` or its distinct points, whichever is fewer;
+no CoV then).
+
+**On disk** (``OUT``): every batch is a campaign of its own (``calls/NNNN/``, an explicit design
+``calls/NNNN.parquet`` of the batch's physical inputs, docs/studies.md §3), so each level's cases
+are Parquet like any campaign, with their provenance; ``points.parquet`` holds every point (call,
+level, u, x, margin); ``reliability.json`` the estimate. The driver is deterministic in (spec,
+options, seed): run again on the same ``OUT`` (after a kill, say), it recomputes the same
+batches, finds the finished campaigns complete and resumes the interrupted one, so every case
+runs exactly once and the estimate is bitwise the same.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BadInput
+
+#: the options this module's methods take, with their defaults
+METHODS = ("subset",)
+DEFAULTS = {"n": 2000, "p0": 0.1, "max_levels": 8, "seed": 0, "feasible_only": True}
+#: the target acceptance rate of aCS (Papaioannou et al. 2015) and lambda's start
+ACS_TARGET, ACS_LAMBDA0 = 0.44, 0.6
+#: the stream of the subset simulation's own random numbers (SeedSequence([seed, STREAM]))
+STREAM = 7301
+RESULT_FORMAT = 1
+
+
+# ----------------------------------------------------------------------------- standard space
+
+
+@dataclass
+class StandardSpace:
+    """The map u (independent standard normals) -> the spec's random parameters."""
+
+    names: list[str]
+    laws: list
+    lo: np.ndarray
+    hi: np.ndarray
+    corr_idx: list[int] = field(default_factory=list)
+    corr_L: np.ndarray | None = None
+
+    @property
+    def d(self) -> int:
+        return len(self.names)
+
+    def to_physical(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(x [n, d], clipped [n])``: the physical values of the points ``u [n, d]``, and
+        whether a value fell beyond its parameter's range (then it is the range's edge)."""
+        from scipy.special import ndtr
+
+        v = np.array(u, dtype=float, copy=True)
+        if self.corr_idx:
+            v[:, self.corr_idx] = v[:, self.corr_idx] @ self.corr_L.T
+        x = np.empty_like(v)
+        for j, law in enumerate(self.laws):
+            # the upper tail through isf(Phi(-u)): no 1 - Phi(u) rounding at u ~ 5-8
+            x[:, j] = np.where(v[:, j] > 0, law.isf(ndtr(-v[:, j])), law.ppf(ndtr(v[:, j])))
+        clipped = np.any((x < self.lo) | (x > self.hi), axis=1)
+        return np.clip(x, self.lo, self.hi), clipped
+
+
+def standard_space(spec: dict) -> StandardSpace:
+    """The standard space of a resolved spec (module docstring); BadInput where the spec draws
+    something no design can fix (a grouped law, random commands, a sweep, a grid or a design of
+    its own)."""
+    from .sampling import frozen, random_params
+    from .spec import EFFECT_PARAMS, PARAMS
+
+    for key in ("grid", "sweep", "design", "sampling"):
+        if spec.get(key):
+            raise BadInput(key, "<set>", "absent: sfrj reliability chooses every case's inputs "
+                           "itself (a plain random spec)")
+    if spec["commands"]["rule"] == "reachable-uniform":
+        raise BadInput("commands.rule", "reachable-uniform",
+                       '"fixed" or "reachable-fraction" (reachable-uniform draws each case\'s '
+                       "commands from its case id, outside the standard space)")
+    names = random_params(spec)
+    if not names:
+        raise BadInput("params", "<no random parameter>",
+                       "at least one random law (normal, truncnorm or uniform)")
+    laws, lo, hi = [], [], []
+    for name in names:
+        dist = spec["params"][name]
+        if int(dist.get("group", 1)) != 1:
+            raise BadInput(f"params.{name}.group", dist["group"],
+                           "absent (a reliability point is one case)")
+        laws.append(frozen(dist))
+        _, a, b, lo_open, _ = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
+        a = -math.inf if a is None else float(a)
+        lo.append(np.nextafter(a, math.inf) if lo_open else a)
+        hi.append(math.inf if b is None else float(b))
+    space = StandardSpace(names, laws, np.array(lo), np.array(hi))
+    corr = spec.get("correlation")
+    if corr:
+        space.corr_idx = [names.index(p) for p in corr["params"]]
+        space.corr_L = np.linalg.cholesky(np.asarray(corr["matrix"], dtype=float))
+    return space
+
+
+# ----------------------------------------------------------------------------- subset simulation
+
+
+@dataclass
+class Level:
+    """One level: its threshold (the margin its domain starts above; -inf for level 0), the
+    conditional probability ``p`` of the next domain estimated on it, the chain correlation
+    factor ``gamma`` and the level's CoV."""
+
+    threshold: float
+    p: float
+    gamma: float
+    cov: float
+    n: int
+    acceptance: float | None = None
+
+
+@dataclass
+class SubsetResult:
+    """A subset simulation's estimate (``bound``: no failure found, ``pf`` is an upper bound)."""
+
+    pf: float
+    cov: float
+    n_evaluations: int
+    levels: list[Level]
+    bound: bool
+    design_point_u: np.ndarray
+    design_point_margin: float
+    u: np.ndarray = field(repr=False)           # every point evaluated [N, d]
+    margin: np.ndarray = field(repr=False)      # their margins [N]
+    level_of: np.ndarray = field(repr=False)    # the level each point belongs to [N]
+
+    def summary(self) -> dict:
+        """JSON-ready (every float as is; a non-finite one as None)."""
+        return {"pf": self.pf, "cov": _json_float(self.cov), "bound": self.bound,
+                "n_evaluations": self.n_evaluations, "n_levels": len(self.levels),
+                "levels": [{k: _json_float(v) if isinstance(v, float) else v
+                            for k, v in asdict(lv).items()} for lv in self.levels],
+                "design_point_u": [float(x) for x in self.design_point_u],
+                "design_point_beta": float(np.linalg.norm(self.design_point_u)),
+                "design_point_margin": _json_float(self.design_point_margin)}
+
+
+def _json_float(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _gamma(ind: np.ndarray, p: float) -> float:
+    """Au & Beck's (2001) correlation factor of a level's indicator chains ``ind [chains, L]``:
+    ``2 sum_{tau=1}^{L-1} (1 - tau / L) rho(tau)``."""
+    n_c, L = ind.shape
+    n = n_c * L
+    r0 = p * (1.0 - p)
+    if L < 2 or r0 <= 0.0:
+        return 0.0
+    g = 0.0
+    for tau in range(1, L):
+        r = np.sum(ind[:, :L - tau] * ind[:, tau:]) / (n - tau * n_c) - p * p
+        g += 2.0 * (1.0 - tau / L) * r / r0
+    return max(float(g), 0.0)
+
+
+def _level_cov(p: float, n: int, gamma: float) -> float:
+    return math.sqrt((1.0 - p) / (n * p) * (1.0 + gamma)) if p > 0 else math.inf
+
+
+def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int = 2000,
+                      p0: float = 0.1, max_levels: int = 8, seed: int = 0,
+                      threshold: float = 0.0) -> SubsetResult:
+    """Estimate ``P(g(U) > threshold)``, U ~ N(0, I_d), by subset simulation with aCS.
+
+    ``g`` maps a batch of points ``[m, d]`` to their margins ``[m]`` (+inf and -inf allowed; NaN
+    is refused). It is called once for level 0 (``n`` points) and once per chain step (``n p0``
+    points), so ``1 + (max_levels - 1) (1 / p0 - 1)`` times at most. ``n p0`` and ``1 / p0``
+    must be integers. Deterministic in ``seed``.
+    """
+    n_seeds = int(round(n * p0))
+    L = int(round(1.0 / p0))
+    if not (0.0 < p0 < 1.0) or abs(n_seeds - n * p0) > 1e-9 or abs(L - 1.0 / p0) > 1e-9:
+        raise BadInput("p0", p0, "a fraction in (0, 1) with 1 / p0 and n p0 integers "
+                       "(e.g. 0.1, 0.2, 0.25)")
+    if n_seeds * L != n:
+        raise BadInput("n", n, f"a multiple of 1 / p0 = {L}")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), STREAM]))
+
+    def evaluate(u):
+        y = np.asarray(g(u), dtype=float).reshape(-1)
+        if y.shape[0] != u.shape[0] or np.isnan(y).any():
+            raise ValueError("the limit state returned NaN or the wrong number of margins")
+        return y
+
+    u = rng.standard_normal((n, d))
+    y = evaluate(u)
+    all_u, all_y, all_lv = [u], [y], [np.zeros(n, np.int64)]
+    levels: list[Level] = []
+    ind_chains = None          # the current level's samples as chains [n_seeds, L] (level > 0)
+    prob, bound = 1.0, False
+    lam = ACS_LAMBDA0
+    b_prev = -math.inf
+    acc_rate = None
+    for j in range(max_levels):
+        order = np.argsort(-y, kind="stable")
+        fails = y > threshold
+        b_next = y[order[n_seeds]]           # the largest margin below the n p0 best
+        # the last level: enough failures, the level budget spent, or the margins do not rise
+        # any more (the next threshold no higher, or every top point tied at the maximum: no
+        # chain could start strictly above it)
+        last = (fails.sum() >= n_seeds or j == max_levels - 1 or not b_next > b_prev
+                or not (y > b_next).any())
+        if last:
+            p = float(fails.mean())
+            ind = fails
+        else:
+            ind = y > b_next
+            p = float(ind.mean())
+        gamma = 0.0 if ind_chains is None else _gamma(ind[ind_chains], p)
+        levels.append(Level(b_prev, p, gamma, _level_cov(p, n, gamma), n, acc_rate))
+        if last:
+            if p > 0:
+                prob *= p
+            else:  # no failure on the last level: a 95 % upper bound, the rule of three on
+                # the level's effective samples: n / (1 + gamma) (gamma of the level before) or
+                # its distinct points, whichever is fewer (rejected moves repeat a point)
+                bound = True
+                g_prev = levels[-2].gamma if len(levels) > 1 else 0.0
+                n_eff = min(n / (1.0 + g_prev), float(np.unique(u, axis=0).shape[0]))
+                prob *= min(1.0, 3.0 / n_eff)
+            break
+        prob *= p
+        # seeds: the points above b_next (n p0 of them unless margins tie), cycled to n p0 chains
+        above = np.flatnonzero(ind)
+        seeds = above[np.arange(n_seeds) % above.size]
+        cur_u, cur_y = u[seeds].copy(), y[seeds].copy()
+        spread = np.std(u[above], axis=0) if above.size > 1 else np.ones(d)
+        chains_u, chains_y = [cur_u.copy()], [cur_y.copy()]
+        accepted = 0
+        for step in range(1, L):
+            sigma = np.minimum(1.0, lam * np.where(spread > 0, spread, 1.0))
+            rho = np.sqrt(1.0 - sigma ** 2)
+            cand = rho * cur_u + sigma * rng.standard_normal(cur_u.shape)
+            cy = evaluate(cand)
+            ok = cy > b_next
+            cur_u = np.where(ok[:, None], cand, cur_u)
+            cur_y = np.where(ok, cy, cur_y)
+            chains_u.append(cur_u.copy())
+            chains_y.append(cur_y.copy())
+            a = float(ok.mean())
+            accepted += int(ok.sum())
+            lam = float(np.exp(np.log(lam) + (a - ACS_TARGET) / math.sqrt(step)))
+            all_u.append(cand)
+            all_y.append(cy)
+            all_lv.append(np.full(n_seeds, j + 1, np.int64))
+        acc_rate = accepted / (n_seeds * (L - 1))
+        # the level's n samples, chain by chain: sample (k, l) is at index k * L + l
+        u = np.stack(chains_u, axis=1).reshape(n, d)
+        y = np.stack(chains_y, axis=1).reshape(n)
+        ind_chains = np.arange(n).reshape(n_seeds, L)
+        b_prev = b_next
+    all_u, all_y, all_lv = np.concatenate(all_u), np.concatenate(all_y), np.concatenate(all_lv)
+    cov = math.sqrt(sum(lv.cov ** 2 for lv in levels)) if not bound else math.inf
+    fail = all_y > threshold
+    if fail.any():  # the most probable failure point seen: the failing point nearest the origin
+        k = np.flatnonzero(fail)[np.argmin(np.linalg.norm(all_u[fail], axis=1))]
+    else:           # none: the point of largest margin
+        k = int(np.argmax(all_y))
+    return SubsetResult(prob, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
+                        all_u, all_y, all_lv)
+
+
+# ----------------------------------------------------------------------------- the engine
+
+
+class EngineLimitState:
+    """``g(u)``: the margins of a batch of standard-space points, each batch a campaign of its
+    own under ``out/calls`` (module docstring). Deterministic: call ``i`` of the same driver
+    writes the same design and continues a campaign already there."""
+
+    def __init__(self, spec: dict, out: Path, space: StandardSpace, *, chunk: int,
+                 feasible_only: bool = True, seed: int = 0, progress: bool = False):
+        self.spec, self.out, self.space = spec, Path(out), space
+        self.chunk, self.feasible_only, self.seed = int(chunk), bool(feasible_only), int(seed)
+        self.progress = progress
+        self.calls = 0
+        self.clipped = 0
+        self.tables = []
+
+    def call_seed(self, i: int) -> int:
+        """The campaign seed of call ``i``: fresh excitation noise per batch (the engine keys it
+        on (seed, case id)), from the run's seed alone."""
+        return int(np.random.SeedSequence([self.seed, STREAM, i]).generate_state(1)[0] >> 1)
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        import pandas as pd
+
+        from . import api
+        from .store import atomic_write_parquet
+
+        i = self.calls
+        self.calls += 1
+        x, clipped = self.space.to_physical(u)
+        self.clipped += int(clipped.sum())
+        calls = self.out / "calls"
+        calls.mkdir(parents=True, exist_ok=True)
+        design = calls / f"{i:04d}.parquet"
+        df = pd.DataFrame({name: x[:, j] for j, name in enumerate(self.space.names)})
+        if design.exists():  # a run before this one wrote it: it must be this very batch
+            old = pd.read_parquet(design)
+            if list(old.columns) != list(df.columns) or not np.array_equal(
+                    old.to_numpy(float), df.to_numpy(float)):
+                raise BadInput("--out", str(self.out), "a folder of this reliability run "
+                               f"(its batch {i} differs: another spec, seed or options)")
+        else:
+            atomic_write_parquet(design, df)
+        raw = {k: v for k, v in self.spec.items() if k not in ("cases", "correlation")}
+        raw.update(design=str(design), seed=self.call_seed(i), histories="none",
+                   chunk=self.chunk, name=f"{self.spec['name']}-rel-{i:04d}")
+        c = api.run(raw, out=calls / f"{i:04d}", progress=False)
+        cases = c.cases.sort_values("case_id")
+        m = cases["margin"].to_numpy(float)
+        if self.feasible_only:
+            m = np.where(cases["feasible"].to_numpy(bool), m, -math.inf)
+        t = pd.DataFrame({"call": i, "case_id": cases["case_id"].to_numpy(np.int64)})
+        for j, name in enumerate(self.space.names):
+            t[f"u_{name}"] = u[:, j]
+            t[name] = x[:, j]
+        t["clipped"] = clipped
+        t["feasible"] = cases["feasible"].to_numpy(bool)
+        t["status"] = cases["status"].to_numpy(str)
+        t["margin"] = cases["margin"].to_numpy(float)
+        self.tables.append(t)
+        if self.progress:
+            print(f"  batch {i}: {len(m)} cases, {int((m > 0).sum())} failing", flush=True)
+        return m
+
+
+def check_options(method: str, n: int, p0: float, max_levels: int, seed: int) -> None:
+    """BadInput for an option out of its range (before any work)."""
+    if method not in METHODS:
+        raise BadInput("--method", method, " | ".join(METHODS))
+    if not isinstance(n, int) or n < 100:
+        raise BadInput("--n", n, "an integer >= 100 (points per level)")
+    if not isinstance(max_levels, int) or not 1 <= max_levels <= 20:
+        raise BadInput("--max-levels", max_levels, "an integer in [1, 20]")
+    if not isinstance(seed, int) or seed < 0:
+        raise BadInput("--seed", seed, "an integer >= 0")
+    L = 1.0 / p0 if 0 < p0 < 1 else 0.0
+    if not (0 < p0 <= 0.5) or abs(L - round(L)) > 1e-9:
+        raise BadInput("--p0", p0, "a fraction in (0, 0.5] whose inverse is an integer "
+                       "(e.g. 0.1, 0.2, 0.25)")
+    if n % round(L):
+        raise BadInput("--n", n, f"a multiple of 1 / p0 = {round(L)} (the chains' length)")
+
+
+def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAULTS["n"],
+                    p0: float = DEFAULTS["p0"], max_levels: int = DEFAULTS["max_levels"],
+                    seed: int = DEFAULTS["seed"], feasible_only: bool = True,
+                    overrides: dict | None = None, progress: bool = False) -> dict:
+    """Estimate a spec's failure probability into ``out`` (module docstring); returns the
+    summary written to ``out/reliability.json``."""
+    import pandas as pd
+
+    from .api import resolve
+    from .spec import spec_hash
+    from .store import atomic_write_json, atomic_write_parquet
+
+    check_options(method, n, p0, max_levels, seed)
+    spec = resolve(name_or_spec, overrides)
+    space = standard_space(spec)
+    out = Path(out)
+    options = {"method": method, "n": n, "p0": p0, "max_levels": max_levels, "seed": seed,
+               "feasible_only": bool(feasible_only)}
+    record = out / "reliability.json"
+    if record.exists():
+        old = json.loads(record.read_text())
+        if old.get("spec_sha256") != spec_hash(spec) or old.get("options") != options:
+            raise BadInput("--out", str(out), "a new folder, or the one of this very run (it "
+                           "holds another spec or options)")
+    out.mkdir(parents=True, exist_ok=True)
+    chunk = int(round(n * p0))
+    g = EngineLimitState(spec, out, space, chunk=chunk, feasible_only=feasible_only, seed=seed,
+                         progress=progress)
+    t0 = time.perf_counter()
+    res = subset_simulation(g, space.d, n=n, p0=p0, max_levels=max_levels, seed=seed)
+    wall = time.perf_counter() - t0
+    pts = pd.concat(g.tables, ignore_index=True)
+    pts["level"] = res.level_of
+    atomic_write_parquet(out / "points.parquet", pts)
+    x_star, _ = space.to_physical(res.design_point_u[None, :])
+    summary = {"format": RESULT_FORMAT, "spec_name": spec["name"],
+               "spec_sha256": spec_hash(spec), "controller": spec["controller"],
+               "options": options, "inputs": space.names, **res.summary(),
+               "design_point": {nm: float(v) for nm, v in zip(space.names, x_star[0],
+                                                            strict=True)},
+               "n_cases": int(len(pts)), "batches": g.calls, "clipped_cases": g.clipped,
+               "wall_s": wall}
+    atomic_write_json(record, summary)
+    try:
+        levels_figure(out, pts, space.names, res)
+    except ImportError:  # matplotlib is a dependency; this only guards a broken install
+        pass
+    return summary
+
+
+def levels_figure(out: Path, pts, names: list[str], res: SubsetResult) -> Path:
+    """``out/figures/levels.png``: every level's points in the two inputs that move the design
+    point most (its largest |u| components), failures marked, design point starred."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    path = out / "figures" / "levels.png"
+    order = np.argsort(-np.abs(res.design_point_u), kind="stable")
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    if len(names) == 1:
+        a = names[0]
+        xs = [pts[a], pts["margin"].clip(-1, 1)]
+        ax.set_xlabel(a)
+        ax.set_ylabel("margin (clipped to [-1, 1])")
+    else:
+        a, b = names[order[0]], names[order[1]]
+        xs = [pts[a], pts[b]]
+        ax.set_xlabel(a)
+        ax.set_ylabel(b)
+    for lv in np.unique(res.level_of):
+        m = res.level_of == lv
+        ax.scatter(xs[0][m], xs[1][m], s=4, alpha=0.5, label=f"level {lv}")
+    f = pts["margin"].to_numpy() > 0
+    if f.any():
+        ax.scatter(xs[0][f], xs[1][f], s=10, marker="x", color="k", label="failure")
+    ax.set_title(f"subset simulation: P_f {'<=' if res.bound else '='} {res.pf:.3g}")
+    ax.legend(fontsize=7, markerscale=2)
+    fig.tight_layout()
+    from .store import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
