@@ -240,7 +240,6 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
     levels: list[Level] = []
     ind_chains = None          # the current level's samples as chains [n_seeds, L] (level > 0)
     prob, bound = 1.0, False
-    lam = ACS_LAMBDA0
     b_prev = -math.inf
     acc_rate = None
     for j in range(max_levels):
@@ -279,6 +278,10 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
         spread = np.std(u[above], axis=0) if above.size > 1 else np.ones(d)
         chains_u, chains_y = [cur_u.copy()], [cur_y.copy()]
         accepted = 0
+        # lambda starts afresh at every level: carried over, a level of low acceptance shrinks
+        # it for the next ones until the chains stop moving, and the frozen levels still report
+        # p0 each (an estimate 100x too small on the k_e problem of the README)
+        lam = ACS_LAMBDA0
         for step in range(1, L):
             sigma = np.minimum(1.0, lam * np.where(spread > 0, spread, 1.0))
             rho = np.sqrt(1.0 - sigma ** 2)

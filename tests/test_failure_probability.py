@@ -177,8 +177,9 @@ def test_engine_estimate_against_brute_force(tmp_path):
 
     s = run_reliability("mc-alpha-eta", tmp_path / "rel", n=1000, p0=0.1, max_levels=4,
                         seed=0, feasible_only=False, overrides=OVER)
+    # chunk 100 = n p0: the batches of the estimate's program (one compiled program for both)
     brute = campaigns.run("mc-alpha-eta", out=tmp_path / "bf", progress=False, cases=20_000,
-                          seed=11, histories="none", chunk=2000, **OVER).cases
+                          seed=11, histories="none", chunk=100, **OVER).cases
     # the case table's margin column is its convergence, exactly (1.)
     assert brute["margin"].dtype == np.float64
     np.testing.assert_array_equal(brute["converged"].to_numpy(),
@@ -200,7 +201,9 @@ def test_same_seed_same_estimate_and_resume_after_a_kill(tmp_path, env):
     run in another folder; every batch's campaign holds each case once."""
     from campaigns import api
 
-    args = ["reliability", "mc-alpha-eta", "--n", "200", "--max-levels", "2", "--json",
+    # n p0 = 100 cases per batch: the program of test_engine_estimate_against_brute_force
+    # (from the suite's persistent cache when that test ran first)
+    args = ["reliability", "mc-alpha-eta", "--n", "1000", "--max-levels", "2", "--json",
             "--count-infeasible", "--controller", "pi", "--set", "steps=60",
             "--set", "convergence.window=20"]
 
@@ -209,7 +212,7 @@ def test_same_seed_same_estimate_and_resume_after_a_kill(tmp_path, env):
         return subprocess.run([sys.executable, "-m", "campaigns.cli", *args, "--out", str(out)],
                               capture_output=True, text=True, env=e, timeout=600)
 
-    killed = run(tmp_path / "k", SFRJ_FAULT_KILL_CHUNK=f"3:{tmp_path / 'marker'}")
+    killed = run(tmp_path / "k", SFRJ_FAULT_KILL_CHUNK=f"6:{tmp_path / 'marker'}")
     assert killed.returncode == -9, killed.stderr[-2000:]
     assert not (tmp_path / "k" / "reliability.json").exists()
     again = run(tmp_path / "k")
