@@ -241,9 +241,17 @@ def test_cli_query_and_sql_rows_match_pandas(world, capsys):
     ref = cases[(cases["status"] == "converged") & (cases["eta_c"] > cut)]
     assert q["count"] == len(ref) > 0
     assert [r["case_id"] for r in q["rows"]] == ref["case_id"].tolist()
-    # --json prints floats rounded to 10 decimals (pandas to_json's double_precision default)
-    np.testing.assert_allclose([r["eta_c"] for r in q["rows"]], ref["eta_c"], rtol=0,
-                               atol=5e-11)
+    # --json keeps every digit (Python's shortest round-trip repr): bitwise the stored values
+    assert [r["eta_c"] for r in q["rows"]] == ref["eta_c"].tolist()
+    assert main_rc(["results", "query", str(camp), "--columns", "case_id,alpha,margin",
+                    "--format", "json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip())
+    assert [r["alpha"] for r in rows] == cases["alpha"].tolist()
+    assert [r["margin"] for r in rows] == cases["margin"].tolist()
+    # --json with --format is refused (one would be ignored), exit 2 naming --format
+    assert main_rc(["results", "query", str(camp), "--json", "--format", "csv"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--format" in err[0]
     # a subquery over the campaign's own tables is a legitimate --where
     k_last = hist[hist["k"] == STEPS - 1]
     top = float(k_last["thrust_N"].median())
@@ -258,8 +266,7 @@ def test_cli_query_and_sql_rows_match_pandas(world, capsys):
                     "--json"]) == 0
     rows = json.loads(capsys.readouterr().out.strip())["rows"]
     assert [r["case_id"] for r in rows] == list(range(N))
-    np.testing.assert_allclose([r["u_max"] for r in rows],               # 10 digits, as above
-                               hist.groupby("case_id")["u"].max(), rtol=0, atol=5e-11)
+    assert [r["u_max"] for r in rows] == hist.groupby("case_id")["u"].max().tolist()
     assert world["unchanged"]()
 
 

@@ -117,17 +117,53 @@ def _summary(args) -> int:
     return check_min_rate(s, args.min_rate)
 
 
-def _emit_frame(df, fmt: str, as_json: bool) -> None:
+def _plain_value(x):
+    """A case-table cell as JSON: every float with all its digits (Python's shortest round-trip
+    repr, as --format csv keeps them; pandas' to_json keeps 10 significant digits and turns
+    values below ~5e-11 into 0), a non-finite one as null, arrays and lists as lists."""
+    import math
+
+    import numpy as np
+
+    if isinstance(x, np.ndarray | list | tuple):
+        return [_plain_value(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if x is None or isinstance(x, str | bool | int | float):
+        return x
+    if isinstance(x, dict):
+        return {str(k): _plain_value(v) for k, v in x.items()}
+    from decimal import Decimal
+
+    if isinstance(x, Decimal):   # a DuckDB DECIMAL (results sql)
+        return _plain_value(float(x))
+    if hasattr(x, "isoformat"):  # a date or time
+        return x.isoformat()
+    return str(x)
+
+
+def _records(df) -> list[dict]:
+    cols = list(df.columns)
+    return [{c: _plain_value(v) for c, v in zip(cols, row, strict=True)}
+            for row in df.itertuples(index=False, name=None)]
+
+
+def _emit_frame(df, fmt: str | None, as_json: bool) -> None:
     import json
 
+    from ..errors import BadInput
     from ._output import emit_json
 
+    if as_json and fmt is not None:
+        raise BadInput("--format", fmt, "absent with --json (--json prints one JSON object)")
     if as_json:
-        emit_json({"count": int(len(df)), "rows": json.loads(df.to_json(orient="records"))})
+        emit_json({"count": int(len(df)), "rows": _records(df)})
     elif fmt == "csv":
         sys.stdout.write(df.to_csv(index=False))
     elif fmt == "json":
-        sys.stdout.write(df.to_json(orient="records") + "\n")
+        sys.stdout.write(json.dumps(_records(df)) + "\n")
     else:
         import pandas as pd
 
@@ -240,7 +276,8 @@ def register(sub) -> None:
     q.add_argument("--where", default=None,
                    help="SQL boolean expression over case columns, e.g. \"status = 'converged'\"")
     q.add_argument("--columns", default=None, help="comma-separated columns")
-    q.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    q.add_argument("--format", choices=("table", "csv", "json"), default=None,
+                   help="table (the default), csv or json; not with --json")
     q.add_argument("--json", action="store_true",
                    help="print one JSON object {count, rows}")
     q.set_defaults(func=_query)
@@ -248,7 +285,8 @@ def register(sub) -> None:
     sq = rs.add_parser("sql", help="DuckDB SQL over tables cases and histories")
     sq.add_argument("dir", help="campaign results directory")
     sq.add_argument("query", help='e.g. "SELECT status, count(*) FROM cases GROUP BY 1"')
-    sq.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    sq.add_argument("--format", choices=("table", "csv", "json"), default=None,
+                    help="table (the default), csv or json; not with --json")
     sq.add_argument("--json", action="store_true",
                     help="print one JSON object {count, rows}")
     sq.set_defaults(func=_sql)
