@@ -85,7 +85,29 @@ MAX_EXPORTS = 64
 #: likely cause of the SIGSEGV in ``backend_compile_and_load`` of one long pytest process
 #: (tests/run_files.py). An evicted executable is compiled again on its next use (from JAX's
 #: persistent cache, or its exported program): the same program, so the same results.
-MEMO_MAX = int(os.environ.get("SFRJ_EXE_MEMO", "24"))
+MEMO_DEFAULT = 24
+
+
+def _memo_max() -> int:
+    """``SFRJ_EXE_MEMO``: an integer in [1, 1000]; anything else is ignored with a warning naming
+    the variable and its range (as ``SFRJ_CPU_DEVICES``), not a traceback at import."""
+    env = os.environ.get("SFRJ_EXE_MEMO", "").strip()
+    if not env:
+        return MEMO_DEFAULT
+    try:
+        n = int(env)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 1000:
+        import warnings
+
+        warnings.warn(f"SFRJ_EXE_MEMO={env!r} ignored: allowed an integer in [1, 1000]; using "
+                      f"{MEMO_DEFAULT}", stacklevel=2)
+        return MEMO_DEFAULT
+    return n
+
+
+MEMO_MAX = _memo_max()
 
 _memo: OrderedDict = OrderedDict()
 

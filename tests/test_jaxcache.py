@@ -133,3 +133,20 @@ def test_the_executable_memo_is_bounded_and_eviction_changes_no_number(monkeypat
     before = maps()
     jaxcache.release()
     assert len(jaxcache._memo) == 0 and maps() < before
+
+
+def test_a_bad_memo_size_is_a_warning_not_a_traceback():
+    """``SFRJ_EXE_MEMO``: a value that is not an integer in [1, 1000] is ignored with one
+    warning naming the variable and its range (a real interpreter: it is read at import)."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import campaigns.jaxcache as j; print(j.MEMO_MAX)"
+    for value, want in (("abc", 24), ("0", 24), ("7", 7)):
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                           timeout=120, env=dict(os.environ, SFRJ_EXE_MEMO=value))
+        assert p.returncode == 0 and int(p.stdout.strip()) == want, p.stderr
+        assert "Traceback" not in p.stderr
+        assert (f"SFRJ_EXE_MEMO={value!r} ignored: allowed an integer in [1, 1000]" in p.stderr
+                ) == (want == 24)
