@@ -1,5 +1,7 @@
 """The probability that a controller fails, down to 1e-6 (issue "Rare failures"; docs/contracts.md
-§8): ``P(margin > 0)`` over a spec's random inputs, by subset simulation on the batched engine.
+§8): ``P(margin > 0)`` over a spec's random inputs, by subset simulation (``subset``) or
+cross-entropy importance sampling (``importance``, :func:`importance_sampling`) on the batched
+engine.
 
 The failure margin is the case column ``margin`` (:func:`campaigns.analysis.analyze_case`):
 the worst relative tracking error over each segment's convergence window less the band, +inf for
@@ -38,6 +40,15 @@ True``: the probability of the last level's domain, ``prod_j p_j``, times the ru
 that level's effective samples (``n / (1 + gamma)`` or its distinct points, whichever is fewer;
 no CoV then).
 
+**Importance sampling** (``importance``): cross-entropy adaptation of a mean shift in the standard
+space, one batch of ``n`` per stage (:func:`importance_sampling`). Where the failures form one
+region it is the sharper method (CoV 0.05 at P_f = 1e-6 from 8,000 evaluations on the linear
+limit state, against subset simulation's 0.25 from 12,800); subset simulation makes no such
+assumption.
+
+FORM/SORM are not offered: the margin is not smooth where a loop goes unstable (it jumps from
+-0.009 to > 0), which is where their gradient search would have to converge.
+
 **On disk** (``OUT``): every batch is a campaign of its own (``calls/NNNN/``, an explicit design
 ``calls/NNNN.parquet`` of the batch's physical inputs, docs/studies.md §3), so each level's cases
 are Parquet like any campaign, with their provenance; ``points.parquet`` holds every point (call,
@@ -62,7 +73,7 @@ import numpy as np
 from .errors import BadInput
 
 #: the options this module's methods take, with their defaults
-METHODS = ("subset",)
+METHODS = ("subset", "importance")
 DEFAULTS = {"n": 2000, "p0": 0.1, "max_levels": 8, "seed": 0, "feasible_only": True}
 #: the target acceptance rate of aCS (Papaioannou et al. 2015) and lambda's start
 ACS_TARGET, ACS_LAMBDA0 = 0.44, 0.6
@@ -315,6 +326,61 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
                         all_u, all_y, all_lv)
 
 
+def importance_sampling(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int = 2000,
+                        p0: float = 0.1, max_levels: int = 8, seed: int = 0,
+                        threshold: float = 0.0) -> SubsetResult:
+    """Estimate ``P(g(U) > threshold)``, U ~ N(0, I_d), by cross-entropy adaptive importance
+    sampling (Rubinstein & Kroese 2004; the standard-space, mean-shift form): stage t draws ``n``
+    points from N(mu_t, I) (one batch), sets b_t to the largest margin below its ``n p0`` best
+    (or ``threshold`` once that many fail), and moves mu to the likelihood-ratio-weighted mean of
+    the points above b_t. The last stage gives ``mean(1[g > threshold] w)``, ``w = phi(u) /
+    phi(u - mu) = exp(|mu|^2 / 2 - u . mu)``, and its CoV from the same sample. One Gaussian
+    with unit covariance: for a single failure region (a design point); several regions need
+    subset simulation. No failure at the last stage gives ``bound = True`` with the rule of
+    three on the weights (``3 max(w) / n``). Deterministic in ``seed``."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), STREAM, 1]))
+    n_top = int(round(n * p0))
+    mu = np.zeros(d)
+    all_u, all_y, all_lv, levels = [], [], [], []
+    pf, cov, bound = 0.0, math.inf, False
+    for t in range(max_levels):
+        u = mu + rng.standard_normal((n, d))
+        y = np.asarray(g(u), dtype=float).reshape(-1)
+        if y.shape[0] != n or np.isnan(y).any():
+            raise ValueError("the limit state returned NaN or the wrong number of margins")
+        all_u.append(u)
+        all_y.append(y)
+        all_lv.append(np.full(n, t, np.int64))
+        logw = 0.5 * mu @ mu - u @ mu
+        fails = y > threshold
+        b = float(np.sort(y)[::-1][n_top])
+        last = fails.sum() >= n_top or t == max_levels - 1
+        if last:
+            iw = np.where(fails, np.exp(logw), 0.0)
+            pf = float(iw.mean())
+            if pf > 0:
+                cov = float(iw.std(ddof=1) / (math.sqrt(n) * pf))
+            else:
+                bound, pf = True, min(1.0, 3.0 * float(np.exp(logw).max()) / n)
+            levels.append(Level(float(mu @ mu) ** 0.5, float(fails.mean()), 0.0,
+                                cov if not bound else math.inf, n))
+            break
+        top = y > b
+        if not top.any():  # every top margin tied at the maximum: mu cannot move on
+            top = y >= b
+        w = np.exp(logw[top] - logw[top].max())
+        mu = (w[:, None] * u[top]).sum(axis=0) / w.sum()
+        levels.append(Level(float(np.linalg.norm(mu)), float(top.mean()), 0.0, math.nan, n))
+    all_u, all_y, all_lv = np.concatenate(all_u), np.concatenate(all_y), np.concatenate(all_lv)
+    fail = all_y > threshold
+    if fail.any():
+        k = np.flatnonzero(fail)[np.argmin(np.linalg.norm(all_u[fail], axis=1))]
+    else:
+        k = int(np.argmax(all_y))
+    return SubsetResult(pf, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
+                        all_u, all_y, all_lv)
+
+
 # ----------------------------------------------------------------------------- the engine
 
 
@@ -428,7 +494,8 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
     g = EngineLimitState(spec, out, space, chunk=chunk, feasible_only=feasible_only, seed=seed,
                          progress=progress)
     t0 = time.perf_counter()
-    res = subset_simulation(g, space.d, n=n, p0=p0, max_levels=max_levels, seed=seed)
+    algo = subset_simulation if method == "subset" else importance_sampling
+    res = algo(g, space.d, n=n, p0=p0, max_levels=max_levels, seed=seed)
     wall = time.perf_counter() - t0
     pts = pd.concat(g.tables, ignore_index=True)
     pts["level"] = res.level_of
@@ -477,7 +544,7 @@ def levels_figure(out: Path, pts, names: list[str], res: SubsetResult) -> Path:
     f = pts["margin"].to_numpy() > 0
     if f.any():
         ax.scatter(xs[0][f], xs[1][f], s=10, marker="x", color="k", label="failure")
-    ax.set_title(f"subset simulation: P_f {'<=' if res.bound else '='} {res.pf:.3g}")
+    ax.set_title(f"P_f {'<=' if res.bound else '='} {res.pf:.3g}")
     ax.legend(fontsize=7, markerscale=2)
     fig.tight_layout()
     from .store import atomic_write_bytes

@@ -5,14 +5,14 @@ issue "Rare failures") against their slow twins.
    synthetic cases placed on the band's edge (err == tol * r to the last bit, one ulp either
    side), with NaN, burnout, unstart, a zero command and short segments; and on the 20,000-case
    table of 3.
-2. Subset simulation on analytic limit states in standard normal space with known answers:
+2. Subset simulation (and cross-entropy importance sampling) on analytic limit states in standard normal space with known answers:
    linear (P_f = Phi(-beta), beta = 2 ... 5) and a sphere (P_f = chi2.sf(r^2, d)). One seeded
    run each: within 3 of its own reported CoV of the truth. 40 seeded runs at P_f = 1.0e-6: the
    scatter's CoV within [0.6, 1.6] x the median reported one (the levels are taken as
    uncorrelated in the reported CoV: it should neither hide nor inflate the scatter), the mean's
    bias below half that CoV (subset simulation's bias is O(1/n), negative: -10 % measured over
    these 40 seeds at n = 2000), CoV <= 0.3 from <= 2e4 evaluations (the issue's goal).
-3. The engine: the estimate on a real product event with P_f ~ 1.4e-2 (pi on MC1 failing to
+3. The engine: both methods' estimates on a real product event with P_f ~ 1.4e-2 (pi on MC1 failing to
    deliver 100 N, infeasible commands counted) against brute force on 20,000 cases, within 2
    combined standard errors; the same spec and seed give bitwise the same estimate in another
    folder, and after a kill mid-batch the rerun resumes (every case once) to the same estimate.
@@ -31,7 +31,7 @@ from scipy.stats import chi2, norm
 
 from campaigns import analysis
 from campaigns.errors import BadInput
-from campaigns.reliability import standard_space, subset_simulation
+from campaigns.reliability import importance_sampling, standard_space, subset_simulation
 
 # ----------------------------------------------------------------------------- 1. the margin
 
@@ -132,6 +132,26 @@ def test_cov_against_repeated_runs_at_1e_6():
     assert reported <= 0.3 and max(r.n_evaluations for r in runs) <= 20_000
 
 
+@pytest.mark.parametrize("beta", [2.0, 3.5, 5.0])
+def test_importance_sampling_on_the_linear_limit_state(beta):
+    """Cross-entropy importance sampling: one seeded run within 3 of its CoV of Phi(-beta)
+    (d = 4), and at 1e-6 the scatter of 20 seeds within [0.6, 1.6] x the reported CoV with a
+    bias below half of it (the estimator is unbiased for a fixed shift; observed +0.1 %)."""
+    r = importance_sampling(_linear(beta, 4), 4, n=2000, p0=0.1, max_levels=12, seed=1)
+    exact = norm.cdf(-beta)
+    assert not r.bound and abs(r.pf / exact - 1.0) <= 3 * r.cov, (r.pf, exact, r.cov)
+    assert np.linalg.norm(r.design_point_u) == pytest.approx(beta, abs=0.5)
+    if beta == 5.0:
+        b6 = norm.isf(1e-6)
+        runs = [importance_sampling(_linear(b6, 2), 2, n=2000, p0=0.1, seed=s)
+                for s in range(20)]
+        pf = np.array([x.pf for x in runs])
+        reported = float(np.median([x.cov for x in runs]))
+        assert 0.6 * reported <= pf.std(ddof=1) / pf.mean() <= 1.6 * reported
+        assert abs(pf.mean() / 1e-6 - 1.0) <= 0.5 * reported
+        assert max(x.n_evaluations for x in runs) <= 10_000
+
+
 def test_no_failure_gives_a_bound_and_seeds_repeat():
     g = lambda u: -1.0 - (u ** 2).sum(axis=1)  # noqa: E731 - never fails
     r = subset_simulation(g, 2, n=500, p0=0.1, max_levels=4, seed=3)
@@ -177,6 +197,8 @@ def test_engine_estimate_against_brute_force(tmp_path):
 
     s = run_reliability("mc-alpha-eta", tmp_path / "rel", n=1000, p0=0.1, max_levels=4,
                         seed=0, feasible_only=False, overrides=OVER)
+    imp = run_reliability("mc-alpha-eta", tmp_path / "imp", method="importance", n=1000,
+                          p0=0.1, max_levels=4, seed=0, feasible_only=False, overrides=OVER)
     # chunk 100 = n p0: the batches of the estimate's program (one compiled program for both)
     brute = campaigns.run("mc-alpha-eta", out=tmp_path / "bf", progress=False, cases=20_000,
                           seed=11, histories="none", chunk=100, **OVER).cases
@@ -187,7 +209,9 @@ def test_engine_estimate_against_brute_force(tmp_path):
     p = float((~brute["converged"]).mean())
     se = math.sqrt(p * (1 - p) / len(brute))
     assert 5e-3 < p < 5e-2 and not s["bound"]
-    assert abs(s["pf"] - p) <= 2 * math.hypot(se, s["cov"] * s["pf"]), (s["pf"], s["cov"], p)
+    for est in (s, imp):
+        assert not est["bound"]
+        assert abs(est["pf"] - p) <= 2 * math.hypot(se, est["cov"] * est["pf"]), (est, p)
     # where it fails: the low-thrust corner (low alpha and eta_c make 100 N unreachable)
     assert s["design_point_u"][0] < 0 and s["design_point_u"][1] < 0
     pts = json.loads((tmp_path / "rel" / "reliability.json").read_text())

@@ -1,6 +1,6 @@
 """``sfrj reliability SPEC --out DIR``: a controller's failure probability, P(margin > 0) over the
-spec's random inputs, by subset simulation on the batched engine (campaigns/reliability.py,
-docs/contracts.md §8)."""
+spec's random inputs, by subset simulation or cross-entropy importance sampling on the batched
+engine (campaigns/reliability.py, docs/contracts.md §8)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def _reliability(args) -> int:
     rel = "<=" if s["bound"] else "="
     cov = "" if s["cov"] is None else f", CoV {s['cov']:.2f}"
     print(f"{s['spec_name']} / {s['controller']}: P_f {rel} {s['pf']:.4g}{cov} "
-          f"({'95 % upper bound, no failure found' if s['bound'] else 'subset simulation'}); "
+          f"({'95 % upper bound, no failure found' if s['bound'] else s['options']['method']}); "
           f"{s['n_cases']} cases in {s['batches']} batches, {s['n_levels']} levels, "
           f"{s['wall_s']:.0f} s")
     point = ", ".join(f"{k} = {v:.6g}" for k, v in s["design_point"].items())
@@ -50,7 +50,9 @@ def register(sub) -> None:
     p.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="results directory (continued if it holds this very run)")
-    p.add_argument("--method", default="subset", help="subset (the only method so far)")
+    p.add_argument("--method", default="subset",
+                   help="subset (subset simulation, the default) or importance (cross-entropy "
+                        "importance sampling: one failure region)")
     p.add_argument("--n", type=int, default=2000, help="points per level (default 2000)")
     p.add_argument("--p0", type=_p0, default=0.1,
                    help="conditional probability per level (default 0.1)")
