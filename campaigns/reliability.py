@@ -182,9 +182,10 @@ class SubsetResult:
     bound: bool
     design_point_u: np.ndarray
     design_point_margin: float
-    u: np.ndarray = field(repr=False)           # every point evaluated [N, d]
-    margin: np.ndarray = field(repr=False)      # their margins [N]
-    level_of: np.ndarray = field(repr=False)    # the level each point belongs to [N]
+    kind: str = field(default="subset", repr=False)  # the method ("subset", "importance")
+    u: np.ndarray = field(default=None, repr=False)  # every point evaluated [N, d]
+    margin: np.ndarray = field(default=None, repr=False)    # their margins [N]
+    level_of: np.ndarray = field(default=None, repr=False)  # each point's level (stage) [N]
 
     def summary(self) -> dict:
         """JSON-ready (every float as is; a non-finite one as None)."""
@@ -323,7 +324,7 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
     else:           # none: the point of largest margin
         k = int(np.argmax(all_y))
     return SubsetResult(prob, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
-                        all_u, all_y, all_lv)
+                        "subset", all_u, all_y, all_lv)
 
 
 def importance_sampling(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int = 2000,
@@ -378,7 +379,7 @@ def importance_sampling(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int
     else:
         k = int(np.argmax(all_y))
     return SubsetResult(pf, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
-                        all_u, all_y, all_lv)
+                        "importance", all_u, all_y, all_lv)
 
 
 # ----------------------------------------------------------------------------- the engine
@@ -499,6 +500,8 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
     wall = time.perf_counter() - t0
     pts = pd.concat(g.tables, ignore_index=True)
     pts["level"] = res.level_of
+    # the event itself: margin > 0, and (by default) a reachable command
+    pts["failed"] = (pts["margin"] > 0) & (pts["feasible"] | (not feasible_only))
     atomic_write_parquet(out / "points.parquet", pts)
     x_star, _ = space.to_physical(res.design_point_u[None, :])
     summary = {"format": RESULT_FORMAT, "spec_name": spec["name"],
@@ -540,8 +543,9 @@ def levels_figure(out: Path, pts, names: list[str], res: SubsetResult) -> Path:
         ax.set_ylabel(b)
     for lv in np.unique(res.level_of):
         m = res.level_of == lv
-        ax.scatter(xs[0][m], xs[1][m], s=4, alpha=0.5, label=f"level {lv}")
-    f = pts["margin"].to_numpy() > 0
+        ax.scatter(xs[0][m], xs[1][m], s=4, alpha=0.5,
+                   label=f"{'level' if res.kind == 'subset' else 'stage'} {lv}")
+    f = pts["failed"].to_numpy(bool)
     if f.any():
         ax.scatter(xs[0][f], xs[1][f], s=10, marker="x", color="k", label="failure")
     ax.set_title(f"P_f {'<=' if res.bound else '='} {res.pf:.3g}")
