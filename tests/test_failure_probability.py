@@ -254,3 +254,23 @@ def test_same_seed_same_estimate_and_resume_after_a_kill(tmp_path, env):
                            capture_output=True, text=True, env=env, timeout=600)
     assert other.returncode == 2 and "--out" in other.stderr
     assert len(other.stderr.strip().splitlines()) == 1
+
+
+def test_the_copula_maps_the_standard_space():
+    """With ``[correlation]`` the point u maps through L u (Cholesky of the matrix) then each
+    law's quantile: the normal scores of x are L u (round-off), so their correlation over many
+    points is the matrix (within 3 / sqrt(n))."""
+    from scipy.special import ndtri
+
+    from campaigns import api
+
+    spec = api.resolve("mc-alpha-eta", {"correlation": {"params": ["alpha", "eta_c"],
+                                                         "matrix": [[1.0, -0.5], [-0.5, 1.0]]}})
+    space = standard_space(spec)
+    u = np.random.default_rng(4).standard_normal((20_000, 2))
+    x, clipped = space.to_physical(u)
+    z = np.column_stack([ndtri(law.cdf(x[:, j])) for j, law in enumerate(space.laws)])
+    keep = ~clipped
+    Lu = u @ np.linalg.cholesky([[1.0, -0.5], [-0.5, 1.0]]).T
+    np.testing.assert_allclose(z[keep], Lu[keep], rtol=1e-9, atol=1e-9)
+    assert np.corrcoef(z[keep].T)[0, 1] == pytest.approx(-0.5, abs=3 / math.sqrt(len(u)))
