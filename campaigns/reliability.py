@@ -80,6 +80,8 @@ ACS_TARGET, ACS_LAMBDA0 = 0.44, 0.6
 #: the stream of the subset simulation's own random numbers (SeedSequence([seed, STREAM]))
 STREAM = 7301
 RESULT_FORMAT = 1
+#: the most points per level (the driver holds every point of the run in memory)
+MAX_N = 1_000_000
 
 
 # ----------------------------------------------------------------------------- standard space
@@ -452,8 +454,10 @@ def check_options(method: str, n: int, p0: float, max_levels: int, seed: int) ->
     """BadInput for an option out of its range (before any work)."""
     if method not in METHODS:
         raise BadInput("--method", method, " | ".join(METHODS))
-    if not isinstance(n, int) or n < 100:
-        raise BadInput("--n", n, "an integer >= 100 (points per level)")
+    if not isinstance(n, int) or not 100 <= n <= MAX_N:
+        # the driver keeps every point in memory (u, x, margins: ~10 floats per input and
+        # level); 1e6 points per level over 20 levels is a few GB at most
+        raise BadInput("--n", n, f"an integer in [100, {MAX_N}] (points per level)")
     if not isinstance(max_levels, int) or not 1 <= max_levels <= 20:
         raise BadInput("--max-levels", max_levels, "an integer in [1, 20]")
     if not isinstance(seed, int) or seed < 0:

@@ -167,7 +167,7 @@ def test_bad_options_and_specs_are_refused():
     from campaigns import api
     from campaigns.reliability import check_options
 
-    for args, field in [(("form", 2000, 0.1, 8, 0), "--method"), (("subset", 50, 0.1, 8, 0), "--n"),
+    for args, field in [(("form", 2000, 0.1, 8, 0), "--method"), (("subset", 50, 0.1, 8, 0), "--n"), (("subset", 10**9, 0.1, 8, 0), "--n"),
                         (("subset", 2000, 0.3, 8, 0), "--p0"), (("subset", 2000, 0.1, 0, 0),
                                                                 "--max-levels"),
                         (("subset", 2005, 0.1, 8, 0), "--n"), (("subset", 2000, 0.15, 8, 0), "--p0")]:
