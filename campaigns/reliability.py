@@ -494,7 +494,12 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
         if old.get("spec_sha256") != spec_hash(spec) or old.get("options") != options:
             raise BadInput("--out", str(out), "a new folder, or the one of this very run (it "
                            "holds another spec or options)")
+    elif out.exists() and any(out.iterdir()):
+        raise BadInput("--out", str(out), "a new or empty folder, or the one of this very run")
     out.mkdir(parents=True, exist_ok=True)
+    if not record.exists():  # the run's record first: a rerun with other options is refused
+        atomic_write_json(record, {"format": RESULT_FORMAT, "spec_sha256": spec_hash(spec),
+                                   "options": options, "complete": False})
     chunk = int(round(n * p0))
     g = EngineLimitState(spec, out, space, chunk=chunk, feasible_only=feasible_only, seed=seed,
                          progress=progress)
@@ -514,7 +519,7 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
                "design_point": {nm: float(v) for nm, v in zip(space.names, x_star[0],
                                                             strict=True)},
                "n_cases": int(len(pts)), "batches": g.calls, "clipped_cases": g.clipped,
-               "wall_s": wall}
+               "wall_s": wall, "complete": True}
     atomic_write_json(record, summary)
     try:
         levels_figure(out, pts, space.names, res)

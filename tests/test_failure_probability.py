@@ -238,7 +238,7 @@ def test_same_seed_same_estimate_and_resume_after_a_kill(tmp_path, env):
 
     killed = run(tmp_path / "k", SFRJ_FAULT_KILL_CHUNK=f"6:{tmp_path / 'marker'}")
     assert killed.returncode == -9, killed.stderr[-2000:]
-    assert not (tmp_path / "k" / "reliability.json").exists()
+    assert json.loads((tmp_path / "k" / "reliability.json").read_text())["complete"] is False
     again = run(tmp_path / "k")
     clean = run(tmp_path / "c")
     assert again.returncode == 0 and clean.returncode == 0, again.stderr[-2000:]
