@@ -125,7 +125,9 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
     burnt = burnout_step is not None and 0 <= burnout_step < n
     end = _valid_end(y, burnout_step)
     err = np.abs(y[:end] - r[:end])
-    band = err <= tol * np.abs(r[:end])          # False where y is NaN
+    scale = np.abs(r[:end])
+    lim = tol * scale                            # the band's half width per step [N]
+    band = err <= lim                            # False where y is NaN
     finite = bool(np.all(np.isfinite(y[:end]))) and bool(np.all(np.isfinite(r[:end])))
     bounds = _segment_bounds(segment_steps)
     seg_ok, seg_settle, late, worst = [], [], [], []
@@ -141,7 +143,7 @@ def analyze_case(thrust: np.ndarray, command: np.ndarray, segment_steps, *, tol:
         w = min(window, b - a)
         seg_ok.append(bool(np.all(band[b - w:b])))
         late.append(err[b - w:b])
-        worst.append(_band_margin(err[b - w:b], tol * np.abs(r[b - w:b]), np.abs(r[b - w:b])))
+        worst.append(_band_margin(err[b - w:b], lim[b - w:b], scale[b - w:b]))
         seg_settle.append(_settle(band[a:b]))
     settle = _settle(band)
     late_all = np.concatenate(late) if late else np.array([])

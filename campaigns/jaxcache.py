@@ -90,7 +90,9 @@ MEMO_DEFAULT = 24
 
 def _memo_max() -> int:
     """``SFRJ_EXE_MEMO``: an integer in [1, 1000]; anything else is ignored with a warning naming
-    the variable and its range (as ``SFRJ_CPU_DEVICES``), not a traceback at import."""
+    the variable and its range (as ``SFRJ_CPU_DEVICES``), not a traceback at import. Not shared
+    with sfrj/__init__.py's parser of that variable: importing ``sfrj`` imports JAX, which this
+    module (imported by the CLI's plant commands at start-up) does not."""
     env = os.environ.get("SFRJ_EXE_MEMO", "").strip()
     if not env:
         return MEMO_DEFAULT

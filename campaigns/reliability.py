@@ -219,6 +219,41 @@ def _gamma(ind: np.ndarray, p: float) -> float:
     return max(float(g), 0.0)
 
 
+def _margins(g: Callable[[np.ndarray], np.ndarray], u: np.ndarray) -> np.ndarray:
+    """``g(u)`` as a float vector, one margin per point (NaN refused: +-inf are margins)."""
+    y = np.asarray(g(u), dtype=float).reshape(-1)
+    if y.shape[0] != u.shape[0] or np.isnan(y).any():
+        raise ValueError("the limit state returned NaN or the wrong number of margins")
+    return y
+
+
+def _result(kind: str, pf: float, cov: float, levels: list, bound: bool, all_u: list,
+            all_y: list, all_lv: list, threshold: float) -> SubsetResult:
+    """A method's result from every point it evaluated, with the design point: the failing
+    point nearest the origin (the most probable failure point seen), else the largest margin."""
+    all_u, all_y, all_lv = np.concatenate(all_u), np.concatenate(all_y), np.concatenate(all_lv)
+    fail = all_y > threshold
+    if fail.any():
+        k = np.flatnonzero(fail)[np.argmin(np.linalg.norm(all_u[fail], axis=1))]
+    else:
+        k = int(np.argmax(all_y))
+    return SubsetResult(pf, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
+                        kind, all_u, all_y, all_lv)
+
+
+def _chain_shape(n: int, p0: float, prefix: str = "") -> tuple[int, int]:
+    """``(n p0, 1 / p0)``: the chains and their length (the top points per stage and the
+    stages' share); BadInput on ``{prefix}p0`` unless 1 / p0 is an integer and p0 in (0, 0.5],
+    on ``{prefix}n`` unless n is a multiple of it."""
+    L = 1.0 / p0 if 0 < p0 < 1 else 0.0
+    if not (0 < p0 <= 0.5) or abs(L - round(L)) > 1e-9:
+        raise BadInput(f"{prefix}p0", p0, "a fraction in (0, 0.5] whose inverse is an integer "
+                       "(e.g. 0.1, 0.2, 0.25)")
+    if n % round(L):
+        raise BadInput(f"{prefix}n", n, f"a multiple of 1 / p0 = {round(L)} (the chains' length)")
+    return n // round(L), round(L)
+
+
 def _level_cov(p: float, n: int, gamma: float) -> float:
     return math.sqrt((1.0 - p) / (n * p) * (1.0 + gamma)) if p > 0 else math.inf
 
@@ -233,23 +268,10 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
     points), so ``1 + (max_levels - 1) (1 / p0 - 1)`` times at most. ``n p0`` and ``1 / p0``
     must be integers. Deterministic in ``seed``.
     """
-    n_seeds = int(round(n * p0))
-    L = int(round(1.0 / p0))
-    if not (0.0 < p0 < 1.0) or abs(n_seeds - n * p0) > 1e-9 or abs(L - 1.0 / p0) > 1e-9:
-        raise BadInput("p0", p0, "a fraction in (0, 1) with 1 / p0 and n p0 integers "
-                       "(e.g. 0.1, 0.2, 0.25)")
-    if n_seeds * L != n:
-        raise BadInput("n", n, f"a multiple of 1 / p0 = {L}")
+    n_seeds, L = _chain_shape(n, p0)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), STREAM]))
-
-    def evaluate(u):
-        y = np.asarray(g(u), dtype=float).reshape(-1)
-        if y.shape[0] != u.shape[0] or np.isnan(y).any():
-            raise ValueError("the limit state returned NaN or the wrong number of margins")
-        return y
-
     u = rng.standard_normal((n, d))
-    y = evaluate(u)
+    y = _margins(g, u)
     all_u, all_y, all_lv = [u], [y], [np.zeros(n, np.int64)]
     levels: list[Level] = []
     ind_chains = None          # the current level's samples as chains [n_seeds, L] (level > 0)
@@ -300,7 +322,7 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
             sigma = np.minimum(1.0, lam * np.where(spread > 0, spread, 1.0))
             rho = np.sqrt(1.0 - sigma ** 2)
             cand = rho * cur_u + sigma * rng.standard_normal(cur_u.shape)
-            cy = evaluate(cand)
+            cy = _margins(g, cand)
             ok = cy > b_next
             cur_u = np.where(ok[:, None], cand, cur_u)
             cur_y = np.where(ok, cy, cur_y)
@@ -318,15 +340,8 @@ def subset_simulation(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int =
         y = np.stack(chains_y, axis=1).reshape(n)
         ind_chains = np.arange(n).reshape(n_seeds, L)
         b_prev = b_next
-    all_u, all_y, all_lv = np.concatenate(all_u), np.concatenate(all_y), np.concatenate(all_lv)
     cov = math.sqrt(sum(lv.cov ** 2 for lv in levels)) if not bound else math.inf
-    fail = all_y > threshold
-    if fail.any():  # the most probable failure point seen: the failing point nearest the origin
-        k = np.flatnonzero(fail)[np.argmin(np.linalg.norm(all_u[fail], axis=1))]
-    else:           # none: the point of largest margin
-        k = int(np.argmax(all_y))
-    return SubsetResult(prob, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
-                        "subset", all_u, all_y, all_lv)
+    return _result("subset", prob, cov, levels, bound, all_u, all_y, all_lv, threshold)
 
 
 def importance_sampling(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int = 2000,
@@ -342,15 +357,13 @@ def importance_sampling(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int
     subset simulation. No failure at the last stage gives ``bound = True`` with the rule of
     three on the weights (``3 max(w) / n``). Deterministic in ``seed``."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), STREAM, 1]))
-    n_top = int(round(n * p0))
+    n_top, _ = _chain_shape(n, p0)
     mu = np.zeros(d)
     all_u, all_y, all_lv, levels = [], [], [], []
     pf, cov, bound = 0.0, math.inf, False
     for t in range(max_levels):
         u = mu + rng.standard_normal((n, d))
-        y = np.asarray(g(u), dtype=float).reshape(-1)
-        if y.shape[0] != n or np.isnan(y).any():
-            raise ValueError("the limit state returned NaN or the wrong number of margins")
+        y = _margins(g, u)
         all_u.append(u)
         all_y.append(y)
         all_lv.append(np.full(n, t, np.int64))
@@ -374,14 +387,7 @@ def importance_sampling(g: Callable[[np.ndarray], np.ndarray], d: int, *, n: int
         w = np.exp(logw[top] - logw[top].max())
         mu = (w[:, None] * u[top]).sum(axis=0) / w.sum()
         levels.append(Level(float(np.linalg.norm(mu)), float(top.mean()), 0.0, math.nan, n))
-    all_u, all_y, all_lv = np.concatenate(all_u), np.concatenate(all_y), np.concatenate(all_lv)
-    fail = all_y > threshold
-    if fail.any():
-        k = np.flatnonzero(fail)[np.argmin(np.linalg.norm(all_u[fail], axis=1))]
-    else:
-        k = int(np.argmax(all_y))
-    return SubsetResult(pf, cov, int(all_y.size), levels, bound, all_u[k], float(all_y[k]),
-                        "importance", all_u, all_y, all_lv)
+    return _result("importance", pf, cov, levels, bound, all_u, all_y, all_lv, threshold)
 
 
 # ----------------------------------------------------------------------------- the engine
@@ -462,12 +468,7 @@ def check_options(method: str, n: int, p0: float, max_levels: int, seed: int) ->
         raise BadInput("--max-levels", max_levels, "an integer in [1, 20]")
     if not isinstance(seed, int) or seed < 0:
         raise BadInput("--seed", seed, "an integer >= 0")
-    L = 1.0 / p0 if 0 < p0 < 1 else 0.0
-    if not (0 < p0 <= 0.5) or abs(L - round(L)) > 1e-9:
-        raise BadInput("--p0", p0, "a fraction in (0, 0.5] whose inverse is an integer "
-                       "(e.g. 0.1, 0.2, 0.25)")
-    if n % round(L):
-        raise BadInput("--n", n, f"a multiple of 1 / p0 = {round(L)} (the chains' length)")
+    _chain_shape(n, p0, prefix="--")
 
 
 def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAULTS["n"],
@@ -500,7 +501,7 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
     if not record.exists():  # the run's record first: a rerun with other options is refused
         atomic_write_json(record, {"format": RESULT_FORMAT, "spec_sha256": spec_hash(spec),
                                    "options": options, "complete": False})
-    chunk = int(round(n * p0))
+    chunk, _ = _chain_shape(n, p0, prefix="--")  # every batch: n p0 cases, one shape
     g = EngineLimitState(spec, out, space, chunk=chunk, feasible_only=feasible_only, seed=seed,
                          progress=progress)
     t0 = time.perf_counter()
@@ -521,10 +522,7 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
                "n_cases": int(len(pts)), "batches": g.calls, "clipped_cases": g.clipped,
                "wall_s": wall, "complete": True}
     atomic_write_json(record, summary)
-    try:
-        levels_figure(out, pts, space.names, res)
-    except ImportError:  # matplotlib is a dependency; this only guards a broken install
-        pass
+    levels_figure(out, pts, space.names, res)
     return summary
 
 

@@ -7,10 +7,6 @@ from __future__ import annotations
 import sys
 
 
-def _p0(text: str) -> float:
-    return float(text)
-
-
 def _reliability(args) -> int:
     from ..reliability import check_options, run_reliability
     from ..spec import parse_set
@@ -54,7 +50,7 @@ def register(sub) -> None:
                    help="subset (subset simulation, the default) or importance (cross-entropy "
                         "importance sampling: one failure region)")
     p.add_argument("--n", type=int, default=2000, help="points per level (default 2000)")
-    p.add_argument("--p0", type=_p0, default=0.1,
+    p.add_argument("--p0", type=float, default=0.1,
                    help="conditional probability per level (default 0.1)")
     p.add_argument("--max-levels", type=int, default=8,
                    help="levels at most (default 8: down to ~1e-8)")
