@@ -24,6 +24,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -177,6 +178,12 @@ def test_bad_options_and_specs_are_refused():
     with pytest.raises(BadInput) as exc:
         standard_space(api.resolve("mc-altitude-thrust"))
     assert exc.value.field == "commands.rule"
+    # a folder that is not this run's is refused before any work, and left as it was
+    from campaigns.reliability import run_reliability
+
+    with pytest.raises(BadInput) as exc:
+        run_reliability("mc-alpha-eta", Path(__file__).parent, n=100)
+    assert exc.value.field == "--out"
     space = standard_space(api.resolve("mc-alpha-eta"))
     assert space.names == ["alpha", "eta_c"]
     x, clipped = space.to_physical(np.array([[0.0, 0.0], [1.0, -2.0], [0.0, 6.0]]))
@@ -217,6 +224,12 @@ def test_engine_estimate_against_brute_force(tmp_path):
     pts = json.loads((tmp_path / "rel" / "reliability.json").read_text())
     assert pts["n_cases"] == s["n_evaluations"] and (tmp_path / "rel" / "figures" /
                                                      "levels.png").is_file()
+    import pandas as pd
+
+    table = pd.read_parquet(tmp_path / "rel" / "points.parquet")
+    assert len(table) == s["n_evaluations"]
+    # infeasible cases counted: the event is the margin alone
+    np.testing.assert_array_equal(table["failed"], table["margin"] > 0)
 
 
 def test_same_seed_same_estimate_and_resume_after_a_kill(tmp_path, env):
