@@ -62,14 +62,15 @@ def effects_config(spec: dict) -> EffectsConfig:
 def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
     """The loop's static options: the spec's effects, and the preset ``controller``
     (``sfrj.control.PRESETS``) with the spec's ``controller_options`` over it: each option the
-    preset's config has as a field (``gain_scale``: the PI kinds; ``gain``: DMAC), except
-    ``noise_variance``, applied to DMAC only; the others are ignored."""
+    preset's config has as a field (``gain_scale``: the PI kinds; ``gain``: DMAC;
+    ``noise_variance``: every kind, all of them add the excitation); a resolved spec has no
+    other (campaigns.spec.inert_inputs refuses them). Before, ``noise_variance`` reached the
+    ``dmac`` kind only."""
     cfg = loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
                           effects=effects_config(spec)).with_controller(controller)
     ccfg = cfg.controller
     names = {f.name for f in fields(ccfg)}
-    options = {k: v for k, v in (spec.get("controller_options") or {}).items()
-               if k in names and (ccfg.kind == "dmac" or k != "noise_variance")}
+    options = {k: v for k, v in (spec.get("controller_options") or {}).items() if k in names}
     if options:
         try:
             cfg = cfg.with_controller(replace(ccfg, **options))

@@ -17,6 +17,12 @@ class BadInput(ValueError):
         super().__init__(f"invalid {field}={value!r}: allowed {allowed}")
 
 
+class Inert(BadInput):
+    """An input that would take no effect in its context (campaigns.spec.inert_inputs): a
+    :class:`BadInput` (exit 2) that a caller composing specs (the adaptation study) may tell
+    apart from an invalid one."""
+
+
 def interval(lo: float | None, hi: float | None, lo_open: bool = False, unit: str = "") -> str:
     """The range as users read it: ``[lo, hi]``, ``(lo, hi]`` with ``lo_open``, None as -inf or
     inf, then the unit."""

@@ -92,7 +92,8 @@ MECHANISMS: dict[str, dict] = {
     "effectiveness-fault": {
         "value": 0.2, "controllers": ["pi", "dmac", "dmac-incr-affine"],
         "loser": "dmac", "winner": "pi",
-        "shows": "k_e x 0.2 from step 500"},
+        "shows": "k_e x 0.2 from step 500 (the actuator on): the cowl must travel 5x as far; "
+                 "every loop re-settles, dmac slowest while its positional model re-fits"},
     "throat-fault": {
         "value": -0.2, "controllers": ["pi", "dmac", "dmac-incr-affine"],
         "loser": "dmac", "winner": "pi",

@@ -33,7 +33,8 @@ Schema (every key optional unless noted; defaults in brackets)::
     alpha = 4.44e-7                # [4.44e-7] regression-law coefficient alpha
     eta_c = 0.75                   # [0.75] combustion efficiency
     altitude_m = 30000.0           # [30000] geometric altitude [m], 20-40 km (the model's range)
-    lam = 0.999                    # [0.999] RLS forgetting factor lambda      (DMAC)
+    lam = 0.999                    # [0.999] RLS forgetting factor lambda      (DMAC; refused
+                                   #   with another kind, as R_theta, R_1, R_2: §4.3)
     R_theta = 100.0                # [1e2] RLS initial information R_Theta      (DMAC)
     R_1 = 1.0                      # [1] LQI state weight R_1 (times I)         (DMAC)
     R_2 = 1.0                      # [1] LQI input weight R_2                   (DMAC)
@@ -53,7 +54,8 @@ Schema (every key optional unless noted; defaults in brackets)::
                                    #   (SDA-30 with the acceptance test at every step: the
                                    #   reference)
     gain_scale = 0.5               #   PI kinds (pi, pi-raw, pi-normalized, pi-scheduled): a
-                                   #   factor > 0 on both gains [1]; the others ignore it
+                                   #   factor > 0 on both gains [1]; refused for the others
+                                   #   (an option the controller lacks: docs/contracts.md §4.3)
 
     [commands]                     # the command profile
     rule = "fixed"                 # ["fixed"] fixed | reachable-uniform
@@ -116,6 +118,7 @@ always recorded for ``reachable-uniform``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import hashlib
 import json
@@ -128,7 +131,7 @@ from sfrj.control import PRESETS
 from sfrj.physics.params import ALPHA_NOMINAL, ALTITUDE_NOMINAL_M, ETA_C_NOMINAL, MACH_0
 
 from . import plant_inputs
-from .errors import BadInput, in_range, interval
+from .errors import BadInput, Inert, in_range, interval
 
 #: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
 #: ranges are the model's validated ones (campaigns.plant_inputs, docs/contracts.md §7): the plant and the
@@ -507,6 +510,22 @@ def _check_lags(options: dict) -> None:
                        "'hewer' (or controller_options.gain = 'sda')")
 
 
+def _check_options_on_preset(spec: dict) -> None:
+    """The options over the preset make a valid config (e.g. ``dmac-incr-lag``'s 4 input lags
+    with ``output_lags = 2`` exceed the Hewer gain's state size): refused here, before any
+    work, rather than when the engine builds the loop."""
+    ccfg = PRESETS[spec["controller"]]
+    names = {f.name for f in dataclasses.fields(ccfg)}
+    options = {k: v for k, v in spec["controller_options"].items() if k in names}
+    try:
+        dataclasses.replace(ccfg, **options)
+    except ValueError as exc:
+        key = next((k for k in ("input_lags", "output_lags", "gain") if k in options),
+                   next(iter(options)))
+        raise BadInput(f"controller_options.{key}", options[key],
+                       f"a value the {spec['controller']} preset accepts: {exc}") from None
+
+
 #: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default
 #: None: absent unless given
 STOPPING_KEYS = {
@@ -639,13 +658,117 @@ def active_effect_params(spec: dict) -> list[str]:
     return [name for name, row in EFFECT_PARAMS.items() if row[5] in needs]
 
 
+#: the effects' switches at their defaults (an [effects] key at its default changes nothing)
+_EFFECT_DEFAULTS = {"trajectory": "constant", "bounds": "follow", "knots": 17, "actuator": False,
+                    "actuator_delay_steps": 0, "fuel_lag": False, "sensors": False,
+                    "sensor_delay_steps": [0, 0, 0], "faults": [], "bounds_model": "nominal"}
+#: the controller parameters of [params] and [sweep] that some kind does not read
+#: (ControllerConfig.case_params)
+CONTROLLER_PARAMS = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+
+def _presets_where(pred) -> str:
+    return ", ".join(name for name, c in PRESETS.items() if pred(c))
+
+
+def support_max(dist: dict) -> float:
+    """The largest value a resolved parameter law can take (inf for a normal law)."""
+    if dist["dist"] == "fixed":
+        return dist["value"]
+    return dist.get("hi", math.inf)
+
+
+def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
+    """The inputs of a resolved campaign spec (not a grid: one of its cells) that would take
+    no effect in its context (docs/contracts.md §4.3), as ``(field, value, what it needs)``;
+    :func:`resolve` refuses the first (a grid: the first that no cell uses).
+
+    A value at its default changes nothing and is not listed, unless its field is in ``given``
+    (a grid's axes: set in every cell); an option the controller's config does not have is
+    listed whatever its value. The context is the controller (its config's fields,
+    ``case_params``, ``uses_bounds``, ``follows_bounds()``) and the effect switches."""
+    out: list[tuple[str, object, str]] = []
+    given = set(given)
+
+    def changed(field: str, value, default) -> bool:
+        return field in given or value != default
+
+    name = spec["controller"]
+    ccfg = PRESETS[name]
+    reads = type(ccfg).case_params
+    for key in CONTROLLER_PARAMS:
+        if key not in reads and changed(f"params.{key}", spec["params"][key],
+                                        _resolve_param(key, PARAMS[key][0])):
+            out.append((f"params.{key}", spec["params"][key],
+                        f"a controller that reads it ({_presets_where(lambda c, k=key: k in type(c).case_params)}); "
+                        f"controller = {name!r} does not"))
+    for key, vals in (spec.get("sweep") or {}).items():
+        if key not in reads:
+            out.append((f"sweep.{key}", vals,
+                        f"a controller that reads it ({_presets_where(lambda c, k=key: k in type(c).case_params)}); "
+                        f"controller = {name!r} does not"))
+    names = {f.name for f in dataclasses.fields(ccfg)}
+    for key, value in (spec.get("controller_options") or {}).items():
+        if key not in names:
+            out.append((f"controller_options.{key}", value,
+                        f"a controller whose config has it ({_presets_where(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)})}); "
+                        f"controller = {name!r} has no {key}"))
+    e = spec.get("effects")
+    if not e:
+        return out
+    moving = e["trajectory"] != "constant"
+    for key, switch, needs in (
+            ("actuator_delay_steps", e["actuator"], "effects.actuator = true"),
+            ("sensor_delay_steps", e["sensors"], "effects.sensors = true"),
+            ("knots", moving, 'effects.trajectory = "ramp" or "table"'),
+            ("bounds", moving, 'effects.trajectory = "ramp" or "table"')):
+        if changed(f"effects.{key}", e[key], _EFFECT_DEFAULTS[key]) and not switch:
+            out.append((f"effects.{key}", e[key], needs))
+    if (moving and changed("effects.bounds", e["bounds"], _EFFECT_DEFAULTS["bounds"])
+            and not ccfg.follows_bounds()):
+        out.append(("effects.bounds", e["bounds"],
+                    "a controller whose normalization follows the envelope "
+                    f"({_presets_where(lambda c: c.follows_bounds())}); controller = {name!r} "
+                    + ("keeps its scaling frozen at step 0 (follow_scaling = false)"
+                       if ccfg.uses_bounds else "does not normalize by the bounds")))
+    if (changed("effects.bounds_model", e.get("bounds_model", "nominal"), "nominal")
+            and not ccfg.uses_bounds):
+        out.append(("effects.bounds_model", e["bounds_model"],
+                    f"a controller that normalizes by the bounds ({_presets_where(lambda c: c.uses_bounds)}); "
+                    f"controller = {name!r} does not"))
+    for i, fault in enumerate(e["faults"]):
+        if fault in ("effectiveness", "stuck") and not e["actuator"]:
+            # the plant takes r_0 from u without the actuator (sfrj/loop.py _plant_solve): the
+            # fault would never reach the cowl
+            out.append((f"effects.faults[{i}]", fault, "effects.actuator = true (the fault acts "
+                        "on the actuator's cowl)"))
+    if e["faults"]:
+        last = int(spec["steps"]) - 1
+        hi = support_max(spec["params"]["fault_step"])
+        if not hi <= last:
+            out.append(("params.fault_step", spec["params"]["fault_step"],
+                        f"a step <= steps - 1 = {last} over the law's whole support (a fault at "
+                        "or after the last step never happens)"))
+    return out
+
+
+def _refuse_inert(spec: dict) -> None:
+    found = inert_inputs(spec)
+    if found:
+        field, value, needs = found[0]
+        raise Inert(field, value, f"only with {needs}")
+
+
 def sweep_points(spec: dict) -> list[tuple[str, float]]:
     """The sweep's points in order: ``[(param, value), ...]`` (empty without a sweep)."""
     return [(k, v) for k, vals in (spec.get("sweep") or {}).items() for v in vals]
 
 
-def resolve(raw: dict, overrides: dict | None = None) -> dict:
+def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = True) -> dict:
     """Validate a raw spec (plus dotted overrides) and return the fully resolved spec.
+
+    ``check_inert``: refuse an input that would take no effect (:func:`inert_inputs`); a grid's
+    cells are resolved without it, the grid refusing what no cell uses.
 
     Raises
     ------
@@ -719,6 +842,7 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
 
     if "controller_options" in raw:  # recorded only where given (older specs keep their hash)
         spec["controller_options"] = _resolve_controller_options(raw["controller_options"])
+        _check_options_on_preset(spec)
 
     if "sweep" in raw:
         spec["sweep"] = _resolve_sweep(raw["sweep"])
@@ -728,6 +852,8 @@ def resolve(raw: dict, overrides: dict | None = None) -> dict:
     _resolve_designs(raw, spec)
     if "stopping" in raw:  # recorded only where given (older specs keep their hash)
         spec["stopping"] = _resolve_stopping(raw["stopping"])
+    if check_inert:
+        _refuse_inert(spec)
     return spec
 
 
@@ -915,19 +1041,44 @@ def _resolve_grid_spec(raw: dict) -> dict:
         raise BadInput("cases", raw["cases"], f"{cells * draws} (cells x grid.draws = {cells} x "
                        f"{draws}) or absent")
     base = _base_of(raw)
+    inert = None  # the inputs no cell uses so far: (field, value, needs), by field
     for cell in range(cells):  # every cell must be a valid campaign: refused before anything runs
         idx = _cell_index(axes, cell)
         try:
-            resolve(cell_raw(base, axes, cell, draws))
+            cell_spec_ = resolve(cell_raw(base, axes, cell, draws), check_inert=False)
+            found = {f: (f, v, n) for f, v, n in
+                     inert_inputs(cell_spec_, given=[a["key"] for a in axes])}
+            inert = found if inert is None else {f: inert[f] for f in inert if f in found}
+            if not inert:
+                continue
+            if cell == cells - 1:
+                field, value, needs = next(iter(inert.values()))
+                raise Inert(field, value, f"only with {needs} (in no cell of the grid)")
         except BadInput as exc:
             for axis, j in zip(axes, idx, strict=True):
                 if exc.field == axis["key"] or exc.field.startswith(axis["key"] + "."):
-                    raise BadInput(f"grid.{axis['key']}[{j}]", axis["values"][j],
-                                   exc.allowed) from None
+                    raise type(exc)(f"grid.{axis['key']}[{j}]", axis["values"][j],
+                                    exc.allowed) from None
             raise
-    spec = resolve({**base, "cases": cells * draws})
+    spec = resolve({**base, "cases": cells * draws}, check_inert=False)
     spec["grid"] = {"axes": axes, "draws": draws}
     return spec
+
+
+def overridden_by_grid(spec: dict, keys) -> str | None:
+    """The first of the dotted ``keys`` (overrides given on top of a spec: ``--set``, the CLI's
+    flags) that an axis of the resolved grid ``spec`` sets in every cell, so that the override
+    would take no effect (None if there is none). The base spec may give an axis's key itself
+    (it must be valid alone, e.g. a switch its magnitudes need)."""
+    g = spec.get("grid")
+    if not g:
+        return None
+    for key in keys:
+        for axis in g["axes"]:
+            if key == axis["key"] or key.startswith(axis["key"] + ".") or \
+                    axis["key"].startswith(key + "."):
+                return key
+    return None
 
 
 def cell_spec(spec: dict, cell: int) -> dict:
@@ -941,4 +1092,4 @@ def _cell_spec(spec_json: str, cell: int) -> dict:
     spec = json.loads(spec_json)
     g = spec["grid"]
     base = {k: v for k, v in spec.items() if k not in ("grid", "cases")}
-    return resolve(cell_raw(base, g["axes"], cell, g["draws"]))
+    return resolve(cell_raw(base, g["axes"], cell, g["draws"]), check_inert=False)

@@ -86,8 +86,12 @@ EFFECTS: dict[str, dict] = {
         "key": "params.model_alpha", "values": [4.44e-7, 6.66e-7, 8.88e-7, 1.332e-6],
         "unit": "m/s/Pa^n"},
     "effectiveness-fault": {
-        "what": "cowl effectiveness lost at step 500 (k_e x fault_ke)",
-        "spec": {"effects": {"faults": ["effectiveness"]}, "params": {"fault_step": 500.0}},
+        "what": "cowl effectiveness lost at step 500 (k_e x fault_ke; the ideal actuator on, no "
+                "lag, as the faults built-in: without it the fault never reaches the cowl)",
+        # the actuator switch is what applies k_e (sfrj/loop.py _plant_solve): before it was set
+        # here, this sweep's fault was inert and its README row measured the nominal plant
+        "spec": {"effects": {"actuator": True, "faults": ["effectiveness"]},
+                 "params": {"fault_step": 500.0}},
         "key": "params.fault_ke", "values": [1.0, 0.8, 0.6, 0.4, 0.2], "unit": ""},
     "throat-fault": {
         "what": "nozzle throat radius changed at step 500 by fault_throat (deposition: < 0)",
@@ -117,10 +121,23 @@ def effect_spec(effect: str, controllers, draws: int, steps: int, seed: int = 0)
             spec.setdefault(key, {}).update(copy.deepcopy(value))
         else:
             spec[key] = copy.deepcopy(value)
+    what = e["what"]
+    if "fault_step" in spec.get("params", {}):
+        # the faults at mid-run (step 500 of the default 1000): a run of --steps 200 faults at
+        # 100, where a fault at 500 would never happen (refused as inert)
+        spec["params"]["fault_step"] = float(int(steps) // 2)
+        what = what.replace("step 500", f"step {int(steps) // 2}")
     spec.update(name=f"adaptation-{effect}", steps=int(steps), seed=int(seed),
-                description=f"adaptation study: {e['what']}")
+                description=f"adaptation study: {what}")
     spec["grid"] = {"draws": int(draws), e["key"]: list(e["values"]),
                     "controller": list(controllers)}
+    from sfrj.control import PRESETS
+
+    if "bounds" in spec.get("effects", {}) and not any(PRESETS[c].follows_bounds()
+                                                       for c in controllers):
+        # none of these controllers' normalizations follows the bounds: frozen is the
+        # following sweep's run, bitwise (a spec that sets it is refused as inert)
+        del spec["effects"]["bounds"]
     return spec
 
 
@@ -133,6 +150,19 @@ def family_spec(effect: str, draws: int, steps: int, seed: int = 0) -> dict:
     del spec["grid"]["controller"]
     spec["grid"]["controller_options"] = {"gain_scale": list(PI_FAMILY[1])}
     return spec
+
+
+def _unreached(spec: dict) -> str | None:
+    """None where the sweep's effect reaches a controller of ``spec``, else why not (e.g. the
+    bounds' model for controllers that do not normalize): such a sweep is not run."""
+    from .errors import Inert
+    from .spec import resolve
+
+    try:
+        resolve(spec)
+    except Inert as exc:
+        return str(exc)
+    return None
 
 
 def thresholds(rows: list[dict], values: list) -> float | None:
@@ -183,6 +213,11 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
                "threshold_rate": THRESHOLD, "effects": {}}
     for e in effects:
         spec = effect_spec(e, controllers, draws, steps, seed)
+        why = _unreached(spec)
+        if why is not None:
+            summary["effects"][e] = {"what": EFFECTS[e]["what"], "key": EFFECTS[e]["key"],
+                                     "not_reached": why}
+            continue
         c = api.run(spec, out=out / e, backend=backend, jobs=jobs, progress=progress)
         name = c.spec["grid"]["axes"][0]["name"]
         rows = [dict(r, value=r.pop(name)) for r in _rows(c, [name, "controller"])]
@@ -193,8 +228,12 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
             "holds_up_to": {ctrl: thresholds([r for r in rows if r["controller"] == ctrl],
                                              values) for ctrl in controllers}}
         figure(es, e, out / "figures" / f"{e}.png")
-        if pi_family:
-            f = api.run(family_spec(e, draws, steps, seed), out=out / f"{e}-pi-family",
+        fspec = family_spec(e, draws, steps, seed) if pi_family else None
+        why = None if fspec is None else _unreached(fspec)
+        if why is not None:
+            es["pi_family"] = {"controller": PI_FAMILY[0], "not_reached": why}
+        elif pi_family:
+            f = api.run(fspec, out=out / f"{e}-pi-family",
                         backend=backend, jobs=jobs, progress=progress)
             frows = [dict(r, value=r.pop(name), gain_scale=r.pop("controller_options_gain_scale"))
                      for r in _rows(f, [name, "controller_options_gain_scale"])]
@@ -216,7 +255,7 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
     _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
     lines = ["effect,controller,holds_up_to,unit"]
     for e, s in summary["effects"].items():
-        for ctrl, v in s["holds_up_to"].items():
+        for ctrl, v in s.get("holds_up_to", {}).items():
             lines.append(f"{e},{ctrl},{'' if v is None else v},{s['unit']}")
     _write_text(out / "thresholds.csv", "\n".join(lines) + "\n")
     return summary

@@ -126,6 +126,8 @@ def test_effect_campaigns_run_end_to_end(tmp_path):
         over = {"cases": 4, "chunk": 4, "steps": 120}
         if name == "fuel-lag":
             over["commands.segment_steps"] = [60, 60]
+        if name == "faults":  # inside the 120 steps (U(300, 600) would never fault: refused)
+            over.update({"params.fault_step.lo": 30.0, "params.fault_step.hi": 90.0})
         out = tmp_path / name
         run(name, out=out, progress=False, **over)
         c = load(out)

@@ -29,9 +29,11 @@ BASE = {
     "params": {"alpha": {"dist": "truncnorm", "mean": 4.44e-7, "std": 4.44e-8,
                          "lo": 3e-7, "hi": 6e-7},
                "eta_c": {"dist": "uniform", "lo": 0.7, "hi": 0.8}},
-    # 2 controllers x 2 values of R_1 x 3 draws = 12 cases in chunks of 6: chunk 0 holds the
-    # dmac cells, chunk 1 the pi cells, and each cell is batched with another one
-    "grid": {"draws": 3, "controller": ["dmac", "pi"], "params": {"R_1": [0.5, 2.0]}},
+    # 2 controllers x 2 values of sigma_v x 3 draws = 12 cases in chunks of 6: chunk 0 holds
+    # the dmac cells, chunk 1 the pi cells, and each cell is batched with another one. The
+    # excitation sigma_v reaches both kinds, so every cell is a campaign of its own (R_1 would
+    # be refused in a pi cell's own campaign: pi does not read it)
+    "grid": {"draws": 3, "controller": ["dmac", "pi"], "params": {"sigma_v": [5e-4, 2e-3]}},
 }
 
 
@@ -53,7 +55,7 @@ def test_grid_layout_and_common_random_numbers(grid_run):
     assert cases["cell"].tolist() == [i // 3 for i in range(12)]
     assert cases["draw"].tolist() == [i % 3 for i in range(12)]
     assert cases["controller"].tolist() == ["dmac"] * 6 + ["pi"] * 6     # first axis slowest
-    assert cases["R_1"].tolist() == [0.5] * 3 + [2.0] * 3 + [0.5] * 3 + [2.0] * 3
+    assert cases["sigma_v"].tolist() == [5e-4] * 3 + [2e-3] * 3 + [5e-4] * 3 + [2e-3] * 3
     # common random numbers: draw i has the same sampled inputs in every cell
     for col in ("alpha", "eta_c"):
         per_draw = cases.pivot(index="draw", columns="cell", values=col).to_numpy()
@@ -88,10 +90,11 @@ def test_grid_resumes_per_chunk_bitwise(grid_run, tmp_path):
 def test_resolved_grid_spec_is_stable():
     s = specmod.resolve(copy.deepcopy(BASE))
     assert specmod.spec_hash(specmod.resolve(s)) == specmod.spec_hash(s)   # resume re-resolves
-    assert s["grid"]["axes"][1] == {"key": "params.R_1", "name": "R_1", "values": [0.5, 2.0]}
+    assert s["grid"]["axes"][1] == {"key": "params.sigma_v", "name": "sigma_v",
+                                    "values": [5e-4, 2e-3]}
     # a quoted dotted key is the same axis as a nested table
     flat = copy.deepcopy(BASE)
-    flat["grid"] = {"draws": 3, "controller": ["dmac", "pi"], "params.R_1": [0.5, 2.0]}
+    flat["grid"] = {"draws": 3, "controller": ["dmac", "pi"], "params.sigma_v": [5e-4, 2e-3]}
     assert specmod.spec_hash(specmod.resolve(flat)) == specmod.spec_hash(s)
 
 
@@ -108,7 +111,7 @@ def test_effect_switch_axis_drops_the_magnitudes_of_a_switched_off_effect():
 
     assert static_key(on) != static_key(off)                    # two compiled batches
     assert static_key(specmod.cell_spec(specmod.resolve(copy.deepcopy(BASE)), 0)) == \
-        static_key(specmod.cell_spec(specmod.resolve(copy.deepcopy(BASE)), 1))  # R_1: batched
+        static_key(specmod.cell_spec(specmod.resolve(copy.deepcopy(BASE)), 1))  # sigma_v: batched
 
 
 BAD = [
@@ -158,4 +161,4 @@ def test_bad_grid_on_the_command_line_exits_2(tmp_path, capsys):
 
 def test_grid_manifest_records_the_axes(grid_run):
     m = json.loads((grid_run.root / "manifest.json").read_text())
-    assert [a["name"] for a in m["spec"]["grid"]["axes"]] == ["controller", "R_1"]
+    assert [a["name"] for a in m["spec"]["grid"]["axes"]] == ["controller", "sigma_v"]

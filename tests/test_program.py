@@ -31,8 +31,9 @@ MC1 = {"alpha": {"dist": "normal", "mean": 4.44e-7, "std": 4.44e-8},
        "eta_c": {"dist": "normal", "mean": 0.75, "std": 0.05}}
 RAMP = {"commands": {"rule": "reachable-fraction", "fractions": [0.4]}}
 #: each twin: (spec overrides, the centred pi's gain_scale). Together they lift every switch:
-#: a frozen and a following climb, an actuator delay, the fuel lag, the three faults (with and
-#: without the actuator), the three bounds models, the sensors with per-channel delays, and a
+#: a frozen and a following climb, an actuator delay, the fuel lag, the three faults (the throat
+#: fault without the actuator; the effectiveness and stuck faults need it and are refused
+#: without it, docs/contracts.md §4.3), the three bounds models, the sensors with per-channel delays, and a
 #: PI's gain_scale as data
 TWINS = {
     "frozen-climb-delay-fuel-true": ({
@@ -40,13 +41,15 @@ TWINS = {
                     "actuator_delay_steps": 2, "fuel_lag": True, "bounds_model": "true"},
         "params": {"altitude_m": 23000.0, "altitude_end_m": 30000.0, "tau_a_s": 0.05,
                    "kappa_m2_s": 1e-7, "beta": 0.3}, **RAMP}, 0.5),
-    "follow-climb-faults-no-actuator": ({
-        "effects": {"trajectory": "ramp", "faults": ["effectiveness", "stuck", "throat"]},
+    "follow-climb-throat-no-actuator": ({
+        "effects": {"trajectory": "ramp", "faults": ["throat"]},
         "params": {"altitude_m": 23000.0, "altitude_end_m": 30000.0, "fault_step": 60.0,
-                   "fault_ke": 0.5, "fault_throat": -0.05}, **RAMP}, 1.0),
+                   "fault_throat": -0.05}, **RAMP}, 1.0),
     "wrong-model-stuck": ({
-        "effects": {"actuator": True, "bounds_model": "model", "faults": ["stuck"]},
-        "params": {"model_alpha": 6.66e-7, "tau_a_s": 0.1, "fault_step": 60.0},
+        "effects": {"actuator": True, "bounds_model": "model",
+                    "faults": ["effectiveness", "stuck"]},
+        "params": {"model_alpha": 6.66e-7, "tau_a_s": 0.1, "fault_step": 60.0,
+                   "fault_ke": 0.5},
         "commands": {"rule": "fixed", "values_N": [100.0]}}, 2.0),
     "sensors-delays": ({
         "effects": {"sensors": True, "sensor_delay_steps": [1, 0, 2]},

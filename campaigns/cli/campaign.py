@@ -88,11 +88,16 @@ def _list(args) -> int:
 def _backend(args) -> str:
     from ..errors import BadInput
 
-    if args.backend is None:
-        return "dask" if args.scheduler else "local"
-    if args.scheduler and args.backend != "dask":
+    backend = args.backend
+    if backend is None:
+        backend = "dask" if args.scheduler else "local"
+    if args.scheduler and backend != "dask":
         raise BadInput("--scheduler", args.scheduler, "only with --backend dask")
-    return args.backend
+    if args.jobs is not None and (backend == "local" or args.scheduler):
+        # the local backend runs in this process; a given scheduler has its own workers
+        raise BadInput("--jobs", args.jobs, "only with --backend joblib, or dask without "
+                       "--scheduler (the LocalCluster's workers)")
+    return backend
 
 
 def _finish(args, c, out_dir) -> int:
@@ -108,6 +113,10 @@ def _finish(args, c, out_dir) -> int:
     return check_min_rate(s, args.min_rate)
 
 
+#: the spec keys `campaign run` has flags for
+_FLAGS = ("cases", "seed", "controller", "chunk", "equilibrium", "histories")
+
+
 def _run(args) -> int:
     from pathlib import Path
 
@@ -117,11 +126,18 @@ def _run(args) -> int:
     from ..spec import parse_set
 
     overrides = dict(parse_set(item) for item in args.set or [])
-    for flag in ("cases", "seed", "controller", "chunk", "equilibrium", "histories"):
+    for flag in _FLAGS:
         value = getattr(args, flag)
         if value is not None:
             overrides[flag] = value
     spec = load_spec(args.spec, overrides)
+    from ..errors import BadInput
+    from ..spec import overridden_by_grid
+
+    key = overridden_by_grid(spec, overrides)
+    if key is not None:  # an axis sets it in every cell: the override would do nothing
+        flag = f"--{key}" if key in _FLAGS else f"--set {key}"
+        raise BadInput(flag, overrides[key], f"absent: the spec's grid sets {key} in every cell")
     out = Path(args.out) if args.out else Path("results") / spec["name"]
     run_spec(spec, out, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
              progress=not args.no_progress)

@@ -52,18 +52,18 @@ def _plant_options(p: argparse.ArgumentParser, altitude_default=30.0):
 def register(sub):
     p = sub.add_parser("plant", help="one quasi-static operating point")
     _plant_options(p)
-    p.add_argument("--r0-mm", type=_num, default=P.R0_NOMINAL * 1e3,
-                   help="cowl radius [mm] (47.88-59.28)")
-    p.add_argument("--r3-mm", type=_num, default=P.R3_INITIAL * 1e3,
-                   help="fuel-port radius [mm] (59.2-68.6)")
+    p.add_argument("--r0-mm", type=_num, default=None,
+                   help="cowl radius [mm] (47.88-59.28) [nominal]; not with --step-response")
+    p.add_argument("--r3-mm", type=_num, default=None,
+                   help="fuel-port radius [mm] (59.2-68.6) [initial]; not with --step-response")
     s = p.add_argument_group("dynamic response (--step-response; docs/dynamics.md)")
     s.add_argument("--step-response", action="store_true",
                    help="thrust after a cowl step, with the effects below, next to the "
                         "quasi-static plant (starts at the nominal cowl, ignition)")
-    s.add_argument("--step-mm", type=_num, default=1.0,
+    s.add_argument("--step-mm", type=_num, default=None,
                    help="cowl closing step [mm] (u units; -5.7..5.7, negative opens) [1]")
-    s.add_argument("--step-at", type=_num, default=20, help="step of the cowl step [20]")
-    s.add_argument("--steps", type=_num, default=400, help="steps of 0.05 s [400]")
+    s.add_argument("--step-at", type=_num, default=None, help="step of the cowl step [20]")
+    s.add_argument("--steps", type=_num, default=None, help="steps of 0.05 s [400]")
     s.add_argument("--tau-a-s", type=_num, default=None, help="actuator lag [s] (0-5)")
     s.add_argument("--rate-mm-s", type=_num, default=None, help="actuator rate limit [mm/s]")
     s.add_argument("--delay-steps", type=_num, default=None, help="actuator delay [steps]")
@@ -72,7 +72,7 @@ def register(sub):
                    help="fuel thermal diffusivity [m^2/s]: turns the fuel lag on")
     s.add_argument("--beta", type=_num, default=None,
                    help="instant share of the regression [0, 1] (fuel lag) [0]")
-    s.add_argument("--every", type=_num, default=20, help="table row every N steps [20]")
+    s.add_argument("--every", type=_num, default=None, help="table row every N steps [20]")
     s.add_argument("--plot", metavar="FILE.png", default=None, help="also draw the response")
     p.set_defaults(func=cmd_plant)
 
@@ -97,10 +97,35 @@ def _setup(args, **extra):
     return v, pr, cfg, equilibrium_model(args.equilibrium)
 
 
+#: the flags of ``--step-response`` (default: absent) and their defaults there
+STEP_FLAGS = {"step_mm": 1.0, "step_at": 20, "steps": 400, "tau_a_s": None, "rate_mm_s": None,
+              "delay_steps": None, "k_e": None, "kappa_m2_s": None, "beta": None, "every": 20,
+              "plot": None}
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
 def cmd_plant(args) -> int:
+    from ..errors import BadInput
+
     if args.step_response:
+        for name in ("r0_mm", "r3_mm"):  # the response starts at the nominal cowl, ignition
+            if getattr(args, name) is not None:
+                raise BadInput(_flag(name), getattr(args, name),
+                               "absent with --step-response (it starts at the nominal cowl "
+                               "and the initial port)")
+        for name, default in STEP_FLAGS.items():
+            if getattr(args, name) is None:
+                setattr(args, name, default)
         return cmd_step_response(args)
-    v, pr, cfg, eq = _setup(args, r0_mm=args.r0_mm, r3_mm=args.r3_mm)
+    for name in STEP_FLAGS:
+        if getattr(args, name) is not None:
+            raise BadInput(_flag(name), getattr(args, name), "only with --step-response")
+    r0 = P.R0_NOMINAL * 1e3 if args.r0_mm is None else args.r0_mm
+    r3 = P.R3_INITIAL * 1e3 if args.r3_mm is None else args.r3_mm
+    v, pr, cfg, eq = _setup(args, r0_mm=r0, r3_mm=r3)
     from sfrj.physics import plant
 
     out = plant.solve(pr, v["r0_mm"] * 1e-3, v["r3_mm"] * 1e-3, eq, cfg)

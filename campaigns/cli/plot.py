@@ -13,6 +13,9 @@ def _plot(args) -> int:
 
     c = load(args.dir)
     kinds = kinds_for(c) if args.kind == "auto" else [args.kind]
+    if args.case is not None and "history" not in kinds:
+        raise BadInput("--case", args.case, "only with --kind history (or auto where the "
+                       f"campaign's figures include it; here: {', '.join(kinds)})")
     if args.out:
         out = Path(args.out)
         if out.suffix.lower() != ".png":

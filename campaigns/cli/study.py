@@ -20,6 +20,9 @@ def _adaptation(args) -> int:
     for field, v, lo in (("--draws", args.draws, 1), ("--steps", args.steps, 60)):
         if v < lo:
             raise BadInput(field, v, f"an integer >= {lo}")
+    if args.jobs is not None and args.backend == "local":
+        raise BadInput("--jobs", args.jobs, "only with --backend joblib or dask (local runs "
+                       "in this process)")
     t0 = time.perf_counter()
     s = run_study(args.out, controllers=_list(args.controllers) if args.controllers
                   else DEFAULT_CONTROLLERS,
@@ -29,7 +32,10 @@ def _adaptation(args) -> int:
     s["wall_s"] = time.perf_counter() - t0
     if args.json:
         emit_json({k: v for k, v in s.items() if k != "effects"}
-                  | {"holds_up_to": {e: v["holds_up_to"] for e, v in s["effects"].items()}})
+                  | {"holds_up_to": {e: v["holds_up_to"] for e, v in s["effects"].items()
+                                     if "holds_up_to" in v},
+                     "not_reached": {e: v["not_reached"] for e, v in s["effects"].items()
+                                     if "not_reached" in v}})
         return 0
     print(f"adaptation study: {args.draws} draws x {args.steps} steps, controllers "
           f"{', '.join(s['controllers'])}; {s['wall_s']:.0f} s; results in {args.out}")
@@ -38,6 +44,9 @@ def _adaptation(args) -> int:
     ctrls = s["controllers"]
     print(f"  {'effect':<22}" + "".join(f"{c:>14}" for c in ctrls))
     for e, v in s["effects"].items():
+        if "not_reached" in v:  # the effect reaches none of these controllers: not run
+            print(f"  {e:<22}  not run: {v['not_reached']}")
+            continue
         cells = ["-" if v["holds_up_to"][c] is None else f"{v['holds_up_to'][c]:g}"
                  for c in ctrls]
         print(f"  {e:<22}" + "".join(f"{x:>14}" for x in cells) + (f"  [{v['unit']}]"

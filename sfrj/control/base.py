@@ -63,9 +63,21 @@ class ControllerConfig:
     #: them only in its per-case functions (or broadcasts them in ``design``), so one compiled
     #: program serves every value
     batched: ClassVar[tuple[str, ...]] = ()
+    #: the per-case controller parameters (``CaseInputs`` fields a campaign's ``[params]`` and
+    #: ``[sweep]`` set) that this kind reads; every kind gets the excitation sigma_v on u. A
+    #: campaign that sets another is refused (campaigns.spec.inert_inputs)
+    case_params: ClassVar[tuple[str, ...]] = ("sigma_v",)
+    #: whether the kind normalizes by the a-priori envelope (the bounds of ``init``), so that
+    #: the bounds' model (``effects.bounds_model``) reaches it
+    uses_bounds: ClassVar[bool] = True
     noise_variance: bool = False
     anti_windup: bool = False
     centred_bounds: bool = False
+
+    def follows_bounds(self) -> bool:
+        """Whether the normalization follows the envelope along a trajectory (``effects.bounds``
+        = follow or frozen reaches it): :func:`following` at each step."""
+        return self.uses_bounds
 
 
 def following(envelope: Bounds, envelope0: Bounds, bounds0: Bounds) -> Bounds:

@@ -54,6 +54,7 @@ class RawConfig(ControllerConfig):
 
     kind: ClassVar[str] = "pi-raw"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
+    uses_bounds: ClassVar[bool] = False  # physical units: no envelope normalization
     kp: float = tuned.KP_RAW
     ki: float = tuned.KI_RAW
     gain_scale: float = 1.0
@@ -71,6 +72,7 @@ class RelativeConfig(ControllerConfig):
 
     kind: ClassVar[str] = "pi-normalized"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
+    uses_bounds: ClassVar[bool] = False  # physical units: no envelope normalization
     kp: float = tuned.KP_REL
     ki: float = tuned.KI_REL
     gain_scale: float = 1.0
@@ -90,6 +92,7 @@ class ScheduledConfig(ControllerConfig):
 
     kind: ClassVar[str] = "pi-scheduled"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
+    uses_bounds: ClassVar[bool] = False  # physical units: no envelope normalization
     lp: float = tuned.LP
     li: float = tuned.LI
     gain_scale: float = 1.0

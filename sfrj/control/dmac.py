@@ -60,6 +60,7 @@ class Config(ControllerConfig):
     """
 
     kind: ClassVar[str] = "dmac"
+    case_params: ClassVar[tuple[str, ...]] = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
     sign_guard: bool = False
     affine: bool = False
     kq_init: float = 0.0

@@ -91,6 +91,7 @@ class Config(ControllerConfig):
     """
 
     kind: ClassVar[str] = "dmac-incr"
+    case_params: ClassVar[tuple[str, ...]] = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
     sign_guard: bool = True
     kq_init: float = -1.0
     increment_scale: float = 100.0
@@ -127,6 +128,10 @@ class Config(ControllerConfig):
     def lagged(self) -> bool:
         """Whether the model has lags (``output_lags`` or ``input_lags`` > 1)."""
         return self.input_lags > 1 or self.output_lags > 1
+
+    def follows_bounds(self) -> bool:
+        """The scaling follows the envelope only with ``follow_scaling`` (else frozen at k = 0)."""
+        return self.follow_scaling
 
 
 #: the largest ``input_lags`` / ``output_lags``

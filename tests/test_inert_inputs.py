@@ -1,0 +1,295 @@
+"""Every input takes effect or is refused (issue "Nothing inert", docs/contracts.md §4.3).
+
+1. **Generated from the spec's declared tables** (``campaigns.spec``: ``PARAMS``,
+   ``EFFECT_PARAMS``, the ``[effects]`` keys, ``CONTROLLER_OPTIONS``, ``SWEEPABLE``): each leaf
+   set to a non-default value, in each context (every controller preset x effect switches), is
+   either refused with exit-2 input error naming its field, or changes what the engine
+   receives: the loop's static configuration (``campaigns.engine.loop_config``) or the case
+   inputs (``campaigns.engine.case_inputs`` of the sampled case table). No third outcome.
+2. **The declarations against the loop** (the slow twin of 1, whose "changes what the engine
+   receives" could still be ignored by a controller): in one batch of the effects program, a
+   case with a controller parameter changed, the bounds not following, or the bounds' model
+   nominal, runs bitwise like the base case exactly where ``ControllerConfig.case_params``,
+   ``uses_bounds`` and ``follows_bounds()`` say the controller does not read it, and differs
+   where they say it does. The effectiveness fault with the actuator on changes the run from the
+   fault step on (the study row that measured nothing: issue 21, finding 1).
+3. The findings of the issue, one by one, through the CLI (exit 2, one line, nothing written).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+from conftest import main_rc
+
+from campaigns import engine, study
+from campaigns import spec as S
+from campaigns.errors import BadInput, Inert
+from campaigns.sampling import sample_cases
+from sfrj.control import PRESETS
+
+BASE = {"name": "inert", "cases": 2, "steps": 1000, "histories": "none",
+        "params": {"alpha": {"dist": "normal", "mean": 4.44e-7, "std": 4.44e-8}},
+        "commands": {"rule": "fixed", "values_N": [100.0]}}
+
+#: the effect contexts every leaf is tried in (with each controller preset)
+CONTEXTS = {"no effects": None, "actuator": {"actuator": True}, "sensors": {"sensors": True},
+            "ramp + actuator": {"trajectory": "ramp", "actuator": True}}
+
+
+def _non_default_options(controller: str) -> dict:
+    """controller_options -> a value other than the preset's own (every declared option)."""
+    ccfg = PRESETS[controller]
+    out = {}
+    for key, (t, allowed) in S.CONTROLLER_OPTIONS.items():
+        have = getattr(ccfg, key, None)
+        if t is bool:
+            out[key] = not bool(have)
+        elif allowed is not None:
+            out[key] = next(v for v in allowed if v != have)
+        elif key == "gain_scale":
+            out[key] = 0.5
+        else:  # the lags
+            out[key] = 2 if have != 2 else 3
+    return out
+
+
+def _leaves(controller: str) -> list[tuple[str, object]]:
+    """(dotted key, non-default value) of every declared spec leaf."""
+    leaves = []
+    for name, (default, *_range) in S.PARAMS.items():
+        if name in S.CONTROLLER_PARAMS:
+            leaves.append((f"params.{name}", default * 2.0 if name != "lam" else 0.99))
+    for name, row in S.EFFECT_PARAMS.items():
+        default, lo = row[0], row[1]
+        # inside the range, away from the default: halfway to the lower end, or 0.1 from 0
+        leaves.append((f"params.{name}", 0.5 * (lo + default) if default else 0.1))
+    leaves += [("effects.trajectory", "ramp"), ("effects.bounds", "frozen"), ("effects.knots", 5),
+               ("effects.actuator", True), ("effects.actuator_delay_steps", 2),
+               ("effects.fuel_lag", True), ("effects.sensors", True),
+               ("effects.sensor_delay_steps", [0, 0, 2]), ("effects.faults", ["effectiveness"]),
+               ("effects.faults", ["stuck"]), ("effects.faults", ["throat"]),
+               ("effects.bounds_model", "true"), ("effects.bounds_model", "model")]
+    leaves += [(f"controller_options.{k}", v) for k, v in _non_default_options(controller).items()]
+    leaves += [(f"sweep.{name}", [S.PARAMS[name][0], S.PARAMS[name][0] * 0.5])
+               for name in S.SWEEPABLE]
+    return leaves
+
+
+def _raw(controller: str, effects) -> dict:
+    raw = copy.deepcopy(BASE)
+    raw["controller"] = controller
+    if effects is not None:
+        raw["effects"] = dict(effects)
+    return raw
+
+
+def _with(raw: dict, key: str, value) -> dict:
+    raw = copy.deepcopy(raw)
+    if key.startswith("sweep."):
+        raw["sweep"] = {key[len("sweep."):]: value}
+        raw["cases"] = len(value)
+        return raw
+    if key.startswith("effects.") and "effects" not in raw:
+        raw["effects"] = {}
+    return S.apply_overrides(raw, {key: value})
+
+
+def _engine_view(spec: dict):
+    """What the engine receives: the static loop configuration and the case inputs."""
+    cases = sample_cases(spec, np.arange(min(spec["cases"], 2)))
+    cfg = engine.loop_config(spec, spec["controller"])
+    ci = engine.case_inputs(spec, cases)
+    leaves, tree = jax.tree_util.tree_flatten(ci)
+    return cfg, tree, [np.asarray(x) for x in leaves]
+
+
+def _same(a, b) -> bool:
+    (cfg_a, tree_a, la), (cfg_b, tree_b, lb) = a, b
+    return (cfg_a == cfg_b and tree_a == tree_b
+            and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(la, lb, strict=True)))
+
+
+@pytest.mark.parametrize("controller", list(PRESETS))
+def test_every_leaf_takes_effect_or_is_refused(controller):
+    """Each declared leaf x each effect context of this controller: refused naming the leaf,
+    or the engine's inputs change. Counted, so that a table that stops being read fails too."""
+    refused = changed = 0
+    for context, effects in CONTEXTS.items():
+        raw = _raw(controller, effects)
+        base = _engine_view(S.resolve(copy.deepcopy(raw)))
+        for key, value in _leaves(controller):
+            probe = _with(raw, key, value)
+            where = f"{key} = {value!r} with controller {controller!r}, {context}"
+            try:
+                spec = S.resolve(probe)
+            except BadInput as exc:
+                head = key.split(".")[1] if key.startswith(("params.", "sweep.")) else key
+                assert head in exc.field or key in exc.field, (where, str(exc))
+                refused += 1
+                continue
+            if key.startswith("sweep."):  # a sweep is per case: its points' inputs differ
+                ci = engine.case_inputs(spec, sample_cases(spec, np.arange(2)))
+                col = np.asarray(getattr(ci, key[len("sweep."):]))
+                assert col[0] != col[1], where
+                changed += 1
+                continue
+            assert not _same(_engine_view(spec), base), f"inert and accepted: {where}"
+            changed += 1
+    assert refused > 0 and changed > 0
+
+
+def test_declared_reads_against_the_loop(table):
+    """The slow twin: per-case changes in one batch of the effects program (a ramp with the
+    actuator, 40 steps) against the declarations, per controller kind (one program each)."""
+    raw = _raw("pi", {"trajectory": "ramp", "actuator": True, "faults": ["effectiveness"]})
+    raw.update(steps=40, cases=1, convergence={"window": 10})
+    raw["params"] = {"altitude_end_m": 32000.0, "fault_step": 20.0}
+    base_spec = S.resolve(raw)
+    cases = sample_cases(base_spec, np.arange(1))
+    rows = cases.iloc[[0] * 8].reset_index(drop=True)
+    # 0 base | 1 lam | 2 R_1 | 3 R_theta | 4 sigma_v | 5 bounds frozen | 6 model x 2 | 7 fault
+    rows.loc[1, "lam"] = 0.95
+    rows.loc[2, "R_1"] = 10.0
+    rows.loc[3, "R_theta"] = 1.0
+    rows.loc[4, "sigma_v"] = 5e-2
+    from sfrj import loop
+
+    for controller in ("dmac-incr-affine", "pi", "pi-raw"):
+        spec = dict(base_spec, controller=controller)
+        cfg, ci = engine.program(spec, controller, rows.assign(controller=controller))
+        eff = ci.effects
+        follow = np.ones(8, bool)
+        follow[5] = False
+        nominal = np.ones(8, bool)
+        nominal[6] = False
+        ke = np.ones(8)
+        ke[7] = 0.2
+        fstep = np.full(8, np.inf)
+        fstep[7] = 20.0
+        ci = dataclasses.replace(ci, effects=dataclasses.replace(eff,
+            follow=jax.numpy.asarray(follow), bounds_nominal=jax.numpy.asarray(nominal),
+            model_alpha=eff.model_alpha * np.where(nominal, 1.0, 2.0),
+            fault_ke=jax.numpy.asarray(ke), fault_step=jax.numpy.asarray(fstep)))
+        hist, _ = loop.simulate(ci, cfg, table)
+        u = np.asarray(hist.u)
+        ccfg = PRESETS[controller]
+        reads = type(ccfg).case_params
+        for i, name in ((1, "lam"), (2, "R_1"), (3, "R_theta"), (4, "sigma_v")):
+            same = np.array_equal(u[i], u[0])
+            assert same == (name not in reads), (controller, name)
+        assert np.array_equal(u[5], u[0]) == (not ccfg.follows_bounds()), (controller, "follow")
+        assert np.array_equal(u[6], u[0]) == (not ccfg.uses_bounds), (controller, "model")
+        # the effectiveness fault (actuator on): the same run up to the fault step, then not
+        thrust = np.asarray(hist.thrust)
+        assert np.array_equal(thrust[7, :20], thrust[0, :20])
+        assert not np.allclose(thrust[7, 20:], thrust[0, 20:], rtol=1e-6), controller
+
+
+def test_grid_refuses_only_what_no_cell_uses():
+    raw = _raw("dmac", None)
+    del raw["cases"], raw["controller"]
+    raw["steps"] = 60
+    raw["convergence"] = {"window": 10}
+    raw["grid"] = {"draws": 2, "controller": ["pi", "dmac"]}
+    S.resolve(S.apply_overrides(raw, {"params.R_1": 2.0}))             # dmac cells read it
+    with pytest.raises(Inert, match="no cell"):
+        S.resolve(S.apply_overrides(dict(raw, grid={"draws": 2, "controller": ["pi", "pi-raw"]}),
+                                    {"params.R_1": 2.0}))
+    with pytest.raises(Inert) as exc:                                  # an axis no cell uses
+        S.resolve(dict(raw, controller="pi", grid={"draws": 2, "params": {"R_1": [1.0, 2.0]}}))
+    assert exc.value.field.startswith("grid.params.R_1[")
+    spec = S.resolve(dict(raw, controller="pi"))  # the base may give an axis's key
+    assert S.overridden_by_grid(spec, ["params.R_2", "controller"]) == "controller"
+    assert S.overridden_by_grid(spec, ["params.R_2"]) is None
+
+
+def test_study_sweeps_reach_their_controllers():
+    """Every sweep of the study (and of its PI family and the dmac-incr-lag run) resolves, or
+    is one the study skips as unreached; the effectiveness fault has the actuator on; with
+    --steps 200 the faults sit at step 100."""
+    ctrls = list(study.DEFAULT_CONTROLLERS)
+    for eff in study.EFFECTS:
+        assert study._unreached(study.effect_spec(eff, ctrls, 2, 1000)) is None, eff
+        assert study._unreached(study.effect_spec(eff, ["dmac-incr-lag"], 2, 1000)) is None, eff
+        fam = study._unreached(study.family_spec(eff, 2, 1000))
+        assert fam is None or eff == "wrong-model", (eff, fam)
+    spec = S.resolve(study.effect_spec("effectiveness-fault", ctrls, 2, 1000))
+    assert spec["effects"]["actuator"] is True
+    short = S.resolve(study.effect_spec("throat-fault", ctrls, 2, 200))
+    assert short["params"]["fault_step"] == {"dist": "fixed", "value": 100.0}
+    assert "step 100" in short["description"]
+
+
+@pytest.mark.parametrize("argv, field", [
+    # finding 1: the effectiveness fault without the actuator
+    (["campaign", "run", "step", "--set", 'effects.faults=["effectiveness"]', "--set",
+      "params.fault_ke=0.2", "--set", "params.fault_step=100"], "effects.faults[0]"),
+    (["campaign", "run", "step", "--set", 'effects.faults=["stuck"]'], "effects.faults[0]"),
+    # a fault at or after the last step
+    (["campaign", "run", "faults", "--set", "steps=200"], "params.fault_step"),
+    (["campaign", "run", "step", "--set", "effects.actuator_delay_steps=2"],
+     "effects.actuator_delay_steps"),
+    (["campaign", "run", "step", "--set", "effects.sensor_delay_steps=[0,0,1]"],
+     "effects.sensor_delay_steps"),
+    (["campaign", "run", "step", "--set", 'effects.bounds="frozen"'], "effects.bounds"),
+    (["campaign", "run", "step", "--set", "effects.knots=5"], "effects.knots"),
+    (["campaign", "run", "step", "--controller", "dmac-incr", "--set",
+      "controller_options.gain_scale=0.5"], "controller_options.gain_scale"),
+    (["campaign", "run", "step", "--controller", "pi", "--set", 'controller_options.gain="sda"'],
+     "controller_options.gain"),
+    (["campaign", "run", "step", "--controller", "pi", "--set", "params.lam=0.99"],
+     "params.lam"),
+    (["campaign", "run", "sensitivity", "--controller", "pi"], "sweep."),
+    (["campaign", "run", "step", "--jobs", "2"], "--jobs"),
+    # a flag or --set that a grid axis overrides in every cell
+    (["campaign", "run", "grid-r1-r2", "--set", "params.R_1=2.0"], "--set params.R_1"),
+    (["campaign", "run", "grid-r1-r2", "--controller", "pi"], "grid.params.R_1"),
+    (["campaign", "run", "step", "--backend", "dask", "--scheduler", "127.0.0.1:1", "--jobs",
+      "2"], "--jobs"),
+    (["plant", "--k-e", "2"], "--k-e"),
+    (["plant", "--plot", "x.png"], "--plot"),
+    (["plant", "--tau-a-s", "0.1"], "--tau-a-s"),
+    (["plant", "--kappa-m2-s", "1e-7"], "--kappa-m2-s"),
+    (["plant", "--step-response", "--r0-mm", "50"], "--r0-mm"),
+    (["study", "adaptation", "--out", "OUT", "--jobs", "2"], "--jobs"),
+])
+def test_inert_flags_and_keys_exit_2(argv, field, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    argv = [str(tmp_path / "o") if a == "OUT" else a for a in argv]
+    if argv[:2] == ["campaign", "run"]:
+        argv += ["--out", str(tmp_path / "o")]
+    rc = main_rc(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert field in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "x.png").exists()
+
+
+def test_noise_variance_reaches_every_kind():
+    """``controller_options.noise_variance`` is a field of every controller config, and every
+    kind adds the excitation: it reaches the loop's configuration for each (before, only the
+    ``dmac`` kind's)."""
+    for name, ccfg in PRESETS.items():
+        raw = _raw(name, None)
+        raw["controller_options"] = {"noise_variance": not ccfg.noise_variance}
+        cfg = engine.loop_config(S.resolve(raw), name)
+        assert cfg.controller.noise_variance is (not ccfg.noise_variance), name
+
+
+def test_plot_case_needs_a_history_figure(tmp_path, capsys):
+    from campaigns import api
+
+    c = api.run(S.load("step", {"steps": 60, "convergence.window": 10, "histories": "none"}),
+                out=tmp_path / "c", progress=False)
+    rc = main_rc(["plot", str(c.root), "--kind", "ecdf", "--case", "0"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--case" in err and len(err.strip().splitlines()) == 1
+    assert not (c.root / "figures" / "ecdf.png").exists()
+    assert json.loads((c.root / "manifest.json").read_text())["spec"]["steps"] == 60
