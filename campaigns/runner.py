@@ -348,6 +348,41 @@ def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None
                    f"--out with more room: {n_cases} cases {where}")
 
 
+def _workers(spec: dict, backend: str, jobs: int | None) -> int:
+    """Worker processes that hold a chunk at the same time (the memory check's multiplier)."""
+    if backend == "local":
+        return 1
+    return max(1, min(jobs or os.cpu_count() or 1, specmod.n_chunks(spec)))
+
+
+def check_memory(spec: dict, *, workers: int = 1, available: int | None = None) -> None:
+    """Refuse (BadInput, exit 2) a run whose chunks cannot fit in the memory available now:
+    ``workers`` x (:data:`campaigns.memory.BASE_BYTES` + chunk x
+    :func:`campaigns.memory.bytes_per_case`) against :func:`campaigns.memory.available_bytes`,
+    naming the estimate, the memory available and the input that changes it (``chunk``,
+    ``histories``, ``steps``)."""
+    from . import memory
+
+    avail = memory.available_bytes() if available is None else int(available)
+    steps, chunk = int(spec["steps"]), int(spec["chunk"])
+    per_case = memory.bytes_per_case(steps, spec["histories"])
+    need = workers * (memory.BASE_BYTES + chunk * per_case)
+    if need <= avail:
+        return
+    where = (f"{workers} worker(s) x a chunk of {chunk} cases x {steps} steps need about "
+             f"{_size(need)} of memory, {_size(avail)} are available")
+    room = avail / workers - memory.BASE_BYTES
+    most = int(room // per_case) if room > 0 else 0
+    if most >= 1:
+        raise BadInput("chunk", chunk, f"at most {most} cases per chunk here (--chunk N, or "
+                       f"chunk = \"auto\"): {where}")
+    if spec["histories"] == "all" and room > memory.bytes_per_case(steps, "none"):
+        raise BadInput("histories", "all", f"'none' (--histories none), or fewer steps: {where}")
+    most_steps = int(room // memory.bytes_per_case(1, "none")) if room > 0 else 0
+    raise BadInput("steps", steps, f"at most about {most_steps} steps per case here "
+                   f"(histories none, one case per chunk): {where}")
+
+
 def _size(n: float) -> str:
     for unit in ("B", "kB", "MB", "GB"):
         if abs(n) < 1000 or unit == "GB":
@@ -380,14 +415,17 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
     if jobs is not None and jobs < 1:
         raise BadInput("--jobs", jobs, "an integer >= 1")
     spec = resolve_chunk(spec, out, backend=backend, jobs=jobs)
-    check_draws(spec)                      # bad draws are bad input: before anything is written
-    _check_table(spec)                     # a damaged table file too
+    # sizes first (memory, then disk): a size the machine cannot hold is refused before any
+    # work, before the draws of a huge campaign are checked
+    check_memory(spec, workers=_workers(spec, backend, jobs))
     if resume_only and not Store(out).exists():
         raise StoreError(out, "not a campaign results directory (no manifest.json)",
                          "run `sfrj campaign run NAME --out DIR` first")
     fresh = not Store(out).exists()
     if fresh:                              # the whole output must fit: before the store exists
         check_disk(spec, out, spec["cases"], progress=progress)
+    check_draws(spec)                      # bad draws are bad input: before anything is written
+    _check_table(spec)                     # a damaged table file too
     with Store(out).lock():
         return _run_locked(spec, out, backend=backend, jobs=jobs, scheduler=scheduler,
                            progress=progress, resume_only=resume_only, checked=fresh)

@@ -171,11 +171,17 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     return out
 
 
+#: case ids per block of the up-front draw check (the ids are never materialised whole)
+CHECK_BLOCK = 100_000
+
+
 def check_draws(spec: dict) -> None:
-    """Up-front check that every draw of every unbounded (normal) law stays in range."""
+    """Up-front check that every draw of every unbounded (normal) law stays in range, in
+    blocks of :data:`CHECK_BLOCK` case ids (memory bounded for any case count)."""
     for name, dist in spec["params"].items():
         if dist["dist"] == "normal" and dist["std"] > 0:
-            draw_param(spec, name, range(spec["cases"]))
+            for start in range(0, spec["cases"], CHECK_BLOCK):
+                draw_param(spec, name, range(start, min(start + CHECK_BLOCK, spec["cases"])))
 
 
 def reachable_commands(spec: dict, case_ids, altitude_m: np.ndarray,
