@@ -9,6 +9,7 @@ engine's per-case columns and, when asked, the long-format histories of docs/con
 from __future__ import annotations
 
 from dataclasses import fields, replace
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -36,14 +37,21 @@ class ChunkResult(NamedTuple):
     rate_limited: np.ndarray | None = None  # [n_cases, n_steps] bool (only with the actuator)
 
 
-def table_hash() -> str:
-    """SHA-256 of the shipped default table file (recorded in the manifest; ``resume`` refuses a
-    campaign whose table changed)."""
+def table_hash(spec: dict | None = None) -> str:
+    """SHA-256 of the equilibrium table file a spec runs on: its ``table`` (a user's file) or
+    the shipped default (recorded in the manifest; ``resume`` refuses a campaign whose table
+    changed)."""
     import hashlib
 
     from surrogate.table import default_table_path
 
-    return "file-sha256:" + hashlib.sha256(default_table_path().read_bytes()).hexdigest()
+    path = (spec or {}).get("table") or default_table_path()
+    return "file-sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def spec_equilibrium(spec: dict):
+    """The equilibrium model of a resolved spec: Cantera, the shipped table or its ``table``."""
+    return equilibrium_model(spec.get("equilibrium", "table"), spec.get("table"))
 
 
 def effects_config(spec: dict) -> EffectsConfig:
@@ -354,7 +362,7 @@ def reachable_range(altitude_m, *, mach=P.MACH_0, equilibrium="table", duration_
 def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> ChunkResult:
     """Run a chunk of cases (rows as sampled by the campaign) in one compiled batch per
     controller; rows keep their order."""
-    eq = equilibrium_model(spec.get("equilibrium", "table"))
+    eq = spec_equilibrium(spec)
     cases = cases.reset_index(drop=True)
     n, n_steps = len(cases), int(spec["steps"])
     thrust = np.empty((n, n_steps))

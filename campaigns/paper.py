@@ -225,11 +225,11 @@ def segments(c) -> pd.DataFrame:
     """One row per (case, command segment): ``case_id, segment, altitude_km, command_N, level``
     (the command's place in the reachable range at that altitude, 0 = F_min, 1 = F_max, the
     range the commands were drawn from), ``ok`` (that segment converged) and ``case_ok``."""
-    from .engine import reachable_range
+    from .engine import reachable_range, spec_equilibrium
 
     cases = c.cases
     lo, hi = reachable_range(cases["altitude_m"].to_numpy(float), mach=c.spec["mach"],
-                             equilibrium=c.spec["equilibrium"])
+                             equilibrium=spec_equilibrium(c.spec))
     rows = []
     for i, row in enumerate(cases.itertuples(index=False)):
         ok = list(row.segment_converged)
@@ -386,28 +386,30 @@ def nominal_cowl_thrust(altitude_m, spec: dict) -> np.ndarray:
     """Thrust at the nominal cowl at ignition [N] (nominal alpha, eta_c): where u = 0."""
     import jax
 
-    from sfrj import params as P
-    from sfrj import plant
+    from sfrj.physics import params as P
+    from sfrj.physics import plant
 
-    from .models import equilibrium_model
+    from .engine import spec_equilibrium
 
+    # (this imported `sfrj.params`, `sfrj.plant` and a `campaigns.models` that no longer exist,
+    # so the paper's MC2 scatter figure failed)
     pr = P.make_params(altitude=np.asarray(altitude_m, float), mach=spec["mach"])
     solve = jax.jit(plant.solve, static_argnames=("config", "n_iter"))
-    out = solve(pr, P.R0_NOMINAL, P.R3_INITIAL, equilibrium_model(spec["equilibrium"]))
+    out = solve(pr, P.R0_NOMINAL, P.R3_INITIAL, spec_equilibrium(spec))
     return np.asarray(out.thrust)
 
 
 def scatter(c, path) -> Path:
     """A figure like the paper's Fig. 7: (a) converged / not over (altitude, command) with the
     reachable range, (b) thrust / command of the converged cases."""
-    from .engine import reachable_range
+    from .engine import reachable_range, spec_equilibrium
     from .figures import _plt
 
     plt = _plt()
     seg = segments(c)
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.6), constrained_layout=True)
     alt = np.linspace(23e3, 36e3, 60)
-    lo, hi = reachable_range(alt, mach=c.spec["mach"], equilibrium=c.spec["equilibrium"])
+    lo, hi = reachable_range(alt, mach=c.spec["mach"], equilibrium=spec_equilibrium(c.spec))
     a.fill_between(alt / 1e3, lo, hi, color="0.9", label="reachable range")
     ok = seg["ok"].to_numpy(bool)
     a.scatter(seg["altitude_km"][ok], seg["command_N"][ok], s=14, c="C2",

@@ -5,6 +5,8 @@ Kept at the edge (campaigns), so ``sfrj`` stays free of Cantera and file I/O.
 
 from __future__ import annotations
 
+import functools
+
 from sfrj.physics import params as P
 
 from .errors import BadInput, check_range
@@ -22,13 +24,16 @@ R0_MM = (P.R0_MIN * 1e3, P.R0_MAX * 1e3)
 R3_MM = (P.R3_INITIAL * 1e3, P.R3_MAX * 1e3)
 
 
-def equilibrium_model(name: str):
-    """The equilibrium model called ``name``: 'table' (shipped surrogate) or 'cantera'."""
+def equilibrium_model(name: str, table: str | None = None):
+    """The equilibrium model called ``name``: 'table' (the shipped surrogate, or the table file
+    ``table``) or 'cantera'."""
     if name == "cantera":
         from surrogate import CanteraModel
 
         return CanteraModel()
     if name == "table":
+        if table is not None:
+            return user_table(table)
         from surrogate import default_table
 
         return default_table()
@@ -52,3 +57,18 @@ def check_plant_inputs(*, altitude_km=None, mach=None, r0_mm=None, r3_mm=None, a
     if eta_c is not None:
         out["eta_c"] = check_range(f"{prefix}eta-c", eta_c, *ETA_C, lo_open=True)
     return out
+
+
+def user_table(path: str):
+    """A user's table file, loaded and verified once per file version (path, size, mtime)."""
+    import os
+
+    st = os.stat(path)
+    return _user_table(str(path), st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=4)
+def _user_table(path: str, _size: int, _mtime_ns: int):
+    from surrogate.table import load_table
+
+    return load_table(path)

@@ -87,7 +87,7 @@ def _engine():
 def table_hash(spec: dict) -> str:
     """The equilibrium table's hash (:func:`campaigns.engine.table_hash`), recorded in the
     manifest so that resume notices a changed table."""
-    return _engine().table_hash()
+    return _engine().table_hash(spec)
 
 
 def reachable_fn(spec: dict, size: int):
@@ -99,6 +99,7 @@ def reachable_fn(spec: dict, size: int):
         alt = np.asarray(alt, float)
         n, n_pad = len(alt), max(size - len(alt), 0)
         kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
+        kw["equilibrium"] = engine.spec_equilibrium(spec)  # the spec's own table, if it has one
         lo, hi = engine.reachable_range(np.pad(alt, (0, n_pad), mode="edge") if n_pad else alt,
                                         **kw)
         return np.asarray(lo)[:n], np.asarray(hi)[:n]
@@ -438,11 +439,14 @@ def _check_table(spec: dict) -> None:
         return
     from surrogate.table import TableError, default_table, default_table_path
 
+    from .plant_inputs import user_table
+
+    path = spec.get("table")
     try:
-        default_table()
+        default_table() if path is None else user_table(path)
     except TableError as exc:
-        raise BadInput("table", str(default_table_path()), f"a valid table file ({exc}); "
-                       "rebuild it with `sfrj table build`") from None
+        raise BadInput("table", str(path or default_table_path()), f"a valid table file "
+                       f"({exc}); rebuild it with `sfrj table build`") from None
 
 
 def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,

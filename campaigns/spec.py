@@ -197,6 +197,8 @@ _TOP = {
     # study designs (campaigns.designs, docs/studies.md §2-§3); `design` is a path or a table
     "sampling": str, "qmc_replicates": int, "saltelli": dict, "correlation": dict,
     "design": object,
+    # a user's equilibrium table (docs/contracts.md §4.4)
+    "table": str,
 }
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
 #: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12;
@@ -267,6 +269,7 @@ def load_raw(name_or_path: str | Path) -> dict:
         raw = _parse_toml(p.read_text(), str(p))
         raw.setdefault("name", p.stem)
         _anchor_design(raw, p.parent)
+        _anchor_table(raw, p.parent)
         return raw
     raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
                    + ") or an existing .toml file")
@@ -283,6 +286,28 @@ def _anchor_design(raw: dict, base: Path) -> None:
             d[key] = path
         else:
             raw["design"] = path
+
+
+def _anchor_table(raw: dict, base: Path) -> None:
+    """A relative ``table`` path of a spec file is relative to the file's directory."""
+    path = raw.get("table")
+    if isinstance(path, str) and path and not Path(path).expanduser().is_absolute():
+        raw["table"] = str((base / Path(path).expanduser()).resolve())
+
+
+def _resolve_table(raw: dict, spec: dict) -> None:
+    """``table = "PATH"`` (docs/contracts.md §4.4): a user's equilibrium table file instead of
+    the shipped one, recorded as its absolute path only where given (older specs keep their
+    hash); its contents' hash goes to the manifest (resume refuses a changed table)."""
+    if "table" not in raw:
+        return
+    path = _check_type("table", raw["table"], str)
+    if spec["equilibrium"] != "table":
+        raise Inert("table", path, 'only with equilibrium = "table" (cantera uses no table)')
+    p = Path(path).expanduser().resolve()
+    if not p.is_file():
+        raise BadInput("table", path, "an existing table file (sfrj table build --out FILE)")
+    spec["table"] = str(p)
 
 
 def parse_set(item: str) -> tuple[str, object]:
@@ -850,6 +875,7 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
         spec["cases"] = raw.get("cases", n_points)
     spec["cases"] = _int_at_least("cases", spec["cases"], 1)
     _resolve_designs(raw, spec)
+    _resolve_table(raw, spec)
     if "stopping" in raw:  # recorded only where given (older specs keep their hash)
         spec["stopping"] = _resolve_stopping(raw["stopping"])
     if check_inert:

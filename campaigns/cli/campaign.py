@@ -130,6 +130,8 @@ def _run(args) -> int:
         value = getattr(args, flag)
         if value is not None:
             overrides[flag] = value
+    if args.table is not None:  # relative to the current directory (a spec file's: to the file)
+        overrides["table"] = str(Path(args.table).expanduser().resolve())
     spec = load_spec(args.spec, overrides)
     from ..errors import BadInput
     from ..spec import overridden_by_grid
@@ -245,6 +247,9 @@ def register(sub) -> None:
     r.add_argument("--equilibrium", choices=("table", "cantera"), default=None)
     r.add_argument("--histories", choices=("all", "none"), default=None,
                    help="keep per-step histories (all) or not (none)")
+    r.add_argument("--table", default=None, metavar="FILE.npz",
+                   help="a table file of `sfrj table build --out` instead of the shipped one "
+                        "(equilibrium = table; its hash is recorded, resume refuses a change)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field: dotted key, TOML value "
                         "(e.g. --set steps=60 --set params.altitude_m=25000 "

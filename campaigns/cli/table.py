@@ -1,7 +1,8 @@
 """``sfrj table build | check | info``: the equilibrium table from the command line.
 
 - ``build`` tabulates Cantera HP equilibrium (progress bar on stderr), certifies it on seeded
-  held-out points and writes the table file (default: the shipped package table);
+  held-out points and writes the table file (default: ``table.npz`` here; over the shipped
+  package table only with ``--replace-shipped``);
 - ``check`` recomputes the certificate on fresh points; exit 1 beyond the table's tolerance;
 - ``info`` prints grid, ranges, provenance and the stored certificate.
 """
@@ -27,13 +28,21 @@ _GRID = (  # (flag, GridSpec field, type, scale to SI, help)
 )
 
 
+#: `table build`'s output without --out: a user file, never the shipped table
+DEFAULT_OUT = "table.npz"
+
+
 def register(sub) -> None:
     p = sub.add_parser("table", help="build, check or describe the equilibrium table")
     tsub = p.add_subparsers(dest="table_command", required=True, parser_class=type(p))
 
     b = tsub.add_parser("build", help="tabulate Cantera HP equilibrium and write the table")
     b.add_argument("--out", type=Path, default=None,
-                   help="output file (default: the shipped table surrogate/data/default_table.npz)")
+                   help=f"output file (default: {DEFAULT_OUT} in the current directory; use it "
+                        "with `sfrj campaign run --table FILE`)")
+    b.add_argument("--replace-shipped", action="store_true",
+                   help="write over the shipped table surrogate/data/default_table.npz: every "
+                        "campaign folder made with the old one then refuses to resume")
     b.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     for flag, name, typ, _scale, hlp in _GRID:
         b.add_argument(flag, dest=name, type=typ, default=None,
@@ -109,7 +118,17 @@ def _build(args) -> int:
     if args.certify_points < 0:
         raise BadInput("--certify-points", args.certify_points, "an integer >= 0")
     spec = _grid_spec(args)
-    out = default_table_path() if args.out is None else args.out
+    shipped = default_table_path()
+    if args.replace_shipped:
+        if args.out is not None:
+            raise BadInput("--out", str(args.out), "absent with --replace-shipped (it writes "
+                           f"{shipped})")
+        out = shipped
+    else:
+        out = Path(DEFAULT_OUT) if args.out is None else args.out
+        if Path(out).expanduser().resolve() == shipped.resolve():
+            raise BadInput("--out", str(out), "another file than the shipped table, or "
+                           "--replace-shipped to write over it")
     _check_writable(out)     # before a build of minutes, not after it
     try:
         table = build_table(spec, jobs=args.jobs, on_failure=args.on_failure,
