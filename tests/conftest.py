@@ -167,13 +167,32 @@ _FSIZE_CLI = ("import resource, runpy, sys; n = int(sys.argv.pop(1)); "
               "runpy.run_module('campaigns.cli', run_name='__main__', alter_sys=True)")
 
 
-def sfrj(env, *args, rc=0, timeout=400, extra_env=None, fsize_limit=None):
+#: the unprivileged user a root test process runs a child as (``sfrj(..., as_nobody=True)``)
+NOBODY = 65534
+
+
+def unprivileged_prefix() -> list[str]:
+    """The command prefix that runs a child as :data:`NOBODY` (util-linux ``setpriv``): empty
+    for a normal user; skips where root has no ``setpriv``."""
+    if os.geteuid() != 0:
+        return []
+    tool = shutil.which("setpriv")
+    if tool is None:
+        pytest.skip("running a child as an unprivileged user needs util-linux setpriv")
+    return [tool, f"--reuid={NOBODY}", f"--regid={NOBODY}", "--clear-groups", "--"]
+
+
+def sfrj(env, *args, rc=0, timeout=400, extra_env=None, fsize_limit=None, as_nobody=False):
     """Run ``sfrj ARGS...`` (``python -m campaigns.cli``) in ``env`` (+ ``extra_env``); assert its
     exit status is ``rc`` (a negative one: killed by that signal) and return the completed
     process. ``fsize_limit``: the process may write no file past that many bytes (set by the
-    child itself: a ``preexec_fn`` would fork this JAX-threaded process, which JAX warns of)."""
+    child itself: a ``preexec_fn`` would fork this JAX-threaded process, which JAX warns of).
+    ``as_nobody``: the child runs as an unprivileged user (:func:`unprivileged_prefix`), so
+    that file permissions stop it even where the tests run as root."""
     cmd = ([sys.executable, "-c", _FSIZE_CLI, str(fsize_limit)] if fsize_limit is not None
            else [sys.executable, "-m", "campaigns.cli"])
+    if as_nobody:
+        cmd = [*unprivileged_prefix(), *cmd]
     p = subprocess.run([*cmd, *args], env={**env, **(extra_env or {})}, capture_output=True,
                        text=True, timeout=timeout)
     assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"

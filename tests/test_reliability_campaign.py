@@ -9,8 +9,9 @@ Faults (no mocks of JAX, Parquet or processes):
   per-process file-size limit (``RLIMIT_FSIZE``: the kernel refuses writes past it, for root
   too, and CPython ignores SIGXFSZ so the write fails with EFBIG), mid-campaign: exit 1, one
   line, no temporary and no torn file; ``resume`` completes it;
-- an unwritable output: a path below a regular file and, with a tmpfs, a read-only filesystem
-  (chmod does not stop root, these do);
+- an unwritable output: a path below a regular file, a chmod 0o555 folder (for a root test
+  process the command runs as an unprivileged user: root writes through chmod) and, with a
+  tmpfs, a read-only filesystem;
 - damaged chunk files: a flipped bit inside a history page (caught by the page CRCs), a missing
   history file, a truncated case file, a stray temporary, a damaged manifest.
 
@@ -28,9 +29,10 @@ the same with or without it).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -214,18 +216,30 @@ def test_read_only_filesystem(ref, tmpfs, capsys):
         assert len(err.strip().splitlines()) == 1 and "Read-only file system" in err, err
 
 
-def test_unwritable_directory_for_a_normal_user(ref, tmp_path, capsys):
-    """chmod 0o500 stops a normal user (skipped as root, where the two tests above cover it)."""
-    if os.geteuid() == 0:
-        pytest.skip("root writes through chmod 0o500")
-    d = tmp_path / "ro"
-    d.mkdir()
-    d.chmod(0o500)
+def test_unwritable_directory_for_a_normal_user(env):
+    """chmod 0o555 stops a normal user. Root writes through it, so a root test process runs the
+    command as an unprivileged user (``setpriv``, tests/conftest.py): exit 2, one line naming
+    the folder and EACCES, nothing written. The same user lists the campaigns (exit 0), so the
+    refusal is the folder's permission, not a user who cannot run the package."""
+    base = Path(tempfile.mkdtemp(prefix="sfrj-perm-"))
     try:
-        assert main(["campaign", "run", *BASE, "--out", str(d / "camp")]) == 2
-        assert "Permission denied" in capsys.readouterr().err
+        base.chmod(0o755)                        # traversable by the child's user
+        home = base / "home"
+        home.mkdir()
+        home.chmod(0o777)                        # its caches and HOME
+        child = {**env, "HOME": str(home), "SFRJ_CACHE_DIR": str(home / "sfrj"),
+                 "JAX_COMPILATION_CACHE_DIR": str(home / "jax"), "MPLCONFIGDIR": str(home)}
+        sfrj(child, "campaign", "list", as_nobody=True)
+        d = base / "ro"
+        d.mkdir()
+        d.chmod(0o555)
+        p = sfrj(child, "campaign", "run", *BASE, "--out", str(d / "camp"), rc=2,
+                 as_nobody=True)
+        line = one_line(p.stderr)
+        assert "Permission denied" in line and str(d / "camp") in line, line
+        assert list(d.iterdir()) == []
     finally:
-        d.chmod(0o700)
+        shutil.rmtree(base, ignore_errors=True)
 
 
 # --- damaged chunk files -------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 import pytest
-from conftest import fill_disk, last_json, main_rc
+from conftest import fill_disk, last_json, main_rc, sfrj
 
 import surrogate
 from campaigns.cli import main
@@ -130,6 +130,21 @@ def test_table_save_on_a_full_disk_leaves_no_file(tmp_path, clean, tiny_fs, caps
     assert "No space left on device" in line
     assert sorted(os.listdir(tiny_fs)) == ["filler", "t.npz"]
     assert (tiny_fs / "t.npz").read_bytes() == good
+
+
+def test_table_build_past_a_file_size_limit_keeps_the_old_table(tmp_path, clean, env):
+    """The full-disk path where no tmpfs can be mounted: a per-process file-size limit
+    (``RLIMIT_FSIZE``, which stops root too; the write fails with EFBIG) below the table's size,
+    over an existing good table: exit 1, one line naming the error, the old table intact and no
+    temporary."""
+    good = clean.save(tmp_path / "t.npz").read_bytes()
+    limit = len(good) // 2
+    p = sfrj(env, "table", "build", "--out", str(tmp_path / "t.npz"), "--jobs", "1", *TINY,
+             rc=1, fsize_limit=limit, extra_env={"JAX_ENABLE_COMPILATION_CACHE": "false"})
+    line = _one_line(p.stderr)
+    assert "File too large" in line and str(tmp_path / "t.npz") in line, line
+    assert sorted(os.listdir(tmp_path)) == ["t.npz"]
+    assert (tmp_path / "t.npz").read_bytes() == good
 
 
 # --- damaged table files, met by the commands that read them ----------------------------------

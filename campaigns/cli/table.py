@@ -139,7 +139,12 @@ def _build(args) -> int:
 
         sys.stderr.write(f"sfrj: table build failed: {exc}\n")
         return 1
-    table.save(out)
+    try:
+        table.save(out)
+    except OSError as exc:  # a full disk, a file-size limit: name the file (exit 1)
+        if exc.filename is not None:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(out)) from None
     prov = table.provenance
     summary = {
         "out": str(out),
