@@ -174,6 +174,31 @@ EFFECT_PARAMS: dict[str, tuple[float, float | None, float | None, bool, str, str
     "model_eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, "",
                     "bounds_model"),
 }
+#: what each parameter is (the schema's descriptions, docs/contracts.md §4.5)
+PARAM_HELP = {
+    "alpha": "regression-law coefficient alpha", "eta_c": "combustion efficiency",
+    "altitude_m": "geometric altitude (the start of a ramp)", "lam": "RLS forgetting factor",
+    "R_theta": "RLS initial information (P_0 = I / R_theta)", "R_1": "LQI state weight (x I)",
+    "R_2": "LQI input weight", "sigma_v": "excitation on u (a std, or a variance with "
+    "noise_variance)", "altitude_end_m": "altitude at the end of the ramp",
+    "mach_end": "Mach at the end of the ramp", "tau_a_s": "actuator time constant",
+    "rate_mm_s": "actuator rate limit", "k_e": "cowl effectiveness (actuator gain)",
+    "kappa_m2_s": "fuel thermal diffusivity (lag tau = kappa / rdot^2)",
+    "beta": "instant share of the regression (fuel lag)",
+    "noise_p_t4": "relative noise std of p_t4", "noise_X_CO": "relative noise std of X_CO",
+    "noise_thrust": "relative noise std of the thrust", "tau_p_t4_s": "p_t4 sensor lag",
+    "tau_X_CO_s": "X_CO sensor lag", "tau_thrust_s": "thrust sensor lag",
+    "fault_step": "step of the faults", "fault_ke": "effectiveness factor after the fault",
+    "fault_throat": "relative throat-radius change after the fault (deposition < 0)",
+    "model_alpha": "alpha of the normalization bounds' model",
+    "model_eta_c": "eta_c of the normalization bounds' model",
+}
+#: an effect magnitude's switch (EFFECT_PARAMS' last column) as users write it
+SWITCH_TEXT = {"ramp": 'effects.trajectory = "ramp"',
+               "effectiveness": 'effects.faults = ["effectiveness"]',
+               "throat": 'effects.faults = ["throat"]',
+               "faults": "effects.faults (non-empty)",
+               "bounds_model": 'effects.bounds_model = "model"'}
 TRAJECTORIES = ("constant", "ramp", "table")
 _EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "knots": int,
                 "actuator": bool, "actuator_delay_steps": int, "fuel_lag": bool, "sensors": bool,
@@ -690,6 +715,53 @@ _EFFECT_DEFAULTS = {"trajectory": "constant", "bounds": "follow", "knots": 17, "
 #: the controller parameters of [params] and [sweep] that some kind does not read
 #: (ControllerConfig.case_params)
 CONTROLLER_PARAMS = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
+#: what each controller option does (the schema's descriptions, docs/contracts.md §4.5)
+OPTION_HELP = {
+    "noise_variance": "read sigma_v as a variance (true: the paper's N(0, sigma_v I)) or a "
+                      "standard deviation",
+    "gain": "hewer (warm Hewer + certificate, SDA-30 fallback) or sda (SDA-30 with the "
+            "acceptance test at every step)",
+    "gain_scale": "both PI gains times this factor (the PI family), > 0",
+    "input_lags": "input increments in the incremental DMAC's regressor (1-4)",
+    "output_lags": "output increments in the incremental DMAC's regressor (1-4)",
+}
+
+
+def _needs_table() -> dict[str, str]:
+    """Each input's prerequisite in words (docs/contracts.md §4.3, §4.5): what
+    :func:`inert_inputs` refuses it without. Declared once: the schema's ``needs`` and the
+    key table come from here."""
+    def kinds(pred) -> str:
+        return ", ".join(n for n, c in PRESETS.items() if pred(c))
+
+    out = {f"params.{k}": f"a controller that reads it ({kinds(lambda c, k=k: k in type(c).case_params)})"
+           for k in CONTROLLER_PARAMS if k != "sigma_v"}
+    for name, row in EFFECT_PARAMS.items():
+        out[f"params.{name}"] = SWITCH_TEXT.get(row[5], f"effects.{row[5]} = true")
+    out["params.fault_step"] += ", and a law whose whole support is <= steps - 1"
+    out["sweep"] = ("a controller that reads the swept params (lam, R_theta, R_1, R_2: "
+                    f"{kinds(lambda c: 'lam' in type(c).case_params)}; sigma_v: any)")
+    for key in CONTROLLER_OPTIONS:
+        out[f"controller_options.{key}"] = (
+            "a controller whose config has it ("
+            + kinds(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)}) + ")")
+    moving = 'effects.trajectory = "ramp" or "table"'
+    out.update({
+        "effects.actuator_delay_steps": "effects.actuator = true",
+        "effects.sensor_delay_steps": "effects.sensors = true",
+        "effects.knots": moving,
+        "effects.bounds": f"{moving}, and a controller whose normalization follows the "
+                          f"envelope ({kinds(lambda c: c.follows_bounds())})",
+        "effects.bounds_model": "a controller that normalizes by the bounds "
+                                f"({kinds(lambda c: c.uses_bounds)})",
+        "effects.faults": '"effectiveness" and "stuck": effects.actuator = true',
+        "effects.trajectory_table": 'effects.trajectory = "table"',
+        "table": 'equilibrium = "table"',
+    })
+    return out
+
+
+NEEDS = _needs_table()
 
 
 def _presets_where(pred) -> str:
@@ -743,9 +815,9 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
         return out
     moving = e["trajectory"] != "constant"
     for key, switch, needs in (
-            ("actuator_delay_steps", e["actuator"], "effects.actuator = true"),
-            ("sensor_delay_steps", e["sensors"], "effects.sensors = true"),
-            ("knots", moving, 'effects.trajectory = "ramp" or "table"'),
+            ("actuator_delay_steps", e["actuator"], NEEDS["effects.actuator_delay_steps"]),
+            ("sensor_delay_steps", e["sensors"], NEEDS["effects.sensor_delay_steps"]),
+            ("knots", moving, NEEDS["effects.knots"]),
             ("bounds", moving, 'effects.trajectory = "ramp" or "table"')):
         if changed(f"effects.{key}", e[key], _EFFECT_DEFAULTS[key]) and not switch:
             out.append((f"effects.{key}", e[key], needs))
@@ -843,12 +915,7 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
     for name in params:
         if name in EFFECT_PARAMS and name not in active:
             need = EFFECT_PARAMS[name][5]
-            switch = {"ramp": 'effects.trajectory = "ramp"',
-                      "effectiveness": 'effects.faults = ["effectiveness"]',
-                      "throat": 'effects.faults = ["throat"]',
-                      "faults": "effects.faults (non-empty)",
-                      "bounds_model": 'effects.bounds_model = "model"'}.get(
-                          need, f"effects.{need} = true")
+            switch = SWITCH_TEXT.get(need, f"effects.{need} = true")
             raise BadInput(f"params.{name}", params[name], f"used only with {switch}")
     _unknown("params.", params, [*PARAMS, *active])
     spec["params"] = {name: _resolve_param(name, params.get(name, PARAMS[name][0]))
