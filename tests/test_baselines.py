@@ -28,7 +28,7 @@ from conftest import main_rc
 import campaigns
 from campaigns import analysis, engine
 from campaigns import spec as specmod
-from campaigns.errors import BadInput
+from campaigns.errors import BadInput, Inert
 from sfrj import loop
 from sfrj.control import PRESETS, REGISTRY, _pi_tuned, baselines, tuning
 from sfrj.physics import plant
@@ -195,13 +195,20 @@ def test_a_spec_runs_pi_raw_with_a_gain_scale(tmp_path):
 
 
 def test_controller_options_apply_to_the_kinds_that_have_them():
+    """Each option reaches the kinds whose config has it; an option the spec's controller lacks
+    is refused (docs/contracts.md §4.3); noise_variance reaches every kind (all add the
+    excitation; before, the PI kinds ignored it)."""
     spec = specmod.resolve({**SPEC, "controller_options": {"gain_scale": 0.25,
-                                                          "noise_variance": True,
-                                                          "gain": "sda"}})
+                                                          "noise_variance": True}})
     for p in ("pi", *KINDS):
         c = engine.loop_config(spec, p).controller
-        assert c.gain_scale == 0.25 and c.noise_variance is False, p  # as before: DMAC only
-    d = engine.loop_config(spec, "dmac").controller
+        assert c.gain_scale == 0.25 and c.noise_variance is True, p
+    with pytest.raises(Inert) as exc:  # pi-raw has no gain
+        specmod.resolve({**SPEC, "controller_options": {"gain_scale": 0.25, "gain": "sda"}})
+    assert exc.value.field == "controller_options.gain"
+    d = engine.loop_config(specmod.resolve(
+        {**SPEC, "controller": "dmac", "controller_options": {"noise_variance": True,
+                                                              "gain": "sda"}}), "dmac").controller
     assert d.noise_variance is True and d.gain == "sda" and not hasattr(d, "gain_scale")
     # no options: the presets as they are
     bare = specmod.resolve({k: v for k, v in SPEC.items() if k != "controller_options"})

@@ -217,7 +217,8 @@ def test_spec_refuses_bad_lags(options, field):
     assert exc.value.field == f"controller_options.{field}"
     # with the SDA gain a large realization is allowed
     if options == {"output_lags": 3, "input_lags": 2}:
-        specmod.resolve({"name": "x", "controller_options": {**options, "gain": "sda"}})
+        specmod.resolve({"name": "x", "controller": "dmac-incr",
+                         "controller_options": {**options, "gain": "sda"}})
 
 
 def test_a_bad_lag_exits_2_with_one_line(tmp_path, capsys):
@@ -234,26 +235,29 @@ def test_a_bad_lag_exits_2_with_one_line(tmp_path, capsys):
 
 
 def test_options_the_preset_cannot_take_exit_2(tmp_path, capsys):
-    """output_lags = 2 passes the spec's own check (3 * 2 + 1 - 1 <= 8) but with the
-    dmac-incr-lag preset's input_lags = 4 the realization has 9 states: refused by the engine
-    with the field (the CLI has printed its plan line; nothing has run)."""
+    """output_lags = 2 passes the options' own check (3 * 2 + 1 - 1 <= 8) but with the
+    dmac-incr-lag preset's input_lags = 4 the realization has 9 states: refused when the spec
+    is resolved, with the field (before, only when the engine built the loop, after the run's
+    plan line), and by the engine too; fine for the other incremental presets."""
     from conftest import main_rc
 
     from campaigns import engine
     from campaigns import spec as specmod
     from campaigns.errors import BadInput
 
-    spec = specmod.resolve({"name": "x", "controller": "dmac-incr-lag",
-                            "controller_options": {"output_lags": 2}})
+    raw = {"name": "x", "controller": "dmac-incr-lag", "controller_options": {"output_lags": 2}}
+    with pytest.raises(BadInput) as exc:
+        specmod.resolve(dict(raw))
+    assert exc.value.field == "controller_options.output_lags"
+    spec = specmod.resolve(dict(raw, controller="dmac-incr"))
+    assert engine.loop_config(spec, "dmac-incr").controller.n_z == 6  # fine for the others
     with pytest.raises(BadInput) as exc:
         engine.loop_config(spec, "dmac-incr-lag")
     assert exc.value.field == "controller_options.output_lags"
-    assert engine.loop_config(spec, "dmac-incr").controller.n_z == 6  # fine for the others
     p = tmp_path / "bad.toml"
     p.write_text('name = "bad"\ncases = 4\nsteps = 80\ncontroller = "dmac-incr-lag"\n'
                  "[controller_options]\noutput_lags = 2\n")
     rc = main_rc(["campaign", "run", str(p), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
-    assert rc == 2 and "Traceback" not in err
-    # the run's plan line, then the refusal on one line
-    assert "controller_options.output_lags" in err.strip().splitlines()[-1]
+    assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "controller_options.output_lags" in err and not (tmp_path / "o").exists()
