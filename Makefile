@@ -26,7 +26,7 @@ demo: $(STAMP)
 	$(BIN)/python -m campaigns.demo
 
 lint: $(TSTAMP)
-	$(BIN)/ruff check sfrj surrogate campaigns tests benchmarks
+	$(BIN)/ruff check sfrj surrogate campaigns tests benchmarks examples
 
 # one pytest process per test file (tests/run_files.py says why)
 test: $(TSTAMP) lint

@@ -299,8 +299,8 @@ WHY = {
     "sensitivity": "λ and R_Θ change little; R_1, R_2 change the speed (only R_2/R_1 matters, "
                    "notebook 02). PI has none of these hyperparameters.",
     "mc-alpha-eta": "dmac-paper fails where the bias-free model's secant DC gain has the wrong "
-                    "sign: the draws whose thrust at the nominal cowl is below 100 N (README, "
-                    "Deviations). dmac's guard and centred bounds remove that.",
+                    "sign: the draws whose thrust at the nominal cowl is below 100 N "
+                    "(docs/results.md §1). dmac's guard and centred bounds remove that.",
     "mc-altitude-thrust": "dmac-paper's failures are commands near the middle of the reachable "
                           "range, where the normalized command and the equilibrium input share "
                           "a sign (the secant mechanism), at every altitude: not the paper's "

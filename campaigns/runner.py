@@ -113,6 +113,9 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
     A pure function of (spec, index): this is what runs on every backend.
     """
     _fault_kill(index)
+    from .controllers import require
+
+    require(spec["controller"])  # a worker: the user controller its parent process loaded
     if spec.get("grid"):  # a grid's chunk: cells grouped by their static configuration
         from .grid import compute_grid_chunk
 

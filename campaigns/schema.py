@@ -252,8 +252,12 @@ def _spec_model():
             "controller sample time", role="program", unit="s"))),
         "mach": (Annotated[float, Field(ge=S.plant_inputs.MACH[0], le=S.plant_inputs.MACH[1])],
                  Field(top["mach"], **_meta("flight Mach number", role="data"))),
-        "controller": (Literal[presets], Field(top["controller"], **_meta(  # type: ignore[valid-type]
-            "controller preset (sfrj.control.PRESETS)", role="program"))),
+        "controller": (Literal[presets] | Annotated[str, Field(  # type: ignore[valid-type]
+            pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")], Field(top["controller"], **_meta(
+                "controller preset (sfrj.control.PRESETS), or module:NAME of your own (only "
+                "when named with --controller on the command line; an installed sfrj.controllers "
+                "entry point's name is accepted by sfrj too, docs/own-controller.md)",
+                role="program"))),
         "equilibrium": (Literal[S.EQUILIBRIA], Field(top["equilibrium"], **_meta(  # type: ignore[valid-type]
             "the shipped (or a user's) table, or direct Cantera", role="program"))),
         "histories": (Literal[S.HISTORIES], Field(top["histories"], **_meta(  # type: ignore[valid-type]

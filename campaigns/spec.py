@@ -207,7 +207,8 @@ _EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "kno
 #: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
 SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
 
-#: the controller presets (sfrj.control.PRESETS)
+#: the controller presets of the package (sfrj.control.PRESETS at import; user controllers,
+#: registered later, are checked by campaigns.controllers)
 CONTROLLERS = tuple(PRESETS)
 EQUILIBRIA = ("table", "cantera")
 HISTORIES = ("all", "none")
@@ -895,8 +896,12 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
         raise BadInput("dt_s", spec["dt_s"], "(0, 10] s")
     if not plant_inputs.MACH[0] <= spec["mach"] <= plant_inputs.MACH[1]:
         raise BadInput("mach", spec["mach"], f"[{plant_inputs.MACH[0]:g}, {plant_inputs.MACH[1]:g}]")
-    for key, allowed in (("controller", CONTROLLERS), ("equilibrium", EQUILIBRIA),
-                         ("histories", HISTORIES)):
+    from .controllers import require
+
+    # a preset, an installed entry point, or a module:NAME this process was given on its
+    # command line: a spec never imports code (docs/own-controller.md)
+    require(spec["controller"])
+    for key, allowed in (("equilibrium", EQUILIBRIA), ("histories", HISTORIES)):
         if spec[key] not in allowed:
             raise BadInput(key, spec[key], "one of " + ", ".join(allowed))
 

@@ -206,9 +206,12 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
     for e in effects:
         if e not in EFFECTS:
             raise BadInput("--effects", e, "comma-separated effects: " + ", ".join(EFFECTS))
+    from .controllers import known
+
     for c in controllers:
-        if c not in CONTROLLERS:
-            raise BadInput("--controllers", c, "comma-separated presets: " + ", ".join(CONTROLLERS))
+        if not known(c):
+            raise BadInput("--controllers", c, "comma-separated presets (" + ", ".join(
+                CONTROLLERS) + "), entry points or module:NAME controllers")
     summary = {"draws": draws, "steps": steps, "seed": seed, "controllers": list(controllers),
                "threshold_rate": THRESHOLD, "effects": {}}
     for e in effects:

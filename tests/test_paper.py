@@ -39,12 +39,13 @@ def test_dmac_paper_reads_sigma_v_as_a_variance_and_options_override_it():
 
 
 def test_readme_carries_the_generated_table():
-    """The README's "Paper vs model" table is the one generated in docs/paper.md."""
+    """The "Paper vs model" table of docs/results.md §2 (the README's results moved there) is
+    the one generated in docs/paper.md."""
     doc = (ROOT / "docs" / "paper.md").read_text()
     i = doc.index("### Paper vs model")
     table = doc[doc.index("| result |", i):doc.index("\n\n", doc.index("| result |", i))]
     assert table.count("\n") == 7                       # header, rule, six results
-    assert table in (ROOT / "README.md").read_text()
+    assert table in (ROOT / "docs" / "results.md").read_text()
 
 
 def test_failure_table_counts_by_altitude_and_level():

@@ -38,6 +38,30 @@ class _Choices:
         return len(self._get())
 
 
+class ControllerChoices(_Choices):
+    """The presets (listed in the help), and any ``module:NAME``: a user controller, loaded and
+    checked by :func:`load_controller_flag` (docs/own-controller.md)."""
+
+    def __init__(self):
+        super().__init__("campaigns.spec", "CONTROLLERS")
+
+    def __contains__(self, x) -> bool:
+        return (isinstance(x, str) and ":" in x) or super().__contains__(x)
+
+
+def load_controller_flag(value):
+    """A ``--controller`` the user gave: a ``module:NAME`` is imported, checked and registered
+    here (campaigns.controllers.load); a preset or entry point is looked up. None passes."""
+    if value is None:
+        return None
+    from ..controllers import load, require
+
+    if ":" in value:
+        return load(value)
+    require(value, field="--controller")
+    return value
+
+
 def _grid_lengths(table: dict) -> list[int]:
     """The lengths of a raw ``[grid]``'s axes (nested tables flattened, ``draws`` left out)."""
     out = []
@@ -126,6 +150,7 @@ def _run(args) -> int:
     from ..spec import parse_set
 
     overrides = dict(parse_set(item) for item in args.set or [])
+    load_controller_flag(args.controller)
     for flag in _FLAGS:
         value = getattr(args, flag)
         if value is not None:
@@ -151,6 +176,8 @@ def _resume(args) -> int:
 
     from ..api import resume
 
+    for ref in args.controller or []:  # the user controllers the campaign names, loaded here
+        load_controller_flag(ref)
     c = resume(args.dir, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
                progress=not args.no_progress)
     if c.manifest.get("runs") and c.manifest["runs"][-1].get("chunks_missing") == 0:
@@ -240,8 +267,9 @@ def register(sub) -> None:
                    help="results directory (default results/NAME); continued if it exists")
     r.add_argument("--cases", type=int, default=None, help="number of cases")
     r.add_argument("--seed", type=int, default=None, help="campaign seed")
-    r.add_argument("--controller", choices=_Choices("campaigns.spec", "CONTROLLERS"), default=None,
-                   metavar="NAME", help="controller preset: %(choices)s")
+    r.add_argument("--controller", choices=ControllerChoices(), default=None,
+                   metavar="NAME", help="controller preset (%(choices)s), an installed entry "
+                   "point, or module:NAME, a controller of your own (docs/own-controller.md)")
     r.add_argument("--chunk", type=_chunk, default=None,
                    help="cases per chunk, or 'auto' (from available memory; the default)")
     r.add_argument("--equilibrium", choices=("table", "cantera"), default=None)
@@ -264,5 +292,8 @@ def register(sub) -> None:
 
     rs = cs.add_parser("resume", help="finish an interrupted campaign (missing chunks only)")
     rs.add_argument("dir", metavar="DIR")
+    rs.add_argument("--controller", action="append", default=None, metavar="MODULE:NAME",
+                    help="a user controller the campaign names (repeatable): resume imports "
+                         "only code named here, never code a manifest names")
     _exec_options(rs)
     rs.set_defaults(func=_resume)

@@ -15,7 +15,9 @@ def _reliability(args) -> int:
     check_options(args.method, args.n, args.p0, args.max_levels, args.seed)
     overrides = dict(parse_set(item) for item in args.set or [])
     if args.controller is not None:
-        overrides["controller"] = args.controller
+        from .campaign import load_controller_flag
+
+        overrides["controller"] = load_controller_flag(args.controller)
     s = run_reliability(args.spec, args.out, method=args.method, n=args.n, p0=args.p0,
                         max_levels=args.max_levels, seed=args.seed,
                         feasible_only=not args.count_infeasible, overrides=overrides,
@@ -39,7 +41,7 @@ def _reliability(args) -> int:
 
 
 def register(sub) -> None:
-    from .campaign import _Choices
+    from .campaign import ControllerChoices
 
     p = sub.add_parser("reliability",
                        help="failure probability P(margin > 0) by subset simulation")
@@ -55,8 +57,8 @@ def register(sub) -> None:
     p.add_argument("--max-levels", type=int, default=8,
                    help="levels at most (default 8: down to ~1e-8)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--controller", choices=_Choices("campaigns.spec", "CONTROLLERS"),
-                   default=None, metavar="NAME", help="controller preset: %(choices)s")
+    p.add_argument("--controller", choices=ControllerChoices(), default=None, metavar="NAME",
+                   help="controller preset (%(choices)s), an entry point or module:NAME")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field (as in campaign run)")
     p.add_argument("--count-infeasible", action="store_true",

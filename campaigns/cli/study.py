@@ -23,6 +23,11 @@ def _adaptation(args) -> int:
     if args.jobs is not None and args.backend == "local":
         raise BadInput("--jobs", args.jobs, "only with --backend joblib or dask (local runs "
                        "in this process)")
+    from .campaign import load_controller_flag
+
+    for c in _list(args.controllers or ""):
+        if ":" in c:  # a user controller named here (docs/own-controller.md)
+            load_controller_flag(c)
     t0 = time.perf_counter()
     s = run_study(args.out, controllers=_list(args.controllers) if args.controllers
                   else DEFAULT_CONTROLLERS,

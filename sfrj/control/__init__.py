@@ -20,6 +20,8 @@ Adding a controller: a module with ``Config`` and ``CONTROLLER``, an entry in :d
 and optionally a preset in :data:`PRESETS` (docs/architecture.md).
 """
 
+from typing import NamedTuple
+
 from . import baselines, dmac, dmac_incr, pi
 from ._hewer import hewer_gain
 from .base import Bounds, Controller, ControllerConfig, ControlOut, normalize
@@ -74,6 +76,36 @@ PRESETS: dict[str, ControllerConfig] = {
 }
 
 
+class UserController(NamedTuple):
+    """A controller from outside the package (docs/own-controller.md): its frozen config (a
+    subclass of :class:`ControllerConfig` with its own ``kind``) and its functions."""
+
+    config: ControllerConfig
+    controller: Controller
+
+
+def register(name: str, user: UserController) -> None:
+    """Make ``user`` a preset called ``name`` (and its kind known to :func:`controller_of`):
+    what ``--controller module:NAME`` and the ``sfrj.controllers`` entry points do. A kind
+    already registered with other functions, or a name taken by another config, is refused
+    (ValueError)."""
+    if not isinstance(user, UserController):
+        raise TypeError(f"{name}: a sfrj.control.UserController(config, controller), got "
+                        f"{type(user).__name__}")
+    cfg, ctrl = user
+    if not isinstance(cfg, ControllerConfig) or not cfg.kind:
+        raise TypeError(f"{name}: config must be a frozen ControllerConfig subclass with a kind")
+    if not isinstance(ctrl, Controller):
+        raise TypeError(f"{name}: controller must be a sfrj.control.Controller(init, observe, "
+                        "design, act)")
+    if REGISTRY.get(cfg.kind, ctrl) != ctrl:
+        raise ValueError(f"{name}: the kind {cfg.kind!r} is registered with other functions")
+    if PRESETS.get(name, cfg) != cfg:
+        raise ValueError(f"{name}: the name is taken by another controller")
+    REGISTRY[cfg.kind] = ctrl
+    PRESETS[name] = cfg
+
+
 def controller_of(cfg: ControllerConfig) -> Controller:
     """The functions of the controller configured by ``cfg`` (a :data:`REGISTRY` lookup)."""
     try:
@@ -92,4 +124,5 @@ __all__ = [
     "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "controller_of",
     "dare_residual", "dc_gain", "dmac", "dmac_gain", "dmac_incr", "hewer_gain", "lqi_augment",
     "lqi_gain", "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
+    "UserController", "register",
 ]
