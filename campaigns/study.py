@@ -6,7 +6,9 @@ swept from none until the controllers fail, x every controller x common random d
 at 30 km, the effect switched on) and the swept magnitude (a grid axis). :func:`run_study` runs
 (or continues: each effect is a resumable campaign under ``OUT/<effect>``) every sweep and writes
 ``OUT/summary.json``, ``OUT/thresholds.csv`` (per effect and controller: the largest magnitude up
-to which the rate stays at or above 95 %, walking up from the first value) and one figure per
+to which the rate stays at or above 95 %, walking up from the first value; the two-sided range
+held around the nominal value; the rates with their 95 % Wilson intervals at the threshold and
+at the first failing value, :data:`THRESHOLD_COLUMNS`) and one figure per
 effect (``OUT/figures/<effect>.png``: rate with 95 % Wilson bands against the magnitude, a line
 per controller). Rates are over the feasible cases (the command reachable by that draw's plant
 throughout the run, with the effect: ``feasible``); the rate over all cases is kept too.
@@ -177,6 +179,41 @@ def thresholds(rows: list[dict], values: list) -> float | None:
     return ok
 
 
+def reading(rows: list[dict], values: list, nominal) -> dict:
+    """A controller's reading of one sweep with its uncertainty (issue 23 item 5): walking
+    from the ``nominal`` value both ways, the range ``[holds_from, holds_to]`` of magnitudes held
+    at >= :data:`THRESHOLD` (None where the nominal value already fails), the rate and its 95 %
+    Wilson interval at each end, and at the first value beyond each end that fails (None: the
+    sweep ends first). ``holds_up_to`` (:func:`thresholds`) walks from the first value."""
+    by = {r["value"]: r for r in rows}
+    i0 = values.index(nominal)
+
+    def ok(v):
+        r = by.get(v)
+        return r is not None and r["rate"] is not None and r["rate"] >= THRESHOLD
+
+    def point(v):
+        if v is None:
+            return None
+        r = by.get(v) or {}
+        ci = r.get("ci95") or (None, None)
+        return {"value": v, "rate": r.get("rate"), "ci95": [ci[0], ci[1]]}
+
+    out = {"nominal": nominal}
+    for side, seq in (("to", values[i0:]), ("from", values[i0::-1])):
+        held = None
+        fail = None
+        for v in seq:
+            if not ok(v):
+                fail = v
+                break
+            held = v
+        out[f"holds_{side}"] = held
+        out[f"at_{side}"] = point(held)
+        out[f"fails_{'after' if side == 'to' else 'before'}"] = point(fail)
+    return out
+
+
 def _rows(c, by: list[str]) -> list[dict]:
     from .analysis import summarize_by
 
@@ -229,7 +266,10 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
             "what": EFFECTS[e]["what"], "key": EFFECTS[e]["key"], "unit": EFFECTS[e]["unit"],
             "values": values, "nominal": EFFECTS[e].get("nominal", values[0]), "rows": rows,
             "holds_up_to": {ctrl: thresholds([r for r in rows if r["controller"] == ctrl],
-                                             values) for ctrl in controllers}}
+                                             values) for ctrl in controllers},
+            "readings": {ctrl: reading([r for r in rows if r["controller"] == ctrl], values,
+                                       EFFECTS[e].get("nominal", values[0]))
+                         for ctrl in controllers}}
         figure(es, e, out / "figures" / f"{e}.png")
         fspec = family_spec(e, draws, steps, seed) if pi_family else None
         why = None if fspec is None else _unreached(fspec)
@@ -256,12 +296,40 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
         # process's memory maps near Linux's limit (campaigns/jaxcache.py, MEMO_MAX)
         jaxcache.release_if_crowded()
     _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
-    lines = ["effect,controller,holds_up_to,unit"]
+    lines = [",".join(THRESHOLD_COLUMNS)]
     for e, s in summary["effects"].items():
         for ctrl, v in s.get("holds_up_to", {}).items():
-            lines.append(f"{e},{ctrl},{'' if v is None else v},{s['unit']}")
+            lines.append(",".join(_csv(x) for x in _threshold_row(e, ctrl, v, s)))
     _write_text(out / "thresholds.csv", "\n".join(lines) + "\n")
     return summary
+
+
+#: thresholds.csv: the walk-up threshold (as before), the two-sided reading around the nominal
+#: value, and the rates with their 95 % Wilson intervals at the threshold and at the first
+#: failing value after it
+THRESHOLD_COLUMNS = ("effect", "controller", "holds_up_to", "unit", "holds_from", "holds_to",
+                     "rate_at_threshold", "ci95_lo", "ci95_hi", "first_failure",
+                     "first_failure_rate", "first_failure_ci95_lo", "first_failure_ci95_hi")
+
+
+def _threshold_row(effect: str, ctrl: str, v, s: dict) -> list:
+    r = s["readings"][ctrl]
+    rows = {x["value"]: x for x in s["rows"] if x["controller"] == ctrl}
+    at = rows.get(v) or {}
+    ci = at.get("ci95") or (None, None)
+    values = s["values"]
+    nxt = (values[0] if v is None else
+           next((x for x in values[values.index(v) + 1:]), None))
+    nr = rows.get(nxt) or {}
+    nci = nr.get("ci95") or (None, None)
+    return [effect, ctrl, v, s["unit"], r["holds_from"], r["holds_to"], at.get("rate"), ci[0],
+            ci[1], nxt, nr.get("rate"), nci[0], nci[1]]
+
+
+def _csv(x) -> str:
+    if x is None:
+        return ""
+    return repr(x) if isinstance(x, float) else str(x)  # every digit (shortest round trip)
 
 
 def _plane_point(rows: list[dict], values: list, key: str, which, nominal) -> dict:
@@ -293,9 +361,21 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
     for p in fam:
         ax.annotate(f"x{p['gain_scale']:g}", (p["nominal_settle_step"], y(p)), fontsize=7,
                     xytext=(3, 3), textcoords="offset points")
-    for p in es["adaptive_points"]:
-        if p["nominal_settle_step"] is not None:
-            ax.plot(p["nominal_settle_step"], y(p), "o", ms=8, label=p["controller"])
+    # markers that do not hide each other: one shape per controller, and points that coincide
+    # spread sideways by a few printer's points (their value stays in the legend's order)
+    from matplotlib.transforms import offset_copy
+
+    shapes = "osD^vPX*<>ph"
+    seen: dict = {}
+    for i, p in enumerate(es["adaptive_points"]):
+        if p["nominal_settle_step"] is None:
+            continue
+        at = (p["nominal_settle_step"], y(p))
+        k = seen.get(at, 0)
+        seen[at] = k + 1
+        shift = offset_copy(ax.transData, fig=fig, x=7.0 * k, y=0.0, units="points")
+        ax.plot(*at, shapes[i % len(shapes)], ms=8, mfc="none" if k else None, mew=1.5,
+                transform=shift, label=p["controller"])
     ax.set_yticks(range(-1, len(values)), ["fails"] + [f"{v:g}" for v in values])
     unit = es["unit"]
     ax.set(xlabel=f"median settle step without the effect ({es['key']} = {es['nominal']:g})",

@@ -12,7 +12,15 @@ from conftest import main_rc
 from scipy.stats import binomtest
 
 from campaigns import api
-from campaigns.study import EFFECTS, THRESHOLD, effect_spec, run_study, thresholds
+from campaigns.study import (
+    EFFECTS,
+    THRESHOLD,
+    THRESHOLD_COLUMNS,
+    effect_spec,
+    reading,
+    run_study,
+    thresholds,
+)
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +53,19 @@ def test_summary_is_the_case_tables(study):
     assert json.loads((out / "summary.json").read_text())["effects"]["actuator-lag"][
         "holds_up_to"] == s["effects"]["actuator-lag"]["holds_up_to"]
     lines = (out / "thresholds.csv").read_text().splitlines()
-    assert lines[0] == "effect,controller,holds_up_to,unit" and len(lines) == 3
+    assert lines[0] == ",".join(THRESHOLD_COLUMNS) and len(lines) == 3
+    # each threshold with the rate and its Wilson interval there, read back with every digit
+    import csv
+
+    es = s["effects"]["actuator-lag"]
+    for row in csv.DictReader(lines):
+        ctrl, v = row["controller"], es["holds_up_to"][row["controller"]]
+        if v is None:
+            continue
+        r = next(x for x in es["rows"] if x["controller"] == ctrl and x["value"] == v)
+        assert float(row["rate_at_threshold"]) == r["rate"]
+        assert [float(row["ci95_lo"]), float(row["ci95_hi"])] == list(r["ci95"])
+        assert float(row["holds_to"]) == es["readings"][ctrl]["holds_to"]
 
 
 def test_rerun_does_no_work_and_agrees(study):
@@ -62,6 +82,26 @@ def test_thresholds_walk_up_from_the_first_value():
     assert thresholds(rows, [0, 1, 2, 3]) == 1          # stops at the first failure
     assert thresholds([{"value": 0, "rate": THRESHOLD - 1e-9}], [0]) is None
     assert thresholds([{"value": 0, "rate": None}], [0]) is None   # no feasible case
+
+
+def test_two_sided_reading_around_the_nominal_value():
+    """k_e-like: values on both sides of the nominal 1; held from 0.5 to 3, failing at 0.25
+    and 4; the intervals travel with the rates."""
+    values = [0.25, 0.5, 1.0, 2.0, 3.0, 4.0]
+    rates = [0.5, 0.97, 1.0, 0.99, 0.95, 0.2]
+    rows = [{"value": v, "rate": r, "ci95": (r - 0.01, min(r + 0.01, 1.0))}
+            for v, r in zip(values, rates, strict=True)]
+    got = reading(rows, values, 1.0)
+    assert (got["holds_from"], got["holds_to"]) == (0.5, 3.0)
+    assert got["fails_after"]["value"] == 4.0 and got["fails_after"]["rate"] == 0.2
+    assert got["fails_before"]["value"] == 0.25
+    assert got["at_to"]["ci95"] == [0.94, 0.96]
+    assert thresholds(rows, values) is None          # the walk from the first value fails at once
+    # the nominal value itself failing: nothing held on either side
+    rows[2]["rate"] = 0.5
+    got = reading(rows, values, 1.0)
+    assert got["holds_from"] is None and got["holds_to"] is None
+    assert got["fails_after"]["value"] == 1.0
 
 
 def test_every_sweep_resolves_as_a_grid():
