@@ -47,15 +47,16 @@ def _adaptation(args) -> int:
     print(f"largest magnitude with rate >= {s['threshold_rate']:.0%} (walking up; '-' = fails "
           "at the first value):")
     ctrls = s["controllers"]
-    print(f"  {'effect':<22}" + "".join(f"{c:>14}" for c in ctrls))
+    width = {c: max(14, len(c) + 2) for c in ctrls}  # a user controller's long name too
+    print(f"  {'effect':<22}" + "".join(f"{c:>{width[c]}}" for c in ctrls))
     for e, v in s["effects"].items():
         if "not_reached" in v:  # the effect reaches none of these controllers: not run
             print(f"  {e:<22}  not run: {v['not_reached']}")
             continue
         cells = ["-" if v["holds_up_to"][c] is None else f"{v['holds_up_to'][c]:g}"
                  for c in ctrls]
-        print(f"  {e:<22}" + "".join(f"{x:>14}" for x in cells) + (f"  [{v['unit']}]"
-                                                                    if v["unit"] else ""))
+        row = "".join(f"{x:>{width[c]}}" for c, x in zip(ctrls, cells, strict=True))
+        print(f"  {e:<22}{row}" + (f"  [{v['unit']}]" if v["unit"] else ""))
     sys.stdout.flush()
     return 0
 
