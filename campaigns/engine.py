@@ -74,23 +74,11 @@ def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
     ``noise_variance``: every kind, all of them add the excitation); a resolved spec has no
     other (campaigns.spec.inert_inputs refuses them). Before, ``noise_variance`` reached the
     ``dmac`` kind only."""
-    cfg = loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
-                          effects=effects_config(spec)).with_controller(controller)
-    ccfg = cfg.controller
-    names = {f.name for f in fields(ccfg)}
-    options = {k: v for k, v in (spec.get("controller_options") or {}).items() if k in names}
-    if options:
-        try:
-            cfg = cfg.with_controller(replace(ccfg, **options))
-        except ValueError as exc:  # e.g. the preset's lags with the spec's (docs/controller.md §13.4)
-            from .errors import BadInput
+    from .spec import preset_config
 
-            key = next((k for k in ("input_lags", "output_lags") if k in options), None)
-            if key is None:
-                raise
-            raise BadInput(f"controller_options.{key}", options[key],
-                           f"a value the {controller} preset accepts: {exc}") from None
-    return cfg
+    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
+                           effects=effects_config(spec)).with_controller(
+        preset_config(controller, spec.get("controller_options")))
 
 
 def profiles(spec: dict, cases: pd.DataFrame):

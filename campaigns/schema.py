@@ -113,16 +113,17 @@ class Convergence(_Strict):
                     "segment)", role="run", unit="steps"))
 
 
-_SEGMENTS = (list[Annotated[int, Field(ge=1)]] | None,
-             Field(None, **_meta("steps per segment, summing to steps [one segment per "
-                                 "command, equal lengths]", role="data", unit="steps")))
+def _segments():
+    """``commands.segment_steps`` (every rule has it)."""
+    return Field(None, **_meta("steps per segment, summing to steps [one segment per command, "
+                               "equal lengths]", role="data", unit="steps"))
 
 
 class CommandsFixed(_Strict):
     rule: Literal["fixed"] = "fixed"
     values_N: list[Annotated[float, Field(gt=0)]] = Field(
         [100.0], min_length=1, **_meta("one command per segment", role="data", unit="N"))
-    segment_steps: list[Annotated[int, Field(ge=1)]] | None = _SEGMENTS[1]
+    segment_steps: list[Annotated[int, Field(ge=1)]] | None = _segments()
 
 
 class CommandsUniform(_Strict):
@@ -136,7 +137,7 @@ class CommandsUniform(_Strict):
     margin_mode: Literal[S.MARGIN_MODES] = Field(  # type: ignore[valid-type]
         "width", **_meta("width: m of the range's width; relative: (1 + m) F_min, (1 - m) F_max",
                          role="data"))
-    segment_steps: list[Annotated[int, Field(ge=1)]] | None = _SEGMENTS[1]
+    segment_steps: list[Annotated[int, Field(ge=1)]] | None = _segments()
 
 
 class CommandsFraction(_Strict):
@@ -144,7 +145,7 @@ class CommandsFraction(_Strict):
     fractions: list[Annotated[float, Field(ge=0, le=1)]] = Field(
         ..., min_length=1, **_meta("one fraction of the reachable range per segment (along "
                                    "the trajectory)", role="data"))
-    segment_steps: list[Annotated[int, Field(ge=1)]] | None = _SEGMENTS[1]
+    segment_steps: list[Annotated[int, Field(ge=1)]] | None = _segments()
 
 
 def _effects_model():
@@ -330,7 +331,7 @@ def _rows(model, prefix: str = "") -> list[tuple[str, str, str, str, str, str]]:
         extra = fi.json_schema_extra or {}
         ann = fi.annotation
         sub = _submodel(ann)
-        if sub is not None and name not in ("commands",) and key != "grid":
+        if sub is not None:
             rows.extend(_rows(sub, key + "."))
             continue
         default = "" if fi.default is None or fi.is_required() else json.dumps(fi.default)

@@ -561,20 +561,25 @@ def _check_lags(options: dict) -> None:
                        "'hewer' (or controller_options.gain = 'sda')")
 
 
-def _check_options_on_preset(spec: dict) -> None:
-    """The options over the preset make a valid config (e.g. ``dmac-incr-lag``'s 4 input lags
-    with ``output_lags = 2`` exceed the Hewer gain's state size): refused here, before any
-    work, rather than when the engine builds the loop."""
-    ccfg = PRESETS[spec["controller"]]
+def preset_config(controller: str, options: dict | None):
+    """The preset ``controller``'s config with the ``controller_options`` its config has as
+    fields over it (the others are refused by :func:`inert_inputs`); options that make an
+    invalid config (e.g. ``dmac-incr-lag``'s 4 input lags with ``output_lags = 2`` exceed the
+    Hewer gain's state size) raise BadInput naming the option. :func:`resolve` calls it so
+    that they are refused before any work; ``campaigns.engine.loop_config`` builds the loop's
+    controller with it."""
+    ccfg = PRESETS[controller]
     names = {f.name for f in dataclasses.fields(ccfg)}
-    options = {k: v for k, v in spec["controller_options"].items() if k in names}
+    options = {k: v for k, v in (options or {}).items() if k in names}
+    if not options:
+        return ccfg
     try:
-        dataclasses.replace(ccfg, **options)
-    except ValueError as exc:
+        return dataclasses.replace(ccfg, **options)
+    except ValueError as exc:  # e.g. the preset's lags with the spec's (docs/controller.md §13.4)
         key = next((k for k in ("input_lags", "output_lags", "gain") if k in options),
                    next(iter(options)))
         raise BadInput(f"controller_options.{key}", options[key],
-                       f"a value the {spec['controller']} preset accepts: {exc}") from None
+                       f"a value the {controller} preset accepts: {exc}") from None
 
 
 #: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default
@@ -728,15 +733,18 @@ OPTION_HELP = {
 }
 
 
+def _presets_where(pred) -> str:
+    """The presets whose config satisfies ``pred``, as users read them."""
+    return ", ".join(name for name, c in PRESETS.items() if pred(c))
+
+
 def _needs_table() -> dict[str, str]:
     """Each input's prerequisite in words (docs/contracts.md §4.3, §4.5): what
-    :func:`inert_inputs` refuses it without. Declared once: the schema's ``needs`` and the
-    key table come from here."""
-    def kinds(pred) -> str:
-        return ", ".join(n for n, c in PRESETS.items() if pred(c))
-
+    :func:`inert_inputs` refuses it without. Declared once: the schema's ``needs``, the key
+    table and the refusals' messages come from here."""
+    kinds = _presets_where
     out = {f"params.{k}": f"a controller that reads it ({kinds(lambda c, k=k: k in type(c).case_params)})"
-           for k in CONTROLLER_PARAMS if k != "sigma_v"}
+           for k in CONTROLLER_PARAMS}
     for name, row in EFFECT_PARAMS.items():
         out[f"params.{name}"] = SWITCH_TEXT.get(row[5], f"effects.{row[5]} = true")
     out["params.fault_step"] += ", and a law whose whole support is <= steps - 1"
@@ -763,10 +771,6 @@ def _needs_table() -> dict[str, str]:
 
 
 NEEDS = _needs_table()
-
-
-def _presets_where(pred) -> str:
-    return ", ".join(name for name, c in PRESETS.items() if pred(c))
 
 
 def support_max(dist: dict) -> float:
@@ -798,19 +802,17 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
         if key not in reads and changed(f"params.{key}", spec["params"][key],
                                         _resolve_param(key, PARAMS[key][0])):
             out.append((f"params.{key}", spec["params"][key],
-                        f"a controller that reads it ({_presets_where(lambda c, k=key: k in type(c).case_params)}); "
-                        f"controller = {name!r} does not"))
+                        f"{NEEDS[f'params.{key}']}; controller = {name!r} does not"))
     for key, vals in (spec.get("sweep") or {}).items():
         if key not in reads:
             out.append((f"sweep.{key}", vals,
-                        f"a controller that reads it ({_presets_where(lambda c, k=key: k in type(c).case_params)}); "
-                        f"controller = {name!r} does not"))
+                        f"{NEEDS[f'params.{key}']}; controller = {name!r} does not"))
     names = {f.name for f in dataclasses.fields(ccfg)}
     for key, value in (spec.get("controller_options") or {}).items():
         if key not in names:
             out.append((f"controller_options.{key}", value,
-                        f"a controller whose config has it ({_presets_where(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)})}); "
-                        f"controller = {name!r} has no {key}"))
+                        f"{NEEDS[f'controller_options.{key}']}; controller = {name!r} has no "
+                        f"{key}"))
     e = spec.get("effects")
     if not e:
         return out
@@ -819,7 +821,7 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             ("actuator_delay_steps", e["actuator"], NEEDS["effects.actuator_delay_steps"]),
             ("sensor_delay_steps", e["sensors"], NEEDS["effects.sensor_delay_steps"]),
             ("knots", moving, NEEDS["effects.knots"]),
-            ("bounds", moving, 'effects.trajectory = "ramp" or "table"')):
+            ("bounds", moving, NEEDS["effects.knots"])):  # the trajectory part of its needs
         if changed(f"effects.{key}", e[key], _EFFECT_DEFAULTS[key]) and not switch:
             out.append((f"effects.{key}", e[key], needs))
     if (moving and changed("effects.bounds", e["bounds"], _EFFECT_DEFAULTS["bounds"])
@@ -832,8 +834,7 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
     if (changed("effects.bounds_model", e.get("bounds_model", "nominal"), "nominal")
             and not ccfg.uses_bounds):
         out.append(("effects.bounds_model", e["bounds_model"],
-                    f"a controller that normalizes by the bounds ({_presets_where(lambda c: c.uses_bounds)}); "
-                    f"controller = {name!r} does not"))
+                    f"{NEEDS['effects.bounds_model']}; controller = {name!r} does not"))
     for i, fault in enumerate(e["faults"]):
         if fault in ("effectiveness", "stuck") and not e["actuator"]:
             # the plant takes r_0 from u without the actuator (sfrj/loop.py _plant_solve): the
@@ -939,7 +940,7 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
 
     if "controller_options" in raw:  # recorded only where given (older specs keep their hash)
         spec["controller_options"] = _resolve_controller_options(raw["controller_options"])
-        _check_options_on_preset(spec)
+        preset_config(spec["controller"], spec["controller_options"])
 
     if "sweep" in raw:
         spec["sweep"] = _resolve_sweep(raw["sweep"])
