@@ -87,9 +87,36 @@ def load(ref: str) -> str:
     return ref
 
 
+def is_file(name) -> bool:
+    """Whether ``name`` names a controller file (``*.toml``: numbers over a registered base,
+    written by ``sfrj tune``; docs/tuning.md §4)."""
+    return isinstance(name, str) and name.endswith(".toml")
+
+
+def file_hash(name) -> str | None:
+    """SHA-256 of the controller file ``name`` (None for any other controller): recorded in a
+    campaign's manifest, so that resume refuses a changed file."""
+    if not is_file(name):
+        return None
+    import hashlib
+    from pathlib import Path
+
+    return "file-sha256:" + hashlib.sha256(Path(name).read_bytes()).hexdigest()
+
+
 def known(name: str) -> bool:
     """Whether controller ``name`` may run in this process (registering it on first use where it
-    is an entry point, or a name a parent process loaded); never imports anything else."""
+    is an entry point, a name a parent process loaded, or a controller file: numbers only, read
+    afresh at each call); never imports anything else."""
+    if is_file(name):
+        from pathlib import Path
+
+        if not Path(name).is_file():
+            return False
+        from .tuning import load_controller_file
+
+        load_controller_file(name, field="controller")
+        return True
     if name in _presets():
         return True
     if name in [r for r in os.environ.get(ENV, "").split(",") if r]:
@@ -114,8 +141,8 @@ def require(name: str, field: str = "controller") -> None:
         raise BadInput(field, name, "a preset (" + ", ".join(sorted(
             n for n in _presets() if ":" not in n)) + ")"
             + (", an installed entry point (" + ", ".join(eps) + ")" if eps else "")
-            + ", or a module:NAME given with --controller on the command line (a spec never "
-            "imports code)")
+            + ", a module:NAME given with --controller on the command line (a spec never "
+            "imports code), or an existing controller file FILE.toml (sfrj tune)")
 
 
 def check(name: str) -> None:
@@ -129,7 +156,11 @@ def check(name: str) -> None:
     from .plant_inputs import equilibrium_model
 
     cfg = loop.LoopConfig(n_steps=3).with_controller(name)
-    cases = loop.make_cases(command=np.full((4, 3), 100.0), case_id=np.arange(4))
+    ccfg = cfg.controller
+    # the batched and tunable fields as data, as campaigns and sfrj tune run them
+    lifted = dict.fromkeys((*ccfg.batched, *type(ccfg).tunable))
+    cases = loop.make_cases(command=np.full((4, 3), 100.0), case_id=np.arange(4),
+                            options={k: getattr(ccfg, k) for k in lifted} or None)
     try:
         hist, _ = jax.eval_shape(lambda c, e: loop._simulate(c, cfg, e), cases,
                                  equilibrium_model("table"))

@@ -207,10 +207,13 @@ def lift(spec: dict, cases: pd.DataFrame, cfg: loop.LoopConfig, ci: loop.CaseInp
     """``(cfg, inputs)`` of :func:`program` from a spec's own static options ``cfg`` and inputs
     ``ci`` (its case table ``cases``)."""
     ccfg = cfg.controller
-    if ccfg.batched:
+    # the batched options and the tunable fields (sfrj tune's, docs/tuning.md §2): data, so
+    # that one program serves the preset and every tuned value of it
+    lifted = tuple(dict.fromkeys((*ccfg.batched, *type(ccfg).tunable)))
+    if lifted:
         defaults = {f.name: f.default for f in fields(ccfg)}
-        options = {k: getattr(ccfg, k) for k in ccfg.batched}
-        cfg = cfg.with_controller(replace(ccfg, **{k: defaults[k] for k in ccfg.batched}))
+        options = {k: getattr(ccfg, k) for k in lifted}
+        cfg = cfg.with_controller(replace(ccfg, **{k: defaults[k] for k in lifted}))
         ci = replace(ci, options={k: jnp.full(len(cases), float(v)) for k, v in options.items()})
     fxp = program_effects(cfg.effects)
     if fxp != cfg.effects:

@@ -534,3 +534,22 @@ def render(c, kind: str, path, case_id: int | None = None, by=None) -> Path:
            "histories": lambda: histories_figure(c),
            "convergence": lambda: convergence_figure(c)}[kind]()
     return _write(fig, path)
+
+
+def tune_figure(history, path) -> Path:
+    """``sfrj tune``'s figure: the training objective against evaluations and against wall
+    time [s], one line per method (its best so far, and each evaluation as a dot)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for method, g in history.groupby("method", sort=False):
+        best = np.minimum.accumulate(g["objective"].to_numpy(float))
+        for ax, x in zip(axes, ("evaluations", "wall_s"), strict=True):
+            line, = ax.plot(g[x], best, label=method)
+            ax.plot(g[x], g["objective"], ".", color=line.get_color(), alpha=0.35)
+    axes[0].set_xlabel("evaluations (gradient: one per gradient)")
+    axes[1].set_xlabel("wall time [s]")
+    axes[0].set_ylabel("training objective (best so far)")
+    axes[0].set_yscale("log")
+    axes[0].legend()
+    fig.tight_layout()
+    return _write(fig, Path(path))

@@ -271,6 +271,9 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
     """
     store = Store(out)
     th = table_hash(spec)
+    from .controllers import file_hash
+
+    ch = file_hash(spec["controller"])
     sh = specmod.spec_hash(spec)
     if store.exists():
         manifest = store.read_manifest()
@@ -284,11 +287,18 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
             raise StoreError(store.root, "was run with another equilibrium table "
                              f"(stored {manifest.get('table_hash')}, now {th})",
                              "use a new --out to run with this table")
+        if manifest.get("controller_hash") != ch:
+            raise StoreError(store.root, f"was run with another controller file "
+                             f"(stored {manifest.get('controller_hash')}, now {ch})",
+                             "use a new --out to run with this file")
     elif resume_only:
         raise StoreError(store.root, "not a campaign results directory (no manifest.json)",
                          "run `sfrj campaign run NAME --out DIR` first")
     else:
         manifest = store.create(spec, th, specmod.convergence_text(spec))
+        if ch is not None:  # recorded only for a controller file (older manifests unchanged)
+            manifest["controller_hash"] = ch
+            store.write_manifest(manifest)
     store.remove_temporaries()
     done, bad = store.scan(spec, verify=True)
     for i, problem in bad.items():

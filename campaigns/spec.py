@@ -296,6 +296,7 @@ def load_raw(name_or_path: str | Path) -> dict:
         raw.setdefault("name", p.stem)
         _anchor_design(raw, p.parent)
         _anchor_table(raw, p.parent)
+        _anchor_controller(raw, p.parent)
         return raw
     raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
                    + ") or an existing .toml file")
@@ -319,6 +320,28 @@ def _anchor_table(raw: dict, base: Path) -> None:
     path = raw.get("table")
     if isinstance(path, str) and path and not Path(path).expanduser().is_absolute():
         raw["table"] = str((base / Path(path).expanduser()).resolve())
+
+
+def _anchor_controller(raw: dict, base: Path) -> None:
+    """A relative controller file (``controller = "FILE.toml"``) of a spec file is relative to
+    the file's directory."""
+    c = raw.get("controller")
+    if isinstance(c, str) and c.endswith(".toml") and not Path(c).expanduser().is_absolute():
+        raw["controller"] = str((base / Path(c).expanduser()).resolve())
+
+
+def _check_controller_file(spec: dict) -> None:
+    """A controller file's ``[params]`` (docs/tuning.md §4) are the spec's: each must be the
+    spec's fixed value (``--controller FILE`` on the command line sets them), never silently
+    dropped."""
+    from .tuning import read_controller_file
+
+    for name, value in read_controller_file(spec["controller"], "controller")["params"].items():
+        law = spec["params"][name]
+        if law != {"dist": "fixed", "value": value}:
+            raise BadInput(f"params.{name}", law.get("value", law.get("dist")),
+                           f"{value!r}, the value the controller file {spec['controller']} "
+                           "sets (--controller FILE on the command line applies it)")
 
 
 def _resolve_table(raw: dict, spec: dict) -> None:
@@ -932,6 +955,8 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
                    "mach_end": spec["mach"]}.get(name, EFFECT_PARAMS[name][0])
         spec["params"][name] = _resolve_param(name, params.get(name, default))
 
+    if spec["controller"].endswith(".toml"):
+        _check_controller_file(spec)
     spec["commands"] = _resolve_commands(raw.get("commands"), spec["steps"])
     shortest = min(spec["commands"]["segment_steps"])
     if window > shortest:

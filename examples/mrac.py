@@ -41,6 +41,9 @@ class Config(ControllerConfig):
     """The MRAC's options (frozen: static under jit)."""
 
     kind: ClassVar[str] = "example-mrac"
+    # what `sfrj tune` may change (docs/tuning.md §2): read by the per-case functions only, so
+    # tuned values are data of one compiled program
+    tunable: ClassVar[dict] = {"gamma": (1.0, 200.0, "log"), "a_m": (0.05, 0.95, "linear")}
     a_m: float = 0.5         # reference model: e_{k+1} = a_m e_k
     gamma: float = 20.0      # adaptation gain
     theta_0: float = -2.0    # initial integral gain on the normalized error [per unit u]

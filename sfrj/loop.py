@@ -369,10 +369,11 @@ def _simulate(cases: CaseInputs, cfg: LoopConfig, eq):
     if fxc.trajectory and cases.altitude_profile is None:
         raise ValueError("LoopConfig.effects.trajectory needs make_cases(..., altitude_profile="
                          "..., mach_profile=...)")
-    bad = set(cases.options or ()) - set(ccfg.batched)
+    bad = set(cases.options or ()) - set(ccfg.batched) - set(ccfg.tunable)
     if bad:
         raise ValueError(f"make_cases(options=...): {sorted(bad)} are not batched options of "
-                         f"the {ccfg.kind} controller (batched: {list(ccfg.batched)})")
+                         f"the {ccfg.kind} controller (batched: {list(ccfg.batched)}; "
+                         f"tunable: {list(ccfg.tunable)})")
     opts = cases.options
     (pr, consts, bounds, knots), carry0, (noise, eps) = jax.vmap(
         _init_case, in_axes=(0, None, None))(cases, cfg, eq)

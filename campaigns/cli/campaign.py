@@ -46,16 +46,35 @@ class ControllerChoices(_Choices):
         super().__init__("campaigns.spec", "CONTROLLERS")
 
     def __contains__(self, x) -> bool:
-        return (isinstance(x, str) and ":" in x) or super().__contains__(x)
+        return (isinstance(x, str) and (":" in x or x.endswith(".toml"))
+                or super().__contains__(x))
 
 
-def load_controller_flag(value):
+def load_controller_flag(value, overrides: dict | None = None):
     """A ``--controller`` the user gave: a ``module:NAME`` is imported, checked and registered
-    here (campaigns.controllers.load); a preset or entry point is looked up. None passes."""
+    here (campaigns.controllers.load); a controller file (``FILE.toml``, docs/tuning.md §4) is
+    read and registered under its absolute path, its ``[params]`` set as the spec's
+    ``params.NAME`` in ``overrides`` (a ``--set`` of the same parameter is refused); a preset
+    or entry point is looked up. Returns the name to run (None passes)."""
     if value is None:
         return None
     from ..controllers import load, require
 
+    if value.endswith(".toml"):
+        from pathlib import Path
+
+        from ..errors import BadInput
+        from ..tuning import load_controller_file
+
+        name, params = load_controller_file(str(Path(value).expanduser().resolve()))
+        for k, v in params.items():
+            if overrides is None:
+                raise BadInput("--controller", value, "a controller file without [params] here")
+            if f"params.{k}" in overrides:
+                raise BadInput(f"--set params.{k}", overrides[f"params.{k}"],
+                               f"absent: the controller file {value} sets it ({v!r})")
+            overrides[f"params.{k}"] = v
+        return name
     if ":" in value:
         return load(value)
     require(value, field="--controller")
@@ -150,9 +169,9 @@ def _run(args) -> int:
     from ..spec import parse_set
 
     overrides = dict(parse_set(item) for item in args.set or [])
-    load_controller_flag(args.controller)
+    controller = load_controller_flag(args.controller, overrides)
     for flag in _FLAGS:
-        value = getattr(args, flag)
+        value = controller if flag == "controller" else getattr(args, flag)
         if value is not None:
             overrides[flag] = value
     if args.table is not None:  # relative to the current directory (a spec file's: to the file)

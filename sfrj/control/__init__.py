@@ -98,6 +98,14 @@ def register(name: str, user: UserController) -> None:
     if not isinstance(ctrl, Controller):
         raise TypeError(f"{name}: controller must be a sfrj.control.Controller(init, observe, "
                         "design, act)")
+    for field, box in type(cfg).tunable.items():
+        value = getattr(cfg, field, None)
+        ok = (isinstance(box, tuple) and len(box) == 3 and box[2] in ("linear", "log")
+              and isinstance(value, float) and box[0] < box[1]
+              and (box[2] != "log" or box[0] * box[1] > 0))
+        if not ok:
+            raise ValueError(f"{name}: tunable[{field!r}] must be (lo, hi, 'linear' | 'log') "
+                             "for a float field of the config, lo < hi (of one sign for log)")
     if REGISTRY.get(cfg.kind, ctrl) != ctrl:
         raise ValueError(f"{name}: the kind {cfg.kind!r} is registered with other functions")
     if PRESETS.get(name, cfg) != cfg:

@@ -70,6 +70,12 @@ class ControllerConfig:
     #: whether the kind normalizes by the a-priori envelope (the bounds of ``init``), so that
     #: the bounds' model (``effects.bounds_model``) reaches it
     uses_bounds: ClassVar[bool] = True
+    #: numeric fields ``sfrj tune`` may change (docs/tuning.md §2): name -> (lo, hi, scale),
+    #: scale "linear" or "log" (of the magnitude: lo and hi of one sign). In tuning they are
+    #: per-case data like the ``batched`` fields (the loop accepts them in
+    #: ``CaseInputs.options``), so one compiled program serves every value; a campaign keeps
+    #: them static (its program and numbers are those of a config with these values)
+    tunable: ClassVar[dict[str, tuple[float, float, str]]] = {}
     noise_variance: bool = False
     anti_windup: bool = False
     centred_bounds: bool = False

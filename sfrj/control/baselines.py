@@ -55,6 +55,7 @@ class RawConfig(ControllerConfig):
     kind: ClassVar[str] = "pi-raw"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     uses_bounds: ClassVar[bool] = False  # physical units: no envelope normalization
+    tunable: ClassVar[dict] = {"kp": (-1.0, -1e-4, "log"), "ki": (-1.0, -1e-4, "log")}
     kp: float = tuned.KP_RAW
     ki: float = tuned.KI_RAW
     gain_scale: float = 1.0
@@ -73,6 +74,7 @@ class RelativeConfig(ControllerConfig):
     kind: ClassVar[str] = "pi-normalized"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     uses_bounds: ClassVar[bool] = False  # physical units: no envelope normalization
+    tunable: ClassVar[dict] = {"kp": (-100.0, -1e-2, "log"), "ki": (-100.0, -1e-2, "log")}
     kp: float = tuned.KP_REL
     ki: float = tuned.KI_REL
     gain_scale: float = 1.0
@@ -93,6 +95,7 @@ class ScheduledConfig(ControllerConfig):
     kind: ClassVar[str] = "pi-scheduled"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
     uses_bounds: ClassVar[bool] = False  # physical units: no envelope normalization
+    tunable: ClassVar[dict] = {"lp": (1e-3, 10.0, "log"), "li": (1e-3, 10.0, "log")}
     lp: float = tuned.LP
     li: float = tuned.LI
     gain_scale: float = 1.0

@@ -38,6 +38,7 @@ class Config(ControllerConfig):
 
     kind: ClassVar[str] = "pi"
     batched: ClassVar[tuple[str, ...]] = ("gain_scale",)
+    tunable: ClassVar[dict] = {"kp": (-50.0, -1e-2, "log"), "ki": (-50.0, -1e-2, "log")}
     kp: float = KP
     ki: float = KI
     gain_scale: float = 1.0

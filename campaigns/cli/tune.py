@@ -1,0 +1,113 @@
+"""``sfrj tune SPEC --controller NAME --out DIR``: tune a controller's numeric options over a
+campaign's draws by gradient or derivative-free search (campaigns/tune.py, docs/tuning.md)."""
+
+from __future__ import annotations
+
+import sys
+
+
+def _list(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    return [x.strip() for x in text.split(",") if x.strip()]
+
+
+def _bounds(items) -> dict:
+    from ..errors import BadInput
+
+    out = {}
+    for item in items or []:
+        name, _, rng = item.partition("=")
+        lo, _, hi = rng.partition(":")
+        try:
+            out[name.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise BadInput("--bounds", item, "NAME=LO:HI with two numbers") from None
+    return out
+
+
+def _tune(args) -> int:
+    from ..errors import BadInput
+    from ..spec import load as load_spec
+    from ..spec import parse_set
+    from ..tuning import tune
+    from ._output import emit_json
+
+    overrides = dict(parse_set(item) for item in args.set or [])
+    from .campaign import load_controller_flag
+
+    controller = load_controller_flag(args.controller, overrides)
+    overrides["controller"] = controller
+    if args.cases is not None:
+        overrides["cases"] = args.cases
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    spec = load_spec(args.spec, overrides)
+    bounds = _bounds(args.bounds)
+    params = _list(args.params)
+    for name in bounds:
+        if params is not None and name not in params:
+            raise BadInput("--bounds", name, "a parameter named in --params")
+    if args.lr is not None and "gradient" not in (_list(args.method) or []):
+        raise BadInput("--lr", args.lr, "only with --method gradient")
+    if args.lr is not None and not args.lr > 0:
+        raise BadInput("--lr", args.lr, "a number > 0")
+    s = tune(spec, controller, params=params, bounds=bounds, objective=args.objective,
+             methods=tuple(_list(args.method) or ()), iterations=args.iterations,
+             holdout_seed=args.holdout_seed, holdout_cases=args.holdout_cases,
+             lr=0.05 if args.lr is None else args.lr, out=args.out,
+             progress=None if args.json else (lambda m: print(m, flush=True)))
+    if args.json:
+        emit_json({**s, "out": str(args.out)})
+        return 0
+    h = s["holdout"]
+    print(f"held-out draws (seed {h['seed']}, {h['cases']} cases): rate over feasible, "
+          "median settle step, median relative IAE [s], objective")
+    rows = [("initial", s["initial"], h["initial"])]
+    rows += [(m, r["values"], r["holdout"]) for m, r in s["methods"].items()]
+    for name, vals, t in rows:
+        ci = t["rate_ci95"] or [float("nan")] * 2
+        v = ", ".join(f"{k} = {x:.6g}" for k, x in vals.items())
+        print(f"  {name:<9} {t['rate']:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]  "
+              f"{t['settle_step_median']:>6g}  {t['iae_rel_s_median']:.4g}  "
+              f"{t['objective']:.6g}   {v}")
+    print(f"controller files, history.parquet, summary.json and tune.png in {args.out}")
+    sys.stdout.flush()
+    return 0
+
+
+def register(sub) -> None:
+    from .campaign import ControllerChoices
+
+    p = sub.add_parser("tune", help="tune a controller over a campaign's draws (gradient, "
+                                    "CMA-ES, TPE)")
+    p.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file: its "
+                   "cases and seed are the training draws")
+    p.add_argument("--controller", choices=ControllerChoices(), required=True, metavar="NAME",
+                   help="controller preset (%%(choices)s), an entry point, module:NAME or a "
+                        "controller file FILE.toml")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="results folder: METHOD.toml, history.parquet, summary.json, tune.png")
+    p.add_argument("--params", default=None, metavar="A,B",
+                   help="the parameters to tune (default: the controller's tunable config "
+                        "fields; docs/tuning.md §2)")
+    p.add_argument("--bounds", action="append", default=None, metavar="NAME=LO:HI",
+                   help="a parameter's box instead of its declared one")
+    p.add_argument("--objective", default=None, metavar="TERM=W,...",
+                   help="weights of iae, band, limit (default iae=1; docs/tuning.md §3)")
+    p.add_argument("--method", default="gradient", metavar="M,...",
+                   help="gradient (optax Adam), cmaes, tpe (Optuna); several: compared")
+    p.add_argument("--iterations", type=int, default=50,
+                   help="gradient steps and Optuna trials per method (default 50)")
+    p.add_argument("--lr", type=float, default=None,
+                   help="the gradient method's Adam step in unit coordinates (default 0.05)")
+    p.add_argument("--cases", type=int, default=None, help="training draws (the spec's cases)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (the spec's seed)")
+    p.add_argument("--holdout-seed", type=int, default=None,
+                   help="seed of the held-out draws (default: training seed + 1)")
+    p.add_argument("--holdout-cases", type=int, default=None,
+                   help="held-out draws (default: as many as the training draws)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec field (as in campaign run)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_tune)

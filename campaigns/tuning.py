@@ -1,0 +1,703 @@
+"""Tune a controller over a campaign's Monte Carlo draws (``sfrj tune``, docs/tuning.md).
+
+The campaign's training draws (its own seed) are sampled once and run as one batch of the
+loop's compiled program, in which the tuned values are data (a controller config's
+``tunable`` fields as ``CaseInputs.options``; the per-case controller parameters ``lam``,
+``R_theta``, ``R_1``, ``R_2``, ``sigma_v`` as the cases' leaves): every evaluation of every
+method reuses that one program. The objective (:func:`objective_terms`) is a smooth stand-in of
+what the study reports, weighted over the feasible training cases:
+
+``iae``    the relative IAE, sum_k |F_k - r_k| / r_k dt [s], with |x| smoothed to
+           sqrt(x^2 + d^2) - d (d = 1e-4): the metric ``iae_rel_s`` of campaigns.analysis;
+``band``   a soft non-convergence: sigmoid(m / 0.1) of the band margin m, a soft maximum
+           (log-sum-exp at temperature 0.05) of (|F_k - r_k| / r_k - tol) / tol over each
+           segment's convergence window; m <= 0 is converged, so ``band`` ~ the failure rate;
+``limit``  the share of steps with u within 2 % of the cowl travel's ends (sigmoid of width
+           1 %): time at the travel limit;
+``tail``   the mean ``iae`` of the worst 10 % of the feasible training cases (CVaR at 0.9,
+           ``lax.top_k``): a mean alone rewards a gain at the stability edge of the steepest
+           draws (docs/tuning.md §5).
+
+Methods, each on the same objective and the same unit box (every parameter mapped to [0, 1]
+by its scale: linear, log of the magnitude, or log of 1 - x for a forgetting factor):
+
+``gradient``  JAX gradients through the closed loop (plant, actuator, sensors, controller) with
+              optax's Adam, projected onto the box after each step. Forward mode (one tangent
+              per parameter, ``jax.jvp`` under ``vmap``) for up to :data:`FORWARD_MAX`
+              parameters, else reverse mode (``jax.value_and_grad``); a controller whose gain
+              design is a ``lax.while_loop`` (DMAC's Hewer/SDA fallback) has no reverse mode, and
+              is differentiated forward whatever the count.
+``cmaes``     CMA-ES (the ``cmaes`` library that Optuna's CmaEsSampler wraps, by ask/tell:
+              Optuna 4.9 deprecated the sampler's start point and step), started at the
+              initial point with step 0.2 of the box;
+``tpe``       Optuna's TPE sampler (the initial point its first trial).
+
+The true metrics (the convergence rate over feasible cases with its Wilson interval, the median
+settle step, the median relative IAE) are computed by the campaign engine itself
+(campaigns.engine.run_chunk and campaigns.analysis) on *held-out* draws: the same spec with
+another seed, cases the optimiser never saw, for the initial controller and for each method's
+result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BadInput
+
+#: per-case controller parameters ``sfrj tune`` may change, where the controller reads them
+#: (``ControllerConfig.case_params``): name -> (lo, hi, scale); "log1m" is log(1 - x)
+CASE_TUNABLE: dict[str, tuple[float, float, str]] = {
+    "lam": (0.9, 0.99999, "log1m"),
+    "R_theta": (1e-4, 1e6, "log"),
+    "R_1": (1e-4, 1e4, "log"),
+    "R_2": (1e-4, 1e4, "log"),
+    "sigma_v": (1e-7, 1e-1, "log"),
+}
+#: objective terms and their default weights (module docstring)
+TERMS = ("iae", "band", "limit", "tail")
+#: the tail term's share of the feasible cases
+TAIL_SHARE = 0.1
+DEFAULT_OBJECTIVE = {"iae": 1.0}
+METHODS = ("gradient", "cmaes", "tpe")
+#: forward-mode gradients up to this many parameters (one tangent each), reverse mode above
+FORWARD_MAX = 4
+#: the smoothing of the objective's terms (module docstring)
+ABS_EPS = 1e-4
+BAND_TEMP = 0.05
+BAND_WIDTH = 0.1
+LIMIT_EDGE, LIMIT_WIDTH = 0.02, 0.01
+FILE_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class Param:
+    """One tuned parameter: its name, box [lo, hi], scale and where it enters the loop
+    (``option``: a config field, as ``CaseInputs.options``; ``case``: a CaseInputs leaf)."""
+
+    name: str
+    lo: float
+    hi: float
+    scale: str
+    where: str
+
+    def to_unit(self, x):
+        """The unit coordinate [0, 1] of value ``x``."""
+        a, b, t = self._ends()
+        return (self._t(x) - a) / (b - a) if t else (x - a) / (b - a)
+
+    def from_unit(self, z, xp=np):
+        """The value at unit coordinate ``z`` (``xp``: numpy or jax.numpy)."""
+        a, b, t = self._ends()
+        w = a + z * (b - a)
+        if self.scale == "log":
+            return math.copysign(1.0, self.lo) * xp.exp(w)
+        if self.scale == "log1m":
+            return 1.0 - xp.exp(w)
+        return w
+
+    def _t(self, x):
+        if self.scale == "log":
+            return np.log(abs(x))
+        return np.log(1.0 - x)
+
+    def _ends(self):
+        if self.scale == "linear":
+            return self.lo, self.hi, False
+        a, b = float(self._t(self.lo)), float(self._t(self.hi))
+        return a, b, True
+
+
+def parameters(controller: str, names=None, bounds: dict | None = None) -> list[Param]:
+    """The tunable parameters of ``controller`` (a registered name): ``names`` (default: every
+    tunable config field, or, without any, every per-case parameter the controller reads
+    except ``sigma_v``), each with its declared box unless ``bounds`` gives ``{name: (lo,
+    hi)}``."""
+    from sfrj.control import PRESETS
+
+    cfg = PRESETS[controller]
+    avail = {k: (*v, "option") for k, v in type(cfg).tunable.items()}
+    avail.update({k: (*CASE_TUNABLE[k], "case") for k in cfg.case_params if k in CASE_TUNABLE})
+    if names is None:
+        names = list(type(cfg).tunable) or [k for k in cfg.case_params
+                                            if k in CASE_TUNABLE and k != "sigma_v"]
+    if not names:
+        raise BadInput("--params", "", f"a tunable parameter of {controller} (it has none)")
+    out = []
+    for name in names:
+        if name not in avail:
+            raise BadInput("--params", name, f"one of the parameters {controller} reads: "
+                           + (", ".join(avail) or "none"))
+        lo, hi, scale, where = avail[name]
+        if bounds and name in bounds:
+            lo, hi = (float(v) for v in bounds[name])
+            ok = lo < hi and (scale != "log" or lo * hi > 0) and (
+                scale != "log1m" or hi < 1.0)
+            if not ok:
+                raise BadInput(f"--bounds {name}", f"{lo}:{hi}", "lo < hi" + (
+                    ", of one sign (a log scale)" if scale == "log" else "")
+                    + (", hi < 1" if scale == "log1m" else ""))
+        out.append(Param(name, lo, hi, scale, where))
+    if len({p.name for p in out}) != len(out):
+        raise BadInput("--params", ",".join(names), "each parameter once")
+    return out
+
+
+def parse_objective(text: str | None) -> dict[str, float]:
+    """``"iae=1,band=0.5"`` -> weights (``None``: :data:`DEFAULT_OBJECTIVE`); each term of
+    :data:`TERMS` at most once, weights >= 0, at least one > 0."""
+    if not text:
+        return dict(DEFAULT_OBJECTIVE)
+    out = {}
+    for item in text.split(","):
+        name, _, w = item.partition("=")
+        name = name.strip()
+        if name not in TERMS:
+            raise BadInput("--objective", item, "TERM[=WEIGHT],... with TERM one of "
+                           + ", ".join(TERMS))
+        try:
+            weight = float(w) if w.strip() else 1.0
+        except ValueError:
+            raise BadInput("--objective", item, "a weight that is a number >= 0") from None
+        if not weight >= 0.0 or name in out:
+            raise BadInput("--objective", item, "each term once, with a weight >= 0")
+        out[name] = weight
+    if not any(v > 0 for v in out.values()):
+        raise BadInput("--objective", text, "at least one weight > 0")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The training batch and the objective
+
+
+def _case_table(spec: dict):
+    """The engine's case table of every case of ``spec`` (its seed), in case-id order."""
+    from .runner import reachable_fn
+    from .sampling import engine_columns, sample_cases
+
+    n = int(spec["cases"])
+    reach = reachable_fn(spec, n) if spec["commands"]["rule"] == "reachable-uniform" else None
+    table = sample_cases(spec, np.arange(n), reachable=reach)
+    return table[list(engine_columns(spec))].reset_index(drop=True)
+
+
+def evaluate(spec: dict, controller: str, values: dict | None = None, params=()) -> dict:
+    """The true metrics of ``controller`` with ``values`` (name -> number of ``params``) on
+    every case of ``spec``, by the campaign engine and its analysis: ``{"cases", "feasible",
+    "converged", "rate", "rate_ci95", "settle_step_median", "iae_rel_s_median"}`` and the
+    per-case table under ``"table"``."""
+    from . import engine
+    from .analysis import wilson
+    from .runner import analyze_result
+
+    values = values or {}
+    spec = dict(spec)
+    table = _case_table(spec)
+    name = controller
+    options = {p.name: values[p.name] for p in params if p.where == "option"}
+    if options:
+        name = register_values(controller, options)
+    for p in params:
+        if p.where == "case":
+            table[p.name] = float(values[p.name])
+    table["controller"] = name
+    spec["controller"] = name
+    res = engine.run_chunk(spec, table, keep_histories=False)
+    cases = analyze_result(spec, res.cases, res, len(table))
+    feas = cases["feasible"].to_numpy(bool)
+    conv = cases["converged"].to_numpy(bool) & feas
+    k, n = int(conv.sum()), int(feas.sum())
+    settle = cases.loc[conv, "settle_step"]
+    iae = cases.loc[feas, "iae_rel_s"]
+    return {"cases": len(cases), "feasible": n, "converged": k,
+            "rate": k / n if n else math.nan, "rate_ci95": list(wilson(k, n)) if n else None,
+            "settle_step_median": float(settle.median()) if len(settle) else math.nan,
+            "iae_rel_s_median": float(iae.median()) if len(iae) else math.nan,
+            "table": cases}
+
+
+def register_values(controller: str, options: dict) -> str:
+    """Register ``controller``'s config with ``options`` (numbers for its tunable fields) as a
+    preset of its own, ``controller~k=v,...``; returns the name."""
+    from sfrj.control import PRESETS
+
+    cfg = dataclasses.replace(PRESETS[controller], **{k: float(v) for k, v in options.items()})
+    name = controller + "~" + ",".join(f"{k}={float(v)!r}" for k, v in sorted(options.items()))
+    PRESETS.setdefault(name, cfg)
+    return name
+
+
+def _windows(table, n_steps: int, window: int) -> np.ndarray:
+    """[n, n_steps] bool: the steps of each case's segments' convergence windows."""
+    out = np.zeros((len(table), n_steps), bool)
+    for i, seg in enumerate(table["segment_steps"]):
+        ends = np.cumsum(np.asarray(seg, int))
+        for b in ends:
+            b = min(int(b), n_steps)
+            out[i, max(b - window, 0):b] = True
+    return out
+
+
+def objective_terms(hist, window_mask, dt: float, tol: float):
+    """The per-case smooth terms ``{"iae", "band", "limit"}`` ([n] each, module docstring) of a
+    batch's histories ``hist`` (:class:`sfrj.loop.StepOut`)."""
+    import jax
+    import jax.numpy as jnp
+
+    from sfrj.physics.params import U_MAX
+
+    alive = ~hist.burnt
+    cmd = hist.command
+    thrust = jnp.where(alive, hist.thrust, cmd)  # after burnout: no error (NaN thrust there)
+    rel = (thrust - cmd) / cmd
+    a = jnp.sqrt(rel * rel + ABS_EPS ** 2) - ABS_EPS
+    iae = jnp.sum(a, axis=1) * dt
+    m = jnp.where(window_mask & alive, (a - tol) / tol, -1e3)
+    smax = BAND_TEMP * jax.nn.logsumexp(m / BAND_TEMP, axis=1)
+    band = jax.nn.sigmoid(smax / BAND_WIDTH)
+    edge = jax.nn.sigmoid((jnp.abs(hist.u) - (1.0 - LIMIT_EDGE) * U_MAX)
+                          / (LIMIT_WIDTH * U_MAX))
+    limit = jnp.sum(jnp.where(alive, edge, 0.0), axis=1) / jnp.maximum(
+        jnp.sum(alive, axis=1), 1)
+    return {"iae": iae, "band": band, "limit": limit}
+
+
+class Problem:
+    """A tuning problem: the training batch of ``spec`` for ``controller``, the parameters and
+    the objective's weights; :meth:`value` and :meth:`value_and_grad` of the unit coordinates
+    (each one compiled program, reused by every call)."""
+
+    def __init__(self, spec: dict, controller: str, params: list[Param], weights: dict):
+        import jax
+        import jax.numpy as jnp
+
+        from sfrj import loop
+
+        from . import engine
+
+        self.spec, self.controller, self.params, self.weights = spec, controller, params, weights
+        spec = dict(spec, controller=controller)
+        table = _case_table(spec)
+        table["controller"] = controller
+        n = len(table)
+        # the feasible training cases, as the engine decides them for the initial controller
+        base = evaluate(spec, controller)["table"]
+        feas = base["feasible"].to_numpy(bool)
+        n_pad = loop.preferred_batch(n) - n
+        rows = np.r_[np.arange(n), np.full(n_pad, n - 1)]
+        padded = table.iloc[rows].reset_index(drop=True)
+        cmd = None
+        eq = engine.spec_equilibrium(spec)
+        if spec["commands"]["rule"] == "reachable-fraction":
+            cmd = engine.fraction_commands(spec, padded, eq)
+        cfg, ci = engine.program(spec, controller, padded, cmd)
+        weight = np.r_[feas.astype(float), np.zeros(n_pad)]
+        self.n_cases, self.n_feasible = n, int(feas.sum())
+        if self.n_feasible == 0:
+            raise BadInput("cases", n, "training draws with at least one feasible case")
+        weight = jnp.asarray(weight / weight.sum())
+        n_tail = max(1, math.ceil(TAIL_SHARE * self.n_feasible))
+        conv = spec["convergence"]
+        mask = jnp.asarray(_windows(padded, int(spec["steps"]), int(conv["window"])))
+        dt, tol = float(spec["dt_s"]), float(conv["tol"])
+        m = len(rows)
+
+        def run(z):
+            opts = dict(ci.options or {})
+            leaves = {}
+            for i, p in enumerate(params):
+                x = jnp.full((m,), p.from_unit(z[i], jnp))
+                (opts if p.where == "option" else leaves)[p.name] = x
+            c = dataclasses.replace(ci, options=opts or None, **leaves)
+            hist, _ = loop.simulate(c, cfg, eq)
+            terms = objective_terms(hist, mask, dt, tol)
+            per = {k: jnp.sum(weight * v) for k, v in terms.items()}
+            worst = jax.lax.top_k(jnp.where(weight > 0, terms["iae"], -1.0), n_tail)[0]
+            per["tail"] = jnp.mean(worst)
+            total = sum(w * per[k] for k, w in weights.items() if w)
+            return total, per
+
+        self._run = run
+        self.value = jax.jit(run)
+        self.n_params = len(params)
+        self.z0 = np.array([p.to_unit(self.initial(p)) for p in params], float)
+        self.mode = "forward" if self.n_params <= FORWARD_MAX else "reverse"
+        self._grad = None
+
+    def initial(self, p: Param) -> float:
+        """The parameter's value before tuning: the config's field, or the spec's per-case value
+        (its nominal: the mean or value of its law)."""
+        from sfrj.control import PRESETS
+
+        if p.where == "option":
+            return float(getattr(PRESETS[self.controller], p.name))
+        law = self.spec["params"][p.name]
+        return float(law.get("value", law.get("mean", (law.get("lo", 0) + law.get("hi", 0)) / 2)))
+
+    def values(self, z) -> dict:
+        """Natural values of unit coordinates ``z``."""
+        return {p.name: float(p.from_unit(float(z[i]))) for i, p in enumerate(self.params)}
+
+    def value_and_grad(self, z):
+        """``(objective, terms, gradient in unit coordinates)``, compiled once per mode."""
+        import jax.numpy as jnp
+
+        if self._grad is None:
+            self._grad = self._make_grad(self.mode)
+        z = jnp.asarray(z, jnp.float64)
+        try:
+            return self._grad(z)
+        except Exception as exc:  # reverse mode through a while_loop: forward instead
+            if self.mode != "reverse" or "while_loop" not in str(exc):
+                raise
+            self.mode = "forward"
+            self._grad = self._make_grad("forward")
+            return self._grad(z)
+
+    def _make_grad(self, mode: str):
+        import jax
+        import jax.numpy as jnp
+
+        run = self._run
+        if mode == "reverse":
+            vg = jax.value_and_grad(run, has_aux=True)
+
+            def f(z):
+                (v, per), g = vg(z)
+                return v, per, g
+            return jax.jit(f)
+
+        eye = jnp.eye(self.n_params)
+
+        def f(z):
+            def jvp(t):
+                return jax.jvp(lambda x: run(x)[0], (z,), (t,))[1]
+            v, per = run(z)
+            return v, per, jax.vmap(jvp)(eye)
+        return jax.jit(f)
+
+
+# ---------------------------------------------------------------------------------------------
+# Methods
+
+
+def _record(rows, method, it, evals, t0, v, per, z, prob, extra=None):
+    row = {"method": method, "iteration": it, "evaluations": evals,
+           "wall_s": time.perf_counter() - t0, "objective": float(v)}
+    row.update({f"term_{k}": float(x) for k, x in per.items()})
+    row.update({f"param_{k}": x for k, x in prob.values(z).items()})
+    row.update(extra or {})
+    rows.append(row)
+
+
+def run_gradient(prob: Problem, iterations: int, lr: float = 0.05) -> tuple[np.ndarray, list]:
+    """Adam (optax) on the unit coordinates, projected onto [0, 1]; returns the best point seen
+    and the history rows (one per gradient evaluation; ``evaluations`` counts forward-batch
+    equivalents: 1 + the parameter count in forward mode, 3 in reverse mode, say so)."""
+    import jax.numpy as jnp
+    import optax
+
+    opt = optax.adam(lr)
+    z = jnp.asarray(prob.z0)
+    state = opt.init(z)
+    rows, best, best_v = [], np.asarray(z), math.inf
+    t0 = time.perf_counter()
+    evals = 0
+    for it in range(iterations):
+        v, per, g = prob.value_and_grad(z)
+        v = float(v)
+        evals += 1
+        g = jnp.where(jnp.isfinite(g), g, 0.0)
+        _record(rows, "gradient", it, evals, t0, v, per, np.asarray(z), prob,
+                {"grad_norm": float(jnp.linalg.norm(g)), "mode": prob.mode})
+        if v < best_v:
+            best, best_v = np.asarray(z), v
+        upd, state = opt.update(g, state, z)
+        z = jnp.clip(optax.apply_updates(z, upd), 0.0, 1.0)
+    return best, rows
+
+
+def run_cmaes(prob: Problem, iterations: int, seed: int = 0, sigma0: float = 0.2):
+    """CMA-ES (the ``cmaes`` library, the implementation Optuna's CmaEsSampler wraps; Optuna
+    4.9 deprecated that sampler's ``x0`` and ``sigma0``, so it is driven here by ask/tell)
+    started at the initial point with step ``sigma0`` in the unit box, ``iterations``
+    evaluations (the last generation cut at the budget)."""
+    from cmaes import CMA
+
+    n = prob.n_params
+    opt = CMA(mean=np.asarray(prob.z0, float), sigma=sigma0,
+              bounds=np.array([[0.0, 1.0]] * n), seed=seed,
+              population_size=max(4 + int(3 * math.log(n)), 4))
+    rows, best, best_v = [], np.asarray(prob.z0), math.inf
+    t0 = time.perf_counter()
+    evals = 0
+    while evals < iterations:
+        told = []
+        for _ in range(opt.population_size):
+            z = opt.ask()
+            v, per = prob.value(z)
+            v = float(v)
+            _record(rows, "cmaes", evals, evals + 1, t0, v, per, z, prob)
+            evals += 1
+            told.append((z, v if math.isfinite(v) else 1e30))
+            if v < best_v:
+                best, best_v = z, v
+            if evals >= iterations:
+                break
+        if len(told) == opt.population_size:
+            opt.tell(told)
+    return best, rows
+
+
+def run_tpe(prob: Problem, iterations: int, seed: int = 0):
+    """Optuna's TPE sampler on the unit box, the initial point its first trial, ``iterations``
+    trials."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    names = [f"z_{p.name}" for p in prob.params]
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=seed))
+    study.enqueue_trial({n: float(v) for n, v in zip(names, prob.z0, strict=True)})
+    rows = []
+    t0 = time.perf_counter()
+
+    def obj(trial):
+        z = np.array([trial.suggest_float(n, 0.0, 1.0) for n in names])
+        v, per = prob.value(z)
+        v = float(v)
+        _record(rows, "tpe", trial.number, trial.number + 1, t0, v, per, z, prob)
+        return v if math.isfinite(v) else 1e30
+
+    study.optimize(obj, n_trials=iterations)
+    best = np.array([study.best_params[n] for n in names])
+    return best, rows
+
+
+# ---------------------------------------------------------------------------------------------
+# The controller file
+
+
+def controller_file_text(base: str, values: dict, params: list[Param], provenance: dict) -> str:
+    """A controller file (docs/tuning.md §4): the base controller, its tuned config fields
+    (``[options]``), its tuned per-case parameters (``[params]``) and the provenance."""
+    def lit(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v) if math.isfinite(v) else ('"nan"' if math.isnan(v) else '"inf"')
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(lit(x) for x in v) + "]"
+        return json.dumps(str(v))
+
+    lines = ["# sfrj controller file (docs/tuning.md §4): written by sfrj tune", "",
+             f"format = {FILE_FORMAT}", f"base = {lit(base)}", ""]
+    opts = {p.name: values[p.name] for p in params if p.where == "option"}
+    case = {p.name: values[p.name] for p in params if p.where == "case"}
+    if opts:
+        lines += ["[options]"] + [f"{k} = {lit(float(v))}" for k, v in opts.items()] + [""]
+    if case:
+        lines += ["[params]"] + [f"{k} = {lit(float(v))}" for k, v in case.items()] + [""]
+    lines += ["[provenance]"] + [f"{k} = {lit(v)}" for k, v in provenance.items()]
+    return "\n".join(lines) + "\n"
+
+
+def read_controller_file(path, field: str = "--controller") -> dict:
+    """``{"base", "options", "params", "provenance"}`` of a controller file, validated: a base
+    that may run here (a preset, an installed entry point, a module loaded on the command
+    line: the file itself never names code to import), options that are tunable fields of its
+    config, params the base reads, every value a finite number in its declared box."""
+    from sfrj.control import PRESETS
+
+    from .controllers import require
+
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise BadInput(field, str(path), f"a readable controller file ({exc.strerror})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise BadInput(field, str(path), f"a controller file in TOML ({exc})") from None
+    extra = set(raw) - {"format", "base", "options", "params", "provenance"}
+    if extra:
+        raise BadInput(f"{path}: {sorted(extra)[0]}", "", "format, base, [options], [params], "
+                       "[provenance]")
+    if raw.get("format") != FILE_FORMAT:
+        raise BadInput(f"{path}: format", raw.get("format"), str(FILE_FORMAT))
+    base = raw.get("base")
+    if not isinstance(base, str) or base.endswith(".toml"):
+        raise BadInput(f"{path}: base", base, "the name of a registered controller")
+    require(base, field=f"{path}: base")
+    cfg = PRESETS[base]
+    declared = dict(type(cfg).tunable)
+    out = {"base": base, "options": {}, "params": {}, "provenance": raw.get("provenance", {})}
+    for section, table in (("options", declared),
+                           ("params", {k: CASE_TUNABLE[k] for k in cfg.case_params
+                                       if k in CASE_TUNABLE})):
+        for k, v in (raw.get(section) or {}).items():
+            where = f"{path}: {section}.{k}"
+            if k not in table:
+                raise BadInput(where, v, f"a tunable {section[:-1]} of {base}: "
+                               + (", ".join(table) or "none"))
+            lo, hi, _ = table[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and min(lo, hi) <= v <= max(lo, hi)):
+                raise BadInput(where, v, f"a number in [{lo:g}, {hi:g}]")
+            out[section][k] = float(v)
+    return out
+
+
+def load_controller_file(path, field: str = "--controller") -> tuple[str, dict]:
+    """Register the controller of a controller file as a preset named by the file's path (as
+    given); returns ``(name, params)``: ``params`` the per-case values the file sets, which the
+    caller applies as ``params.NAME`` of the spec."""
+    from sfrj.control import PRESETS
+
+    data = read_controller_file(path, field)
+    cfg = dataclasses.replace(PRESETS[data["base"]], **data["options"])
+    name = str(path)
+    PRESETS[name] = cfg
+    return name, data["params"]
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole run
+
+
+def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=None,
+         methods=("gradient",), iterations: int = 50, holdout_seed: int | None = None,
+         holdout_cases: int | None = None, lr: float = 0.05, out=None,
+         progress=None) -> dict:
+    """Tune ``controller`` over the draws of the resolved ``spec`` (module docstring).
+
+    Parameters
+    ----------
+    spec : str, path or dict
+        A built-in name, a TOML spec file or a spec dict (not a grid); its ``cases`` and
+        ``seed`` are the training draws.
+    controller : str
+        A registered controller name.
+    params, bounds : see :func:`parameters`
+    objective : dict or str
+        Term weights (:func:`parse_objective`).
+    methods : names of :data:`METHODS`
+    iterations : gradient steps, and the trials of each Optuna method
+    holdout_seed, holdout_cases : the held-out draws (default: seed + 1, the same count)
+    out : results folder: ``<method>.toml`` (a controller file), ``history.parquet``,
+        ``summary.json``, ``tune.png`` (written atomically)
+
+    Returns
+    -------
+    dict : the summary (``summary.json``)
+    """
+    from .api import resolve
+    from .spec import spec_hash
+
+    spec = resolve(spec)  # a built-in name, a TOML path, or a (raw or resolved) spec dict
+    if spec.get("grid"):
+        raise BadInput("spec", spec["name"], "a campaign without [grid] (tune one controller)")
+    weights = parse_objective(objective) if not isinstance(objective, dict) else objective
+    plist = parameters(controller, params, bounds)
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise BadInput("--method", ",".join(bad), "one or more of " + ", ".join(METHODS))
+    if iterations < 1:
+        raise BadInput("--iterations", iterations, "an integer >= 1")
+    held = dict(spec, seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
+                cases=int(holdout_cases or spec["cases"]))
+    if held["seed"] == spec["seed"]:
+        raise BadInput("--holdout-seed", held["seed"], f"a seed other than the training "
+                       f"seed {spec['seed']}")
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    prob = Problem(spec, controller, plist, weights)
+    t_setup = time.perf_counter() - t0
+    say(f"training: {prob.n_cases} draws ({prob.n_feasible} feasible), {len(plist)} "
+        f"parameters, setup {t_setup:.1f} s")
+    results, rows = {}, []
+    initial = {p.name: prob.initial(p) for p in plist}
+    t = time.perf_counter()
+    v0, _ = prob.value(prob.z0)
+    v0 = float(v0)
+    t_first = time.perf_counter() - t
+    t = time.perf_counter()
+    float(prob.value(prob.z0)[0])
+    t_forward = time.perf_counter() - t
+    for method in methods:
+        t = time.perf_counter()
+        if method == "gradient":
+            best, r = run_gradient(prob, iterations, lr)
+        elif method == "cmaes":
+            best, r = run_cmaes(prob, iterations)
+        else:
+            best, r = run_tpe(prob, iterations)
+        wall = time.perf_counter() - t
+        rows += r
+        vals = prob.values(best)
+        train = float(prob.value(best)[0])
+        results[method] = {"values": vals, "train_objective": train, "wall_s": wall,
+                           "evaluations": len(r)}
+        say(f"{method}: objective {v0:.6g} -> {train:.6g} in {len(r)} evaluations, "
+            f"{wall:.1f} s")
+    # the held-out truth, by the campaign engine
+    held_prob = Problem(held, controller, plist, weights)
+    truth = {"initial": _truth(held, controller, initial, plist)}
+    truth["initial"]["objective"] = float(held_prob.value(held_prob.z0)[0])
+    for res in results.values():
+        z = np.array([p.to_unit(res["values"][p.name]) for p in plist])
+        tr = _truth(held, controller, res["values"], plist)
+        tr["objective"] = float(held_prob.value(z)[0])
+        res["holdout"] = tr
+    summary = {
+        "spec": spec["name"], "spec_hash": spec_hash(spec), "controller": controller,
+        "params": [dataclasses.asdict(p) for p in plist], "objective": weights,
+        "initial": initial, "training": {"seed": int(spec["seed"]), "cases": prob.n_cases,
+                                         "feasible": prob.n_feasible},
+        "holdout": {"seed": held["seed"], "cases": held["cases"], "initial": truth["initial"]},
+        "gradient_mode": prob.mode, "iterations": iterations,
+        "timing_s": {"setup": t_setup, "first_forward": t_first, "forward": t_forward},
+        "methods": results,
+    }
+    if out is not None:
+        _write(Path(out), summary, rows, spec, controller, plist)
+    return summary
+
+
+def _truth(spec, controller, values, plist) -> dict:
+    r = evaluate(spec, controller, values, plist)
+    r.pop("table")
+    return r
+
+
+def _write(out: Path, summary: dict, rows: list, spec: dict, controller: str, plist) -> None:
+    import pandas as pd
+
+    from .store import atomic_write_bytes, atomic_write_json, atomic_write_parquet
+
+    out.mkdir(parents=True, exist_ok=True)
+    for method, res in summary["methods"].items():
+        prov = {"spec": spec["name"], "spec_hash": summary["spec_hash"],
+                "training_seed": summary["training"]["seed"],
+                "training_cases": summary["training"]["cases"],
+                "holdout_seed": summary["holdout"]["seed"],
+                "objective": ",".join(f"{k}={v!r}" for k, v in summary["objective"].items()),
+                "method": method, "iterations": summary["iterations"],
+                "train_objective": res["train_objective"],
+                "holdout_objective": res["holdout"]["objective"],
+                "holdout_rate": res["holdout"]["rate"]}
+        text = controller_file_text(controller, res["values"], plist, prov)
+        atomic_write_bytes(out / f"{method}.toml", text.encode())
+    history = pd.DataFrame(rows)
+    atomic_write_parquet(out / "history.parquet", history)
+    atomic_write_json(out / "summary.json", summary)
+    from .figures import tune_figure
+
+    tune_figure(history, out / "tune.png")
