@@ -56,8 +56,8 @@ def main(argv=None) -> None:
 
     out["value_first_s"], out["value_s"] = timed(lambda: prob.value(prob.z0))
     for mode in a.modes.split(","):
-        prob.mode, prob._grad = mode, None
-        first, med = timed(lambda: prob.value_and_grad(prob.z0))
+        prob.mode = mode
+        first, med = timed(lambda: prob.value_and_grad(prob.z0, tune.CLIP))
         out[f"grad_{mode}_first_s"], out[f"grad_{mode}_s"] = first, med
         out[f"grad_{mode}_ratio"] = med / out["value_s"]
     print(json.dumps(out))

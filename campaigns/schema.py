@@ -254,10 +254,12 @@ def _spec_model():
         "mach": (Annotated[float, Field(ge=S.plant_inputs.MACH[0], le=S.plant_inputs.MACH[1])],
                  Field(top["mach"], **_meta("flight Mach number", role="data"))),
         "controller": (Literal[presets] | Annotated[str, Field(  # type: ignore[valid-type]
-            pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")], Field(top["controller"], **_meta(
-                "controller preset (sfrj.control.PRESETS), or module:NAME of your own (only "
+            pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")] | Annotated[str, Field(
+                pattern=r"\.toml$")], Field(top["controller"], **_meta(
+                "controller preset (sfrj.control.PRESETS), module:NAME of your own (only "
                 "when named with --controller on the command line; an installed sfrj.controllers "
-                "entry point's name is accepted by sfrj too, docs/own-controller.md)",
+                "entry point's name is accepted by sfrj too, docs/own-controller.md), or a "
+                "controller file FILE.toml (numbers, written by sfrj tune, docs/tuning.md §4)",
                 role="program"))),
         "equilibrium": (Literal[S.EQUILIBRIA], Field(top["equilibrium"], **_meta(  # type: ignore[valid-type]
             "the shipped (or a user's) table, or direct Cantera", role="program"))),

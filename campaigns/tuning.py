@@ -48,6 +48,7 @@ import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -68,6 +69,9 @@ TERMS = ("iae", "band", "limit", "tail")
 TAIL_SHARE = 0.1
 DEFAULT_OBJECTIVE = {"iae": 1.0}
 METHODS = ("gradient", "cmaes", "tpe")
+#: the gradient method's per-case clipping: each case's gradient at most this many times the
+#: median case's (forward mode; docs/tuning.md §5)
+CLIP = 10.0
 #: forward-mode gradients up to this many parameters (one tangent each), reverse mode above
 FORWARD_MAX = 4
 #: the smoothing of the objective's terms (module docstring)
@@ -131,6 +135,9 @@ def parameters(controller: str, names=None, bounds: dict | None = None) -> list[
                                             if k in CASE_TUNABLE and k != "sigma_v"]
     if not names:
         raise BadInput("--params", "", f"a tunable parameter of {controller} (it has none)")
+    for name in bounds or {}:
+        if name not in names:  # a box for a parameter not tuned would do nothing
+            raise BadInput("--bounds", name, "a parameter that is tuned: " + ", ".join(names))
     out = []
     for name in names:
         if name not in avail:
@@ -153,7 +160,7 @@ def parameters(controller: str, names=None, bounds: dict | None = None) -> list[
 
 def parse_objective(text: str | None) -> dict[str, float]:
     """``"iae=1,band=0.5"`` -> weights (``None``: :data:`DEFAULT_OBJECTIVE`); each term of
-    :data:`TERMS` at most once, weights >= 0, at least one > 0."""
+    :data:`TERMS` at most once, each weight > 0 (a bare term: 1)."""
     if not text:
         return dict(DEFAULT_OBJECTIVE)
     out = {}
@@ -167,11 +174,10 @@ def parse_objective(text: str | None) -> dict[str, float]:
             weight = float(w) if w.strip() else 1.0
         except ValueError:
             raise BadInput("--objective", item, "a weight that is a number >= 0") from None
-        if not weight >= 0.0 or name in out:
-            raise BadInput("--objective", item, "each term once, with a weight >= 0")
+        if not weight > 0.0 or not math.isfinite(weight) or name in out:
+            # a zero weight would be an input that does nothing: leave the term out instead
+            raise BadInput("--objective", item, "each term once, with a finite weight > 0")
         out[name] = weight
-    if not any(v > 0 for v in out.values()):
-        raise BadInput("--objective", text, "at least one weight > 0")
     return out
 
 
@@ -271,13 +277,118 @@ def objective_terms(hist, window_mask, dt: float, tol: float):
     return {"iae": iae, "band": band, "limit": limit}
 
 
+class _Static(NamedTuple):
+    """What shapes the objective's program (hashable: ``jit``'s static argument); the batch's
+    data are arguments, so a training and a held-out batch of one size share the program."""
+
+    cfg: object  # loop.LoopConfig
+    params: tuple  # Param, ...
+    weights: tuple  # (term, weight), ...
+    dt: float
+    tol: float
+    n_tail: int
+
+
+def _objective(z, data, st: _Static):
+    """``(total, terms)`` of unit coordinates ``z`` on the batch ``data = (ci, eq, mask,
+    weight)``."""
+    import jax.numpy as jnp
+
+    q, per = _per_case(z, data, st)
+    return jnp.sum(q), per
+
+
+def _per_case(z, data, st: _Static):
+    """``(q, terms)``: each case's share q_c of the objective (the total is their sum; the
+    tail's share is the case's own ``iae`` over the tail's size where the case is among the
+    worst) and the terms."""
+    import jax
+    import jax.numpy as jnp
+
+    from sfrj import loop
+
+    ci, eq, mask, weight = data
+    m = ci.command.shape[0]
+    opts = dict(ci.options or {})
+    leaves = {}
+    for i, p in enumerate(st.params):
+        x = jnp.full((m,), p.from_unit(z[i], jnp))
+        (opts if p.where == "option" else leaves)[p.name] = x
+    c = dataclasses.replace(ci, options=opts or None, **leaves)
+    hist, _ = loop.simulate(c, st.cfg, eq)
+    terms = objective_terms(hist, mask, st.dt, st.tol)
+    per = {k: jnp.sum(weight * v) for k, v in terms.items()}
+    worst, idx = jax.lax.top_k(jnp.where(weight > 0, terms["iae"], -1.0), st.n_tail)
+    per["tail"] = jnp.mean(worst)
+    in_tail = jnp.zeros_like(weight).at[idx].set(1.0 / st.n_tail)
+    q = jnp.zeros_like(weight)
+    for k, w in st.weights:
+        if w:
+            q = q + w * (in_tail if k == "tail" else weight) * terms[
+                "iae" if k == "tail" else k]
+    return q, per
+
+
+def _jitted():
+    """The module's compiled functions (made on first use: importing this module imports no
+    JAX)."""
+    global _FUNCS
+    if _FUNCS is None:
+        import jax
+        import jax.numpy as jnp
+
+        def forward(z, data, st, clip):
+            # the value and terms from the jvp's own primal (unbatched under vmap): the loop
+            # runs once for the primal and once per tangent, not a second time for the value
+            def jvp(t):
+                return jax.jvp(lambda x: _per_case(x, data, st), (z,), (t,), has_aux=True)
+            q, dq, per = jax.vmap(jvp, out_axes=(None, 0, None))(jnp.eye(z.shape[0]))
+            g, n_clipped = _clipped_sum(dq, clip)
+            return jnp.sum(q), per, g, n_clipped
+
+        def reverse(z, data, st, clip):
+            # per-case clipping needs per-case gradients, which reverse mode does not give
+            (v, per), g = jax.value_and_grad(_objective, has_aux=True)(z, data, st)
+            return v, per, g, jnp.asarray(0)
+
+        _FUNCS = {"value": jax.jit(_objective, static_argnums=2),
+                  "forward": jax.jit(forward, static_argnums=2),
+                  "reverse": jax.jit(reverse, static_argnums=2)}
+    return _FUNCS
+
+
+_FUNCS = None
+
+
+def _clipped_sum(dq, clip):
+    """The gradient sum_c g_c of per-case gradients ``dq`` [n_params, n_cases], each case's
+    vector clipped to ``clip`` times the median norm of the cases that move (per-sample
+    clipping; non-finite ones dropped; ``clip`` <= 0: the exact sum). Returns ``(g, n_clipped)``.
+
+    Why: a case whose closed loop cycles between the travel limits (a limit cycle) has a
+    sensitivity that grows exponentially with the horizon (measured on the joint ensemble:
+    gradient norms ~1e24 in unit coordinates from a few such cases); the exact sum is then
+    a few cases' noise, and Adam, which normalizes the step, follows its sign."""
+    import jax.numpy as jnp
+
+    norm = jnp.sqrt(jnp.sum(dq * dq, axis=0))
+    finite = jnp.isfinite(norm)
+    moving = finite & (norm > 0)
+    med = jnp.nanmedian(jnp.where(moving, norm, jnp.nan))
+    cap = jnp.where(jnp.isfinite(med), clip * med, jnp.inf)
+    scale = jnp.where(finite, jnp.minimum(1.0, cap / jnp.where(norm > 0, norm, 1.0)), 0.0)
+    scale = jnp.where(clip > 0, jnp.where(finite, scale, 0.0), 1.0)
+    g = jnp.sum(jnp.where(finite | (clip <= 0), dq, 0.0) * scale, axis=1)
+    return g, jnp.sum((scale < 1.0) & moving)
+
+
 class Problem:
     """A tuning problem: the training batch of ``spec`` for ``controller``, the parameters and
     the objective's weights; :meth:`value` and :meth:`value_and_grad` of the unit coordinates
-    (each one compiled program, reused by every call)."""
+    (each one compiled program per batch shape, reused by every call and every problem of that
+    shape)."""
 
     def __init__(self, spec: dict, controller: str, params: list[Param], weights: dict):
-        import jax
         import jax.numpy as jnp
 
         from sfrj import loop
@@ -304,34 +415,21 @@ class Problem:
         self.n_cases, self.n_feasible = n, int(feas.sum())
         if self.n_feasible == 0:
             raise BadInput("cases", n, "training draws with at least one feasible case")
-        weight = jnp.asarray(weight / weight.sum())
-        n_tail = max(1, math.ceil(TAIL_SHARE * self.n_feasible))
         conv = spec["convergence"]
         mask = jnp.asarray(_windows(padded, int(spec["steps"]), int(conv["window"])))
-        dt, tol = float(spec["dt_s"]), float(conv["tol"])
-        m = len(rows)
-
-        def run(z):
-            opts = dict(ci.options or {})
-            leaves = {}
-            for i, p in enumerate(params):
-                x = jnp.full((m,), p.from_unit(z[i], jnp))
-                (opts if p.where == "option" else leaves)[p.name] = x
-            c = dataclasses.replace(ci, options=opts or None, **leaves)
-            hist, _ = loop.simulate(c, cfg, eq)
-            terms = objective_terms(hist, mask, dt, tol)
-            per = {k: jnp.sum(weight * v) for k, v in terms.items()}
-            worst = jax.lax.top_k(jnp.where(weight > 0, terms["iae"], -1.0), n_tail)[0]
-            per["tail"] = jnp.mean(worst)
-            total = sum(w * per[k] for k, w in weights.items() if w)
-            return total, per
-
-        self._run = run
-        self.value = jax.jit(run)
+        self._data = (ci, eq, mask, jnp.asarray(weight / weight.sum()))
+        self._static = _Static(cfg, tuple(params), tuple(sorted(weights.items())),
+                               float(spec["dt_s"]), float(conv["tol"]),
+                               max(1, math.ceil(TAIL_SHARE * self.n_feasible)))
         self.n_params = len(params)
         self.z0 = np.array([p.to_unit(self.initial(p)) for p in params], float)
         self.mode = "forward" if self.n_params <= FORWARD_MAX else "reverse"
-        self._grad = None
+
+    def value(self, z):
+        """``(objective, terms)`` at unit coordinates ``z``."""
+        import jax.numpy as jnp
+
+        return _jitted()["value"](jnp.asarray(z, jnp.float64), self._data, self._static)
 
     def initial(self, p: Param) -> float:
         """The parameter's value before tuning: the config's field, or the spec's per-case value
@@ -347,43 +445,22 @@ class Problem:
         """Natural values of unit coordinates ``z``."""
         return {p.name: float(p.from_unit(float(z[i]))) for i, p in enumerate(self.params)}
 
-    def value_and_grad(self, z):
-        """``(objective, terms, gradient in unit coordinates)``, compiled once per mode."""
+    def value_and_grad(self, z, clip: float = 0.0):
+        """``(objective, terms, gradient in unit coordinates, cases clipped)`` in :attr:`mode`
+        (a reverse mode that meets a ``lax.while_loop`` turns to forward). ``clip`` > 0: each
+        case's gradient clipped to that many times the median case's (forward mode only;
+        :func:`_clipped_sum`); 0: the exact gradient."""
         import jax.numpy as jnp
 
-        if self._grad is None:
-            self._grad = self._make_grad(self.mode)
         z = jnp.asarray(z, jnp.float64)
+        c = jnp.asarray(float(clip))
         try:
-            return self._grad(z)
+            return _jitted()[self.mode](z, self._data, self._static, c)
         except Exception as exc:  # reverse mode through a while_loop: forward instead
             if self.mode != "reverse" or "while_loop" not in str(exc):
                 raise
             self.mode = "forward"
-            self._grad = self._make_grad("forward")
-            return self._grad(z)
-
-    def _make_grad(self, mode: str):
-        import jax
-        import jax.numpy as jnp
-
-        run = self._run
-        if mode == "reverse":
-            vg = jax.value_and_grad(run, has_aux=True)
-
-            def f(z):
-                (v, per), g = vg(z)
-                return v, per, g
-            return jax.jit(f)
-
-        eye = jnp.eye(self.n_params)
-
-        def f(z):
-            def jvp(t):
-                return jax.jvp(lambda x: run(x)[0], (z,), (t,))[1]
-            v, per = run(z)
-            return v, per, jax.vmap(jvp)(eye)
-        return jax.jit(f)
+            return _jitted()["forward"](z, self._data, self._static, c)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -399,7 +476,8 @@ def _record(rows, method, it, evals, t0, v, per, z, prob, extra=None):
     rows.append(row)
 
 
-def run_gradient(prob: Problem, iterations: int, lr: float = 0.05) -> tuple[np.ndarray, list]:
+def run_gradient(prob: Problem, iterations: int, lr: float = 0.05,
+                 clip: float = 0.0) -> tuple[np.ndarray, list]:
     """Adam (optax) on the unit coordinates, projected onto [0, 1]; returns the best point seen
     and the history rows (one per gradient evaluation; ``evaluations`` counts forward-batch
     equivalents: 1 + the parameter count in forward mode, 3 in reverse mode, say so)."""
@@ -413,12 +491,13 @@ def run_gradient(prob: Problem, iterations: int, lr: float = 0.05) -> tuple[np.n
     t0 = time.perf_counter()
     evals = 0
     for it in range(iterations):
-        v, per, g = prob.value_and_grad(z)
+        v, per, g, n_clipped = prob.value_and_grad(z, clip)
         v = float(v)
         evals += 1
         g = jnp.where(jnp.isfinite(g), g, 0.0)
         _record(rows, "gradient", it, evals, t0, v, per, np.asarray(z), prob,
-                {"grad_norm": float(jnp.linalg.norm(g)), "mode": prob.mode})
+                {"grad_norm": float(jnp.linalg.norm(g)), "mode": prob.mode,
+                 "cases_clipped": int(n_clipped)})
         if v < best_v:
             best, best_v = np.asarray(z), v
         upd, state = opt.update(g, state, z)
@@ -574,7 +653,7 @@ def load_controller_file(path, field: str = "--controller") -> tuple[str, dict]:
 
 def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=None,
          methods=("gradient",), iterations: int = 50, holdout_seed: int | None = None,
-         holdout_cases: int | None = None, lr: float = 0.05, out=None,
+         holdout_cases: int | None = None, lr: float = 0.05, clip: float = CLIP, out=None,
          progress=None) -> dict:
     """Tune ``controller`` over the draws of the resolved ``spec`` (module docstring).
 
@@ -591,6 +670,8 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     methods : names of :data:`METHODS`
     iterations : gradient steps, and the trials of each Optuna method
     holdout_seed, holdout_cases : the held-out draws (default: seed + 1, the same count)
+    lr, clip : the gradient method's Adam step (unit box) and per-case clipping factor
+        (:func:`_clipped_sum`; 0: the exact gradient)
     out : results folder: ``<method>.toml`` (a controller file), ``history.parquet``,
         ``summary.json``, ``tune.png`` (written atomically)
 
@@ -634,7 +715,7 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     for method in methods:
         t = time.perf_counter()
         if method == "gradient":
-            best, r = run_gradient(prob, iterations, lr)
+            best, r = run_gradient(prob, iterations, lr, clip)
         elif method == "cmaes":
             best, r = run_cmaes(prob, iterations)
         else:
@@ -662,7 +743,8 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
         "initial": initial, "training": {"seed": int(spec["seed"]), "cases": prob.n_cases,
                                          "feasible": prob.n_feasible},
         "holdout": {"seed": held["seed"], "cases": held["cases"], "initial": truth["initial"]},
-        "gradient_mode": prob.mode, "iterations": iterations,
+        "gradient_mode": prob.mode, "gradient_clip": clip if "gradient" in methods else None,
+        "iterations": iterations,
         "timing_s": {"setup": t_setup, "first_forward": t_first, "forward": t_forward},
         "methods": results,
     }

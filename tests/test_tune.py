@@ -10,6 +10,8 @@ in-process tests, so the objective's forward program and its two gradient progra
   O(h^2 f''') with h = 1e-4 of the unit box, and round-off of ~1e-16 / h: 1e-5 relative covers
   both with a margin (measured: ~1e-7);
 - forward and reverse mode agree to 1e-9 relative (the same derivative, summed in another order);
+  the per-case clipping (docs/tuning.md §5) is the exact sum where no case exceeds its cap, and
+  shrinks the gradient where some do;
 - gradient descent (optax Adam) and CMA-ES reach the same optimum of this 2-parameter problem:
   the same objective within 1 % and the same integral gain within 3 %; the proportional gain
   is weak there (both put it in the small half of its box, where it moves the objective by a
@@ -45,7 +47,7 @@ def problem():
 
 def test_gradient_matches_central_differences(problem):
     z = problem.z0
-    v, _, g = problem.value_and_grad(z)
+    v, _, g, _ = problem.value_and_grad(z)
     assert problem.mode == "forward"
     h = 1e-4
     for i in range(problem.n_params):
@@ -58,17 +60,28 @@ def test_gradient_matches_central_differences(problem):
 
 def test_reverse_mode_agrees_with_forward(problem):
     z = np.asarray(problem.z0) + 0.05
-    _, _, g_fwd = problem.value_and_grad(z)
-    problem.mode, problem._grad = "reverse", None
+    _, _, g_fwd, _ = problem.value_and_grad(z)
+    problem.mode = "reverse"
     try:
-        _, _, g_rev = problem.value_and_grad(z)
+        _, _, g_rev, _ = problem.value_and_grad(z)
     finally:
-        problem.mode, problem._grad = "forward", None
+        problem.mode = "forward"
     np.testing.assert_allclose(np.asarray(g_rev), np.asarray(g_fwd), rtol=1e-9)
 
 
+def test_per_case_clipping(problem):
+    z = problem.z0
+    _, _, exact, n0 = problem.value_and_grad(z, 0.0)
+    _, _, loose, n_loose = problem.value_and_grad(z, 1e6)      # no case near 1e6 x the median
+    assert int(n0) == 0 and int(n_loose) == 0
+    np.testing.assert_allclose(np.asarray(loose), np.asarray(exact), rtol=1e-12)
+    _, _, tight, n_tight = problem.value_and_grad(z, 1.0)      # at the median: the upper half
+    assert 1 <= int(n_tight) <= problem.n_cases
+    assert np.linalg.norm(np.asarray(tight)) < np.linalg.norm(np.asarray(exact))
+
+
 def test_gradient_and_cmaes_reach_the_same_optimum(problem):
-    zg, rows_g = tune.run_gradient(problem, 60, lr=0.05)
+    zg, rows_g = tune.run_gradient(problem, 60, lr=0.05, clip=tune.CLIP)
     zc, rows_c = tune.run_cmaes(problem, 60)
     vg, vc = float(problem.value(zg)[0]), float(problem.value(zc)[0])
     v0 = float(problem.value(problem.z0)[0])
@@ -109,7 +122,9 @@ def test_parameters_and_objective_refusals():
     with pytest.raises(BadInput, match="--objective"):
         tune.parse_objective("iae=1,speed=2")
     with pytest.raises(BadInput, match="--objective"):
-        tune.parse_objective("iae=0")
+        tune.parse_objective("iae=1,band=0")              # a zero weight would do nothing
+    with pytest.raises(BadInput, match="--bounds"):
+        tune.parameters("pi-raw", ["kp"], {"ki": (-1.0, -0.1)})   # a box for a parameter not tuned
     assert tune.parse_objective("iae,tail=0.5") == {"iae": 1.0, "tail": 0.5}
 
 

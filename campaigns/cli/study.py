@@ -25,12 +25,13 @@ def _adaptation(args) -> int:
                        "in this process)")
     from .campaign import load_controller_flag
 
+    names = []
     for c in _list(args.controllers or ""):
-        if ":" in c:  # a user controller named here (docs/own-controller.md)
-            load_controller_flag(c)
+        # a user controller (docs/own-controller.md) or a controller file without [params]
+        # (docs/tuning.md §4) named here
+        names.append(load_controller_flag(c) if ":" in c or c.endswith(".toml") else c)
     t0 = time.perf_counter()
-    s = run_study(args.out, controllers=_list(args.controllers) if args.controllers
-                  else DEFAULT_CONTROLLERS,
+    s = run_study(args.out, controllers=names or DEFAULT_CONTROLLERS,
                   effects=_list(args.effects) if args.effects else None, draws=args.draws,
                   steps=args.steps, seed=args.seed, backend=args.backend, jobs=args.jobs,
                   progress=not args.no_progress, pi_family=not args.no_pi_family)

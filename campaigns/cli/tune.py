@@ -30,7 +30,7 @@ def _tune(args) -> int:
     from ..errors import BadInput
     from ..spec import load as load_spec
     from ..spec import parse_set
-    from ..tuning import tune
+    from ..tuning import CLIP, tune
     from ._output import emit_json
 
     overrides = dict(parse_set(item) for item in args.set or [])
@@ -45,17 +45,18 @@ def _tune(args) -> int:
     spec = load_spec(args.spec, overrides)
     bounds = _bounds(args.bounds)
     params = _list(args.params)
-    for name in bounds:
-        if params is not None and name not in params:
-            raise BadInput("--bounds", name, "a parameter named in --params")
-    if args.lr is not None and "gradient" not in (_list(args.method) or []):
-        raise BadInput("--lr", args.lr, "only with --method gradient")
+    for flag, v in (("--lr", args.lr), ("--clip", args.clip)):
+        if v is not None and "gradient" not in (_list(args.method) or []):
+            raise BadInput(flag, v, "only with --method gradient")
     if args.lr is not None and not args.lr > 0:
         raise BadInput("--lr", args.lr, "a number > 0")
+    if args.clip is not None and not args.clip >= 0:
+        raise BadInput("--clip", args.clip, "a number >= 0 (0: the exact gradient)")
     s = tune(spec, controller, params=params, bounds=bounds, objective=args.objective,
              methods=tuple(_list(args.method) or ()), iterations=args.iterations,
              holdout_seed=args.holdout_seed, holdout_cases=args.holdout_cases,
-             lr=0.05 if args.lr is None else args.lr, out=args.out,
+             lr=0.05 if args.lr is None else args.lr,
+             clip=CLIP if args.clip is None else args.clip, out=args.out,
              progress=None if args.json else (lambda m: print(m, flush=True)))
     if args.json:
         emit_json({**s, "out": str(args.out)})
@@ -101,6 +102,9 @@ def register(sub) -> None:
                    help="gradient steps and Optuna trials per method (default 50)")
     p.add_argument("--lr", type=float, default=None,
                    help="the gradient method's Adam step in unit coordinates (default 0.05)")
+    p.add_argument("--clip", type=float, default=None,
+                   help="the gradient method's per-case clipping, times the median case's "
+                        "gradient norm (default 10; 0: the exact gradient; docs/tuning.md §5)")
     p.add_argument("--cases", type=int, default=None, help="training draws (the spec's cases)")
     p.add_argument("--seed", type=int, default=None, help="training seed (the spec's seed)")
     p.add_argument("--holdout-seed", type=int, default=None,
