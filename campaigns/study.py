@@ -367,6 +367,15 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
 
     shapes = "osD^vPX*<>ph"
     seen: dict = {}
+    points = [(p["nominal_settle_step"], y(p)) for p in es["adaptive_points"]
+              if p["nominal_settle_step"] is not None]
+    if points:
+        # the markers below are drawn through an offset transform, which matplotlib leaves
+        # out of the data limits: without this a controller beyond the family's range (a
+        # tuned gain, docs/tuning.md) would fall outside the axes
+        ax.update_datalim(points)
+        ax.autoscale_view()
+    ax.margins(0.06)
     for i, p in enumerate(es["adaptive_points"]):
         if p["nominal_settle_step"] is None:
             continue
@@ -377,6 +386,7 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
         ax.plot(*at, shapes[i % len(shapes)], ms=8, mfc="none" if k else None, mew=1.5,
                 transform=shift, label=p["controller"])
     ax.set_yticks(range(-1, len(values)), ["fails"] + [f"{v:g}" for v in values])
+    ax.set_ylim(-1.5, len(values) - 0.5)
     unit = es["unit"]
     ax.set(xlabel=f"median settle step without the effect ({es['key']} = {es['nominal']:g})",
            ylabel="largest magnitude held at 95 %" + (f" [{unit}]" if unit else ""),

@@ -688,8 +688,9 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     weights = parse_objective(objective) if not isinstance(objective, dict) else objective
     plist = parameters(controller, params, bounds)
     bad = [m for m in methods if m not in METHODS]
-    if bad or not methods:
-        raise BadInput("--method", ",".join(bad), "one or more of " + ", ".join(METHODS))
+    if bad or not methods or len(set(methods)) != len(methods):
+        raise BadInput("--method", ",".join(bad or methods), "one or more of "
+                       + ", ".join(METHODS) + ", each once")
     if iterations < 1:
         raise BadInput("--iterations", iterations, "an integer >= 1")
     held = dict(spec, seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
