@@ -15,8 +15,8 @@ what the study reports, weighted over the feasible training cases:
 ``limit``  the share of steps with u within 2 % of the cowl travel's ends (sigmoid of width
            1 %): time at the travel limit;
 ``tail``   the mean ``iae`` of the worst 10 % of the feasible training cases (CVaR at 0.9,
-           ``lax.top_k``): a mean alone rewards a gain at the stability edge of the steepest
-           draws (docs/tuning.md §5).
+           ``lax.top_k``): a mean alone rewards a gain at the stability edge of the hardest
+           draws (docs/results.md §6).
 
 Methods, each on the same objective and the same unit box (every parameter mapped to [0, 1]
 by its scale: linear, log of the magnitude, or log of 1 - x for a forgetting factor):
@@ -26,7 +26,9 @@ by its scale: linear, log of the magnitude, or log of 1 - x for a forgetting fac
               per parameter, ``jax.jvp`` under ``vmap``) for up to :data:`FORWARD_MAX`
               parameters, else reverse mode (``jax.value_and_grad``); a controller whose gain
               design is a ``lax.while_loop`` (DMAC's Hewer/SDA fallback) has no reverse mode, and
-              is differentiated forward whatever the count.
+              is differentiated forward whatever the count. In forward mode each case's
+              gradient is clipped to :data:`CLIP` times the median case's (:func:`_clipped_sum`:
+              limit-cycling cases have exploding sensitivities; docs/tuning.md §5).
 ``cmaes``     CMA-ES (the ``cmaes`` library that Optuna's CmaEsSampler wraps, by ask/tell:
               Optuna 4.9 deprecated the sampler's start point and step), started at the
               initial point with step 0.2 of the box;
