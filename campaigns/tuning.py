@@ -201,7 +201,9 @@ def _case_table(spec: dict):
 def evaluate(spec: dict, controller: str, values: dict | None = None, params=()) -> dict:
     """The true metrics of ``controller`` with ``values`` (name -> number of ``params``) on
     every case of ``spec``, by the campaign engine and its analysis: ``{"cases", "feasible",
-    "converged", "rate", "rate_ci95", "settle_step_median", "iae_rel_s_median"}`` and the
+    "converged", "rate", "rate_ci95", "settle_step_median", "segment_settle_step_median",
+    "iae_rel_s_median"}`` (the medians over the converged feasible cases, and their segments;
+    the IAE's over the feasible ones) and the
     per-case table under ``"table"``."""
     from . import engine
     from .analysis import wilson
@@ -225,10 +227,12 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
     conv = cases["converged"].to_numpy(bool) & feas
     k, n = int(conv.sum()), int(feas.sum())
     settle = cases.loc[conv, "settle_step"]
+    seg = [int(x) for steps in cases.loc[conv, "segment_settle_steps"] for x in steps]
     iae = cases.loc[feas, "iae_rel_s"]
     return {"cases": len(cases), "feasible": n, "converged": k,
             "rate": k / n if n else math.nan, "rate_ci95": list(wilson(k, n)) if n else None,
             "settle_step_median": float(settle.median()) if len(settle) else math.nan,
+            "segment_settle_step_median": float(np.median(seg)) if seg else math.nan,
             "iae_rel_s_median": float(iae.median()) if len(iae) else math.nan,
             "table": cases}
 
@@ -384,6 +388,15 @@ def _clipped_sum(dq, clip):
     return g, jnp.sum((scale < 1.0) & moving)
 
 
+def _point(z):
+    """The unit coordinates as a fresh host-made array: a point that came out of a gradient is
+    replicated over the loop's devices (its sharding), and ``jit`` would compile the objective
+    again for that placement (measured: 16-21 s a time, once per run, inside the budget)."""
+    import jax.numpy as jnp
+
+    return jnp.asarray(np.asarray(z, np.float64))
+
+
 class Problem:
     """A tuning problem: the training batch of ``spec`` for ``controller``, the parameters and
     the objective's weights; :meth:`value` and :meth:`value_and_grad` of the unit coordinates
@@ -429,9 +442,7 @@ class Problem:
 
     def value(self, z):
         """``(objective, terms)`` at unit coordinates ``z``."""
-        import jax.numpy as jnp
-
-        return _jitted()["value"](jnp.asarray(z, jnp.float64), self._data, self._static)
+        return _jitted()["value"](_point(z), self._data, self._static)
 
     def initial(self, p: Param) -> float:
         """The parameter's value before tuning: the config's field, or the spec's per-case value
@@ -454,7 +465,7 @@ class Problem:
         :func:`_clipped_sum`); 0: the exact gradient."""
         import jax.numpy as jnp
 
-        z = jnp.asarray(z, jnp.float64)
+        z = _point(z)
         c = jnp.asarray(float(clip))
         try:
             return _jitted()[self.mode](z, self._data, self._static, c)
@@ -478,11 +489,16 @@ def _record(rows, method, it, evals, t0, v, per, z, prob, extra=None):
     rows.append(row)
 
 
+def _over(t0: float, budget_s: float | None) -> bool:
+    """Whether a method started at ``t0`` has spent its wall-time budget (None: no budget)."""
+    return budget_s is not None and time.perf_counter() - t0 >= budget_s
+
+
 def run_gradient(prob: Problem, iterations: int, lr: float = 0.05,
-                 clip: float = 0.0) -> tuple[np.ndarray, list]:
+                 clip: float = 0.0, budget_s: float | None = None) -> tuple[np.ndarray, list]:
     """Adam (optax) on the unit coordinates, projected onto [0, 1]; returns the best point seen
-    and the history rows (one per gradient evaluation; ``evaluations`` counts forward-batch
-    equivalents: 1 + the parameter count in forward mode, 3 in reverse mode, say so)."""
+    and the history rows (one per gradient evaluation). At most ``iterations`` steps, and none
+    started after ``budget_s`` seconds of wall time (the first always runs)."""
     import jax.numpy as jnp
     import optax
 
@@ -493,6 +509,8 @@ def run_gradient(prob: Problem, iterations: int, lr: float = 0.05,
     t0 = time.perf_counter()
     evals = 0
     for it in range(iterations):
+        if it and _over(t0, budget_s):
+            break
         v, per, g, n_clipped = prob.value_and_grad(z, clip)
         v = float(v)
         evals += 1
@@ -507,11 +525,13 @@ def run_gradient(prob: Problem, iterations: int, lr: float = 0.05,
     return best, rows
 
 
-def run_cmaes(prob: Problem, iterations: int, seed: int = 0, sigma0: float = 0.2):
+def run_cmaes(prob: Problem, iterations: int, seed: int = 0, sigma0: float = 0.2,
+              budget_s: float | None = None):
     """CMA-ES (the ``cmaes`` library, the implementation Optuna's CmaEsSampler wraps; Optuna
     4.9 deprecated that sampler's ``x0`` and ``sigma0``, so it is driven here by ask/tell)
     started at the initial point with step ``sigma0`` in the unit box, ``iterations``
-    evaluations (the last generation cut at the budget)."""
+    evaluations (the last generation cut at the budget), none started after ``budget_s``
+    seconds."""
     from cmaes import CMA
 
     n = prob.n_params
@@ -532,16 +552,18 @@ def run_cmaes(prob: Problem, iterations: int, seed: int = 0, sigma0: float = 0.2
             told.append((z, v if math.isfinite(v) else 1e30))
             if v < best_v:
                 best, best_v = z, v
-            if evals >= iterations:
+            if evals >= iterations or _over(t0, budget_s):
                 break
+        if _over(t0, budget_s):
+            break
         if len(told) == opt.population_size:
             opt.tell(told)
     return best, rows
 
 
-def run_tpe(prob: Problem, iterations: int, seed: int = 0):
+def run_tpe(prob: Problem, iterations: int, seed: int = 0, budget_s: float | None = None):
     """Optuna's TPE sampler on the unit box, the initial point its first trial, ``iterations``
-    trials."""
+    trials (none started after ``budget_s`` seconds: Optuna's ``timeout``)."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -558,7 +580,10 @@ def run_tpe(prob: Problem, iterations: int, seed: int = 0):
         _record(rows, "tpe", trial.number, trial.number + 1, t0, v, per, z, prob)
         return v if math.isfinite(v) else 1e30
 
-    study.optimize(obj, n_trials=iterations)
+    study.optimize(obj, n_trials=1)  # the first trial always runs (Optuna's timeout may not)
+    left = None if budget_s is None else budget_s - (time.perf_counter() - t0)
+    if iterations > 1 and (left is None or left > 0):
+        study.optimize(obj, n_trials=iterations - 1, timeout=left)
     best = np.array([study.best_params[n] for n in names])
     return best, rows
 
@@ -655,8 +680,8 @@ def load_controller_file(path, field: str = "--controller") -> tuple[str, dict]:
 
 def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=None,
          methods=("gradient",), iterations: int = 50, holdout_seed: int | None = None,
-         holdout_cases: int | None = None, lr: float = 0.05, clip: float = CLIP, out=None,
-         progress=None) -> dict:
+         holdout_cases: int | None = None, lr: float = 0.05, clip: float | None = None, out=None,
+         progress=None, budget_s: float | None = None) -> dict:
     """Tune ``controller`` over the draws of the resolved ``spec`` (module docstring).
 
     Parameters
@@ -673,9 +698,13 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     iterations : gradient steps, and the trials of each Optuna method
     holdout_seed, holdout_cases : the held-out draws (default: seed + 1, the same count)
     lr, clip : the gradient method's Adam step (unit box) and per-case clipping factor
-        (:func:`_clipped_sum`; 0: the exact gradient)
+        (:func:`_clipped_sum`; 0: the exact gradient; None: :data:`CLIP` in forward mode).
+        Reverse mode (more than :data:`FORWARD_MAX` parameters) gives the exact gradient only:
+        a ``clip`` > 0 there is refused
     out : results folder: ``<method>.toml`` (a controller file), ``history.parquet``,
         ``summary.json``, ``tune.png`` (written atomically)
+    budget_s : each method's wall-time budget [s] (None: ``iterations`` alone); a method
+        stops at whichever comes first, so methods compare at equal wall time
 
     Returns
     -------
@@ -695,6 +724,8 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
                        + ", ".join(METHODS) + ", each once")
     if iterations < 1:
         raise BadInput("--iterations", iterations, "an integer >= 1")
+    if budget_s is not None and not (math.isfinite(budget_s) and budget_s > 0):
+        raise BadInput("--budget-s", budget_s, "a number of seconds > 0")
     held = dict(spec, seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
                 cases=int(holdout_cases or spec["cases"]))
     if held["seed"] == spec["seed"]:
@@ -702,8 +733,13 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
                        f"seed {spec['seed']}")
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
+    if len(plist) > FORWARD_MAX and clip and "gradient" in methods:
+        raise BadInput("--clip", clip, f"0 or left out with {len(plist)} parameters (reverse "
+                       f"mode, more than {FORWARD_MAX}: no per-case gradients to clip)")
     prob = Problem(spec, controller, plist, weights)
     t_setup = time.perf_counter() - t0
+    if clip is None:
+        clip = CLIP if prob.mode == "forward" else 0.0
     say(f"training: {prob.n_cases} draws ({prob.n_feasible} feasible), {len(plist)} "
         f"parameters, setup {t_setup:.1f} s")
     results, rows = {}, []
@@ -715,14 +751,21 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     t = time.perf_counter()
     float(prob.value(prob.z0)[0])
     t_forward = time.perf_counter() - t
+    t_grad = None
+    if budget_s is not None and "gradient" in methods:
+        # at equal wall time the methods start warm: the forward program is compiled above
+        # (the initial objective), the gradient's here, neither inside a budget
+        t = time.perf_counter()
+        float(prob.value_and_grad(prob.z0, clip)[0])
+        t_grad = time.perf_counter() - t
     for method in methods:
         t = time.perf_counter()
         if method == "gradient":
-            best, r = run_gradient(prob, iterations, lr, clip)
+            best, r = run_gradient(prob, iterations, lr, clip, budget_s=budget_s)
         elif method == "cmaes":
-            best, r = run_cmaes(prob, iterations)
+            best, r = run_cmaes(prob, iterations, budget_s=budget_s)
         else:
-            best, r = run_tpe(prob, iterations)
+            best, r = run_tpe(prob, iterations, budget_s=budget_s)
         wall = time.perf_counter() - t
         rows += r
         vals = prob.values(best)
@@ -747,8 +790,9 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
                                          "feasible": prob.n_feasible},
         "holdout": {"seed": held["seed"], "cases": held["cases"], "initial": truth["initial"]},
         "gradient_mode": prob.mode, "gradient_clip": clip if "gradient" in methods else None,
-        "iterations": iterations,
-        "timing_s": {"setup": t_setup, "first_forward": t_first, "forward": t_forward},
+        "iterations": iterations, "budget_s": budget_s,
+        "timing_s": {"setup": t_setup, "first_forward": t_first, "forward": t_forward,
+                     **({"first_gradient": t_grad} if t_grad is not None else {})},
         "methods": results,
     }
     if out is not None:
@@ -775,6 +819,7 @@ def _write(out: Path, summary: dict, rows: list, spec: dict, controller: str, pl
                 "holdout_seed": summary["holdout"]["seed"],
                 "objective": ",".join(f"{k}={v!r}" for k, v in summary["objective"].items()),
                 "method": method, "iterations": summary["iterations"],
+                **({"budget_s": summary["budget_s"]} if summary["budget_s"] else {}),
                 "train_objective": res["train_objective"],
                 "holdout_objective": res["holdout"]["objective"],
                 "holdout_rate": res["holdout"]["rate"]}

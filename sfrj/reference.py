@@ -12,8 +12,8 @@ excitation are inputs, shared with the batched loop (:func:`sfrj.loop.envelope_b
 
 Supported controllers: ``dmac`` configs (any options; ``gain`` is ignored, the gain is always
 SciPy's), ``pi``, the baselines of :mod:`sfrj.control.baselines` (``pi-raw``,
-``pi-normalized``, ``pi-scheduled``: their laws written out here, the schedule interpolated with
-``scipy.interpolate.RegularGridInterpolator`` on the config's grid, none of
+``pi-normalized``, ``pi-scheduled``, ``pi-table``: their laws written out here, the schedule and the
+table interpolated with ``scipy.interpolate.RegularGridInterpolator`` on the config's grid, none of
 :mod:`sfrj.control.baselines`'s code used) and ``dmac-incr`` configs (the incremental DMAC of
 docs/controller.md §13: the RLS on increments, one forgetting factor or one per parameter,
 written out here in NumPy; the gain of the increment model from SciPy as for ``dmac``; the
@@ -38,7 +38,7 @@ from .physics.params import R0_NOMINAL, R3_INITIAL, R3_MAX, U_MAX, U_MIN, U_SCAL
 
 _C = np.array([[0.0, 0.0, 1.0]])
 #: the kinds this loop knows
-KINDS = ("dmac", "pi", "pi-raw", "pi-normalized", "pi-scheduled")
+KINDS = ("dmac", "pi", "pi-raw", "pi-normalized", "pi-scheduled", "pi-table")
 
 
 class ReferenceRun(NamedTuple):
@@ -123,12 +123,28 @@ def reference_slope(altitude, mach, ccfg) -> float:
     return -float(np.exp(f([pt])[0]))
 
 
+def reference_table_gains(altitude, mach, ccfg) -> tuple[float, float]:
+    """``(kp, ki)`` [mm/N] of a ``pi-table`` config: SciPy's linear interpolation of each gain's
+    4 x 4 table (fields ``kp_IJ``, ``ki_IJ``), the point clipped into the grid."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    H, M = np.asarray(ccfg.altitudes_m, float), np.asarray(ccfg.machs, float)
+    pt = [np.clip(float(altitude), H[0], H[-1]), np.clip(float(mach), M[0], M[-1])]
+    out = []
+    for gain in ("kp", "ki"):
+        T = np.array([[getattr(ccfg, f"{gain}_{i}{j}") for j in range(M.size)]
+                      for i in range(H.size)], float)
+        out.append(float(RegularGridInterpolator((H, M), T)([pt])[0]))
+    return out[0], out[1]
+
+
 def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> ReferenceRun:
     """Run every case of the batch ``cases`` on its own, step by step (see the module)."""
     ccfg = cfg.controller
     if ccfg.kind not in (*KINDS, "dmac-incr"):
         raise ValueError("the reference loop knows 'dmac' and 'pi' (and 'pi-raw', "
-                         f"'pi-normalized', 'pi-scheduled', 'dmac-incr'), not {ccfg.kind!r}")
+                         "'pi-normalized', 'pi-scheduled', 'pi-table', 'dmac-incr'), not "
+                         f"{ccfg.kind!r}")
     solve = jax.jit(lambda pr, r0, r3, g: plant.solve(pr, r0, r3, eq, cfg.plant, guess=g,
                                                       n_iter=cfg.warm_iters))
     cold = jax.jit(lambda pr: plant.solve(pr, R0_NOMINAL, R3_INITIAL, eq, cfg.plant))
@@ -159,6 +175,9 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
             s_h = reference_slope(pr.altitude, pr.mach, ccfg)
             kp_s = ccfg.lp * ccfg.gain_scale / s_h
             ki_s = ccfg.li * ccfg.gain_scale / s_h
+        elif ccfg.kind == "pi-table":
+            kp_s, ki_s = (g * ccfg.gain_scale
+                          for g in reference_table_gains(pr.altitude, pr.mach, ccfg))
         incr = ccfg.kind == "dmac-incr"
         n_lin = N_XI * n_y + n_u  # the linear part of the regressor (N_XI + 1 without lags)
         n_reg = n_lin + int((dmac or incr) and ccfg.affine)
@@ -226,7 +245,7 @@ def simulate_reference(cases: loop.CaseInputs, cfg: loop.LoopConfig, eq) -> Refe
                 K_use = K if ccfg.timing == "paper" else K_old
                 u_raw = K_use[0, :N_XI] @ xi + K_use[0, N_XI] * q + noise[k]
                 kq = K_use[0, N_XI]
-            elif ccfg.kind == "pi-scheduled":  # integrates ki e (in mm)
+            elif ccfg.kind in ("pi-scheduled", "pi-table"):  # integrates ki e (in mm)
                 e = cmd[k] - y[2]
                 K_use = np.array([[0.0, 0.0, 0.0, ki_s]])
                 u_raw = kp_s * e + (q + ki_s * e) + noise[k]

@@ -16,7 +16,7 @@ from sfrj.reference import simulate_reference
 STEPS = 80
 
 
-@pytest.mark.parametrize("preset", ["dmac", "pi", "dmac-paper"])
+@pytest.mark.parametrize("preset", ["dmac", "pi", "dmac-paper", "pi-table"])
 def test_batched_loop_equals_the_reference_loop(table, cases, preset):
     cfg = loop.LoopConfig(n_steps=STEPS).with_controller(preset)
     fast, _ = loop.simulate(cases, cfg, table)

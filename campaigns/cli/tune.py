@@ -30,7 +30,7 @@ def _tune(args) -> int:
     from ..errors import BadInput
     from ..spec import load as load_spec
     from ..spec import parse_set
-    from ..tuning import CLIP, tune
+    from ..tuning import tune
     from ._output import emit_json
 
     overrides = dict(parse_set(item) for item in args.set or [])
@@ -56,7 +56,7 @@ def _tune(args) -> int:
              methods=tuple(_list(args.method) or ()), iterations=args.iterations,
              holdout_seed=args.holdout_seed, holdout_cases=args.holdout_cases,
              lr=0.05 if args.lr is None else args.lr,
-             clip=CLIP if args.clip is None else args.clip, out=args.out,
+             clip=args.clip, out=args.out, budget_s=args.budget_s,
              progress=None if args.json else (lambda m: print(m, flush=True)))
     if args.json:
         emit_json({**s, "out": str(args.out)})
@@ -100,11 +100,15 @@ def register(sub) -> None:
                    help="gradient (optax Adam), cmaes, tpe (Optuna); several: compared")
     p.add_argument("--iterations", type=int, default=50,
                    help="gradient steps and Optuna trials per method (default 50)")
+    p.add_argument("--budget-s", type=float, default=None, metavar="S",
+                   help="each method's wall-time budget in seconds (stops at this or "
+                        "--iterations, whichever first): methods compared at equal wall time")
     p.add_argument("--lr", type=float, default=None,
                    help="the gradient method's Adam step in unit coordinates (default 0.05)")
     p.add_argument("--clip", type=float, default=None,
                    help="the gradient method's per-case clipping, times the median case's "
-                        "gradient norm (default 10; 0: the exact gradient; docs/tuning.md §5)")
+                        "gradient norm (default 10 in forward mode, up to 4 parameters; 0: the "
+                        "exact gradient, the only one of reverse mode; docs/tuning.md §5)")
     p.add_argument("--cases", type=int, default=None, help="training draws (the spec's cases)")
     p.add_argument("--seed", type=int, default=None, help="training seed (the spec's seed)")
     p.add_argument("--holdout-seed", type=int, default=None,

@@ -46,7 +46,8 @@ REGISTRY: dict[str, Controller] = {dmac.Config.kind: dmac.CONTROLLER, pi.Config.
                                    dmac_incr.Config.kind: dmac_incr.CONTROLLER}
 REGISTRY.update({baselines.RawConfig.kind: baselines.RAW,
                  baselines.RelativeConfig.kind: baselines.RELATIVE,
-                 baselines.ScheduledConfig.kind: baselines.SCHEDULED})
+                 baselines.ScheduledConfig.kind: baselines.SCHEDULED,
+                 baselines.TableConfig.kind: baselines.TABLE})
 
 #: named controller configurations (``--controller NAME``)
 PRESETS: dict[str, ControllerConfig] = {
@@ -64,6 +65,9 @@ PRESETS: dict[str, ControllerConfig] = {
     "pi-raw": baselines.RawConfig(anti_windup=True),
     "pi-normalized": baselines.RelativeConfig(anti_windup=True),
     "pi-scheduled": baselines.ScheduledConfig(anti_windup=True),
+    # a 4 x 4 altitude x Mach table of kp, ki (32 numbers to tune), pi-scheduled's gains at
+    # its knots until tuned (sfrj.control.baselines; docs/tuning.md §7)
+    "pi-table": baselines.TableConfig(anti_windup=True),
     # incremental (velocity-form) DMAC: RLS on increments (no operating-point bias), the
     # known-sign guard, frozen scaling, the error state weighted 30 (docs/controller.md §13)
     "dmac-incr": dmac_incr.Config(error_weight=30.0),

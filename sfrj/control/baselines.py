@@ -13,6 +13,8 @@ kind               error e_k                 law
 ``pi-normalized``  (r_k - F_k) / r_k [-]     the same
 ``pi-scheduled``   r_k - F_k [N]             kp_k = lp / s(h_k, M_k), ki_k = li / s(h_k, M_k);
                                              u = kp_k e + (I + ki_k e) + v, I += ki_k e
+``pi-table``       r_k - F_k [N]             kp_k, ki_k bilinear in a 4 x 4 table of gains
+                                             over altitude x Mach; the law of pi-scheduled
 =================  ========================  ============================================
 
 F_k is the measured thrust (y[2]), u in the cowl's units (mm), every gain times ``gain_scale``,
@@ -20,13 +22,20 @@ u clipped to the cowl travel with conditional integration (``anti_windup``) as `
 dF/du [N/mm] is the model's local slope at the nominal cowl and port, computed offline on an
 altitude x Mach grid and interpolated bilinearly in log(-s) at the case's known altitude and
 Mach (on a trajectory, the profile's value at step k; outside the grid, its edge). The
-scheduled PI integrates ki_k e_k (bumpless where the gain moves). None of them identifies
+scheduled PI integrates ki_k e_k (bumpless where the gain moves).
+
+``pi-table`` is the gain schedule a designer tunes (docs/tuning.md §7): its 32 numbers are the
+gains themselves, kp and ki at 4 altitudes (23 to 36 km, the study's trajectories) x 4 Mach
+numbers (2.8 to 3.7), each a config field ``kp_IJ`` / ``ki_IJ`` (I the altitude's index, J the
+Mach's) that ``sfrj tune`` may change; between the knots the gains are bilinear in (h, M), held
+at the table's edge outside it. Its defaults are ``pi-scheduled``'s gains at the knots (equal
+there; between them ``pi-scheduled`` interpolates its slope on its fine grid). None of them identifies
 anything or uses the normalization bounds (``init`` reports the envelope it was given).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, make_dataclass
 from typing import ClassVar, NamedTuple
 
 import jax
@@ -198,7 +207,103 @@ def _act_scheduled(consts, state: State, obs: Obs, v, cfg):
     return u, State(q_next), _out(e, obs.ki)
 
 
+#: ``pi-table``'s knots (docs/tuning.md §7): the study's trajectories span 23-36 km; Mach 2.8-3.7
+TABLE_ALTITUDES_M = tuple(float(h) for h in np.linspace(23_000.0, 36_000.0, 4))
+TABLE_MACHS = (2.8, 3.1, 3.4, 3.7)
+
+
+def table_names(gain: str) -> list[str]:
+    """The config fields of one gain's table (``"kp"`` or ``"ki"``), row-major [altitude][mach]:
+    ``kp_00, kp_01, ..., kp_33``."""
+    return [f"{gain}_{i}{j}" for i in range(len(TABLE_ALTITUDES_M))
+            for j in range(len(TABLE_MACHS))]
+
+
+def _slope_np(altitude: float, mach: float) -> float:
+    """``pi-scheduled``'s s(h, M) in NumPy (the same log-bilinear interpolation of its grid), for
+    the table's defaults at import."""
+    H, M = np.asarray(tuned.ALTITUDES_M, float), np.asarray(tuned.MACHS, float)
+    L = np.log(-np.asarray(tuned.SLOPES, float))
+    i = int(np.clip(np.searchsorted(H, altitude, side="right") - 1, 0, H.size - 2))
+    j = int(np.clip(np.searchsorted(M, mach, side="right") - 1, 0, M.size - 2))
+    th, tm = (altitude - H[i]) / (H[i + 1] - H[i]), (mach - M[j]) / (M[j + 1] - M[j])
+    log_s = ((1 - th) * (1 - tm) * L[i, j] + th * (1 - tm) * L[i + 1, j]
+             + (1 - th) * tm * L[i, j + 1] + th * tm * L[i + 1, j + 1])
+    return -float(np.exp(log_s))
+
+
+def _table_defaults() -> dict:
+    out = {}
+    for i, h in enumerate(TABLE_ALTITUDES_M):
+        for j, m in enumerate(TABLE_MACHS):
+            s = _slope_np(h, m)
+            out[f"kp_{i}{j}"], out[f"ki_{i}{j}"] = tuned.LP / s, tuned.LI / s
+    return out
+
+
+_TABLE0 = _table_defaults()
+#: each knot's gain may be tuned, on pi-raw's box (mm/N, negative, log scale)
+_TABLE_BOX = (-1.0, -1e-4, "log")
+
+TableConfig = make_dataclass(
+    "TableConfig",
+    [(name, float, field(default=_TABLE0[name])) for name in table_names("kp") + table_names("ki")]
+    + [("gain_scale", float, field(default=1.0)),
+       ("altitudes_m", tuple, field(default=TABLE_ALTITUDES_M)),
+       ("machs", tuple, field(default=TABLE_MACHS))],
+    bases=(ControllerConfig,), frozen=True,
+    namespace={
+        "__doc__": """``pi-table``: a PI whose gains kp, ki [mm/N] are a 4 x 4 table over altitude x
+    Mach (``kp_IJ``, ``ki_IJ``: altitude ``altitudes_m[I]``, Mach ``machs[J]``), bilinear
+    between the knots, on the thrust error in N, with ``pi-scheduled``'s law; ``gain_scale``
+    multiplies every gain. Defaults: ``pi-scheduled``'s gains at the knots.""",
+        "kind": "pi-table",
+        "batched": ("gain_scale",),
+        "uses_bounds": False,
+        "tunable": {name: _TABLE_BOX for name in table_names("kp") + table_names("ki")},
+        "__module__": __name__,
+    })
+
+
+def table_gains(altitude, mach, cfg):
+    """``(kp, ki)`` [mm/N] of a ``pi-table`` config at ``altitude`` [m] and ``mach`` (arrays of
+    one shape): bilinear in the knots' gains, the point held at the table's edge outside it.
+    The fields may be traced (per-case data in tuning)."""
+    H = np.asarray(cfg.altitudes_m, float)
+    M = np.asarray(cfg.machs, float)
+
+    def cell(grid, x):
+        g = jnp.asarray(grid)
+        x = jnp.clip(x, grid[0], grid[-1])
+        i = jnp.clip(jnp.searchsorted(g, x, side="right") - 1, 0, grid.size - 2)
+        return i, (x - g[i]) / (g[i + 1] - g[i])
+
+    i, th = cell(H, jnp.asarray(altitude, jnp.float64))
+    j, tm = cell(M, jnp.asarray(mach, jnp.float64))
+
+    def interp(gain):
+        T = jnp.stack([jnp.stack([jnp.asarray(getattr(cfg, f"{gain}_{a}{b}"), jnp.float64)
+                                  for b in range(M.size)]) for a in range(H.size)])
+        return ((1 - th) * (1 - tm) * T[i, j] + th * (1 - tm) * T[i + 1, j]
+                + (1 - th) * tm * T[i, j + 1] + th * tm * T[i + 1, j + 1])
+
+    return interp("kp"), interp("ki")
+
+
+def _init_table(case, y0, envelope: Bounds, cfg):
+    """The table's gains at the case's known flight condition (its whole profile on a
+    trajectory)."""
+    if case.altitude_profile is not None:
+        h, m = case.altitude_profile, case.mach_profile
+    else:
+        h, m = case.params.altitude, case.params.mach
+    kp, ki = table_gains(h, m, cfg)
+    g = cfg.gain_scale
+    return Consts(kp * g, ki * g), State(jnp.asarray(0.0)), envelope
+
+
 RAW = Controller(init=_init_fixed, observe=_observe_raw, design=None, act=_act_fixed)
 RELATIVE = Controller(init=_init_fixed, observe=_observe_relative, design=None, act=_act_fixed)
 SCHEDULED = Controller(init=_init_scheduled, observe=_observe_raw, design=None,
                        act=_act_scheduled)
+TABLE = Controller(init=_init_table, observe=_observe_raw, design=None, act=_act_scheduled)

@@ -28,6 +28,8 @@ presets): ``sfrj.control`` never loads one.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,7 +46,10 @@ from ..physics.params import (
     PlantConfig,
     make_params,
 )
-from . import pi
+from . import _pi_tuned, pi
+
+#: pi's loop-gain products (the start of :func:`design_point_table`'s search)
+LP_PI, LI_PI = _pi_tuned.LP, _pi_tuned.LI
 
 #: the schedule's grid: the model's validated range (campaigns.plant_inputs: 20-40 km, Mach
 #: 2.5-3.8), 1 km x 0.05 Mach (the tuning point 30 km, Mach 3.25 a node; log-bilinear
@@ -101,6 +106,59 @@ def tune(eq, pcfg: PlantConfig = PlantConfig(), kp: float = pi.KP, ki: float = p
         "ALTITUDES_M": ALTITUDES_M, "MACHS": MACHS,
         "SLOPES": tuple(tuple(float(x) for x in row) for row in grid),
     }
+
+
+def linear_step_iae(c_p: float, c_i: float, tau_a_s: float, delay_steps: int, dt: float,
+                    n_steps: int = 400) -> float:
+    """The IAE [s] of the unit step response of a PI with loop gains ``c_p = kp s``, ``c_i = ki
+    s`` on the linear model of a design point: y_k = s x_k, x_{k+1} = x_k + b (u_{k-d} - x_k)
+    with b = 1 - exp(-dt / tau_a) (the actuator of sfrj.physics.effects.actuate, 1 without a
+    lag) and d = ``delay_steps``, under ``pi-scheduled``'s law (u_k = kp e_k + I_k + ki e_k,
+    I_{k+1} = I_k + ki e_k; no travel limit). In loop-gain units the model's slope s drops out:
+    e_k = 1 - s x_k / 1 is the same for every s. Inf for a loop that diverges."""
+    b = -np.expm1(-dt / tau_a_s) if tau_a_s > 0 else 1.0
+    x, integ, iae = 0.0, 0.0, 0.0
+    buf = [0.0] * delay_steps  # u_{k-d}, ..., u_{k-1} (in loop-gain units: s u)
+    for _ in range(n_steps):
+        e = 1.0 - x
+        iae += abs(e) * dt
+        inc = c_i * e
+        u = c_p * e + integ + inc
+        integ += inc
+        buf.append(u)
+        x = x + b * (buf.pop(0) - x)
+        if not abs(x) < 1e6:
+            return math.inf
+    return iae
+
+
+def design_point_table(eq, tau_a_s: float, delay_steps: int, dt: float,
+                       altitudes_m, machs, pcfg: PlantConfig = PlantConfig()) -> dict:
+    """The design-point approach of the industrial tools (MATLAB's ``systune`` with
+    ``tunableSurface``: a schedule's coefficients tuned on linear models at a grid of design
+    points) for ``pi-table``: at each knot (h_I, M_J), the plant linearised at the nominal cowl
+    and port (s_IJ = dF/du, :func:`slope`) with the nominal actuator (lag ``tau_a_s``, delay
+    ``delay_steps``), and the PI gains that minimise the IAE of its unit step response
+    (:func:`linear_step_iae`, Nelder-Mead from ``pi``'s loop gains). Returns ``{"kp_IJ": ..,
+    "ki_IJ": .., "slopes": [[s_IJ]], "loop_gains": [[(c_p, c_i)]]}``."""
+    from scipy.optimize import minimize
+
+    H, M = np.meshgrid(np.asarray(altitudes_m, float), np.asarray(machs, float), indexing="ij")
+    s, _ = slope(H, M, eq, pcfg)
+    out: dict = {"slopes": s.tolist(), "loop_gains": []}
+    for i in range(H.shape[0]):
+        row = []
+        for j in range(H.shape[1]):
+            # in log loop gains (both > 0: kp, ki < 0 and s < 0), from pi's nominal poles
+            res = minimize(lambda w: linear_step_iae(math.exp(w[0]), math.exp(w[1]), tau_a_s,
+                                                     delay_steps, dt),
+                           np.log([LP_PI, LI_PI]), method="Nelder-Mead",
+                           options={"xatol": 1e-8, "fatol": 1e-12, "maxiter": 4000})
+            c_p, c_i = (math.exp(w) for w in res.x)
+            row.append((c_p, c_i))
+            out[f"kp_{i}{j}"], out[f"ki_{i}{j}"] = c_p / s[i, j], c_i / s[i, j]
+        out["loop_gains"].append(row)
+    return out
 
 
 def poles(g_kp: float, g_ki: float) -> np.ndarray:
