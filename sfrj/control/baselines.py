@@ -113,21 +113,31 @@ class ScheduledConfig(ControllerConfig):
     slopes: tuple = tuned.SLOPES
 
 
+def _cell(grid: np.ndarray, x):
+    """``(i, t)``: the cell of ``grid`` (increasing) holding ``x``, clipped into the grid (the
+    edge held outside), and the position in it, in [0, 1]."""
+    x = jnp.clip(x, grid[0], grid[-1])
+    i = jnp.clip(jnp.searchsorted(jnp.asarray(grid), x, side="right") - 1, 0, grid.size - 2)
+    g = jnp.asarray(grid)
+    return i, (x - g[i]) / (g[i + 1] - g[i])
+
+
+def _flight_condition(case):
+    """The case's known altitude [m] and Mach: its profiles on a trajectory (per step), else its
+    constant flight condition."""
+    if case.altitude_profile is not None:
+        return case.altitude_profile, case.mach_profile
+    return case.params.altitude, case.params.mach
+
+
 def scheduled_slope(altitude, mach, cfg: ScheduledConfig):
     """s(h, M) [N/mm]: the grid's slopes interpolated bilinearly in log(-s) at ``altitude`` [m]
     and ``mach`` (arrays of one shape), held at the grid's edge outside it."""
     H = np.asarray(cfg.altitudes_m, float)
     M = np.asarray(cfg.machs, float)
     L = jnp.asarray(np.log(-np.asarray(cfg.slopes, float)))
-
-    def cell(grid, x):
-        x = jnp.clip(x, grid[0], grid[-1])
-        i = jnp.clip(jnp.searchsorted(jnp.asarray(grid), x, side="right") - 1, 0, grid.size - 2)
-        g = jnp.asarray(grid)
-        return i, (x - g[i]) / (g[i + 1] - g[i])
-
-    i, th = cell(H, jnp.asarray(altitude, jnp.float64))
-    j, tm = cell(M, jnp.asarray(mach, jnp.float64))
+    i, th = _cell(H, jnp.asarray(altitude, jnp.float64))
+    j, tm = _cell(M, jnp.asarray(mach, jnp.float64))
     log_s = ((1 - th) * (1 - tm) * L[i, j] + th * (1 - tm) * L[i + 1, j]
              + (1 - th) * tm * L[i, j + 1] + th * tm * L[i + 1, j + 1])
     return -jnp.exp(log_s)
@@ -162,11 +172,7 @@ def _init_fixed(case, y0, envelope: Bounds, cfg):
 
 def _init_scheduled(case, y0, envelope: Bounds, cfg: ScheduledConfig):
     """The gains at the case's known flight condition (its whole profile on a trajectory)."""
-    if case.altitude_profile is not None:
-        h, m = case.altitude_profile, case.mach_profile
-    else:
-        h, m = case.params.altitude, case.params.mach
-    s = scheduled_slope(h, m, cfg)
+    s = scheduled_slope(*_flight_condition(case), cfg)
     g = cfg.gain_scale
     return Consts(cfg.lp * g / s, cfg.li * g / s), State(jnp.asarray(0.0)), envelope
 
@@ -271,15 +277,8 @@ def table_gains(altitude, mach, cfg):
     The fields may be traced (per-case data in tuning)."""
     H = np.asarray(cfg.altitudes_m, float)
     M = np.asarray(cfg.machs, float)
-
-    def cell(grid, x):
-        g = jnp.asarray(grid)
-        x = jnp.clip(x, grid[0], grid[-1])
-        i = jnp.clip(jnp.searchsorted(g, x, side="right") - 1, 0, grid.size - 2)
-        return i, (x - g[i]) / (g[i + 1] - g[i])
-
-    i, th = cell(H, jnp.asarray(altitude, jnp.float64))
-    j, tm = cell(M, jnp.asarray(mach, jnp.float64))
+    i, th = _cell(H, jnp.asarray(altitude, jnp.float64))
+    j, tm = _cell(M, jnp.asarray(mach, jnp.float64))
 
     def interp(gain):
         T = jnp.stack([jnp.stack([jnp.asarray(getattr(cfg, f"{gain}_{a}{b}"), jnp.float64)
@@ -293,11 +292,7 @@ def table_gains(altitude, mach, cfg):
 def _init_table(case, y0, envelope: Bounds, cfg):
     """The table's gains at the case's known flight condition (its whole profile on a
     trajectory)."""
-    if case.altitude_profile is not None:
-        h, m = case.altitude_profile, case.mach_profile
-    else:
-        h, m = case.params.altitude, case.params.mach
-    kp, ki = table_gains(h, m, cfg)
+    kp, ki = table_gains(*_flight_condition(case), cfg)
     g = cfg.gain_scale
     return Consts(kp * g, ki * g), State(jnp.asarray(0.0)), envelope
 
