@@ -69,14 +69,16 @@ class Recorder:
         self.seconds: dict[str, float] = defaultdict(float)
         self.counts: dict[str, int] = defaultdict(int)
         self.compiles: list[float] = []  # each backend compile's seconds, in order
+        self.names: list[str] = []  # each backend compile's program name (JAX's fun_name)
 
-        def on_duration(event: str, duration: float, **_kw):
+        def on_duration(event: str, duration: float, fun_name: str = "?", **_kw):
             name = EVENTS.get(event)
             if name is not None:
                 self.seconds[name] += duration
                 self.counts[name] += 1
                 if name == "compile":
                     self.compiles.append(duration)
+                    self.names.append(str(fun_name))
 
         def on_event(event: str, **_kw):
             if event == CACHE_HIT:
@@ -87,7 +89,7 @@ class Recorder:
 
     def snapshot(self) -> dict:
         return {"seconds": dict(self.seconds), "counts": dict(self.counts),
-                "compiles": list(self.compiles)}
+                "compiles": list(self.compiles), "names": list(self.names)}
 
 
 class Phases:
@@ -271,6 +273,18 @@ def _suite(args) -> None:
             tot[k] += s.get(k, 0.0)
     print(f"{'all (' + str(len(rows)) + ' files)':<38} {tot['wall']:6.0f} {tot['trace']:6.1f} "
           f"{tot['lower']:6.1f} {tot['compile']:7.1f} {int(tot['n']):5d}")
+    # the programs by name (JAX's fun_name; profiles written before names were recorded have
+    # none): compile seconds and count per (name, file), the largest first
+    by = defaultdict(lambda: [0.0, 0])
+    for r in rows:
+        for name, sec in zip(r.get("names", []), r["compiles"], strict=False):
+            if sec >= args.min_s:
+                by[(name, r["file"])][0] += sec
+                by[(name, r["file"])][1] += 1
+    if by:
+        print(f"\nprograms of >= {args.min_s:g} s by name and file (compile s, count):")
+        for (name, file), (sec, n) in sorted(by.items(), key=lambda kv: -kv[1][0])[:args.top]:
+            print(f"{sec:7.1f} {n:4d}  {name:<40} {file}")
 
 
 def main(argv=None) -> None:
@@ -297,6 +311,8 @@ def main(argv=None) -> None:
     t = sub.add_parser("suite")
     t.add_argument("dir")
     t.add_argument("--json", action="store_true")
+    t.add_argument("--min-s", type=float, default=1.0, help="programs listed by name: at least")
+    t.add_argument("--top", type=int, default=40, help="(name, file) rows listed")
     args = ap.parse_args(argv)
     {"study": _study, "campaign": _campaign, "kernel": _kernel, "suite": _suite}[args.what](args)
 

@@ -22,6 +22,9 @@ sfrj/control/dmac_incr.py, docs/controller.md §13.4) against its slow twins.
 4. Options: validation and the spec's ``[controller_options]`` (bad values exit 2 with the field).
 """
 
+import functools
+
+import jax
 import numpy as np
 import pytest
 
@@ -146,23 +149,27 @@ def test_hewer_gain_of_a_lagged_model_equals_sda(lags):
     C_ss = np.asarray(lqi.lagged_output_map(C, n_y, n_u))
     Q = np.diag([1.0] * n_z + [30.0])
     R = np.array([[1.0]])
-    sda = [lqi.dmac_gain(np.column_stack(realize_lagged(t, n_y, n_u)[:2]), C_ss, Q, R,
-                         np.zeros((1, n_z + 1)), n_xi=n_z, sign_guard=True) for t in Theta]
+    # both solvers jitted as the loop runs them (inside its compiled step): one program each per
+    # lag pair, not one per eager op and while loop (the test took ~4x as long eagerly; same K
+    # to every printed digit). hewer_gain builds C, Q and R into its kernels: closed over.
+    sda_gain = jax.jit(functools.partial(lqi.dmac_gain, n_xi=n_z, sign_guard=True))
+    hewer = jax.jit(lambda Theta, K_prev, g_prev: control.hewer_gain(
+        Theta, C, Q, R, K_prev, g_prev, sign_guard=True, output_lags=n_y, input_lags=n_u))
+    sda = [sda_gain(np.column_stack(realize_lagged(t, n_y, n_u)[:2]), C_ss, Q, R,
+                    np.zeros((1, n_z + 1))) for t in Theta]
     assert all(bool(g.accepted) for g in sda)
     K_sda = np.stack([np.asarray(g.K) for g in sda])
     # warm start near the answer (as in the loop: the last accepted gain), so the Hewer steps
     # and their certificate decide, not the SDA fallback
     K_prev = K_sda * (1.0 + 1e-3 * rng.normal(size=K_sda.shape))
-    res, g_ref = control.hewer_gain(Theta, C, Q, R, K_prev, np.full(N, -1.0), sign_guard=True,
-                                    output_lags=n_y, input_lags=n_u)
+    res, g_ref = hewer(Theta, K_prev, np.full(N, -1.0))
     assert np.all(np.asarray(res.accepted))
     assert np.all(np.asarray(res.certificate) == 0.0)  # Lyapunov-certified, not the fallback
     np.testing.assert_allclose(np.asarray(res.K), K_sda, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.asarray(res.dc_gain), [float(g.dc_gain) for g in sda],
                                rtol=1e-10)
     # from a zero start (not stabilizing): SDA fallback or certified steps, the same gain
-    res0, _ = control.hewer_gain(Theta, C, Q, R, np.zeros_like(K_sda), np.full(N, np.nan),
-                                 sign_guard=True, output_lags=n_y, input_lags=n_u)
+    res0, _ = hewer(Theta, np.zeros_like(K_sda), np.full(N, np.nan))
     np.testing.assert_allclose(np.asarray(res0.K), K_sda, rtol=1e-9, atol=1e-12)
 
 

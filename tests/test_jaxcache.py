@@ -1,6 +1,9 @@
 """The persistent compilation cache of the campaign layer (campaigns/jaxcache.py): a second
 process finds the compiled loop on disk, and the numbers do not depend on where the executable
-came from. Real processes, a real cache directory.
+came from. Real processes, a real cache directory. The campaigns run the ``pi`` controller: the
+cache and the exported programs handle every controller's loop alike (one ``jax.jit`` of
+``sfrj.loop._simulate``), and ``pi``'s loop compiles in less than half ``dmac``'s time, which
+each cold process here pays.
 
 Hits and writes are counted with JAX's own monitoring events, in each process:
 ``/jax/compilation_cache/cache_hits`` (an executable loaded from the cache) and
@@ -20,7 +23,8 @@ import campaigns, jax
 events = {}
 jax.monitoring.register_event_listener(
     lambda event, **kw: events.__setitem__(event, events.get(event, 0) + 1))
-c = campaigns.run("mc-alpha-eta", out=sys.argv[1], cases=8, chunk=8, steps=80, progress=False)
+c = campaigns.run("mc-alpha-eta", out=sys.argv[1], cases=8, chunk=8, steps=80, controller="pi",
+                  progress=False)
 print(json.dumps({"dir": jax.config.jax_compilation_cache_dir,
                   "numbers": c.cases[["final_abs_error_N", "max_plant_residual",
                                       "bound_lo_thrust_N"]].to_numpy().tolist(),
@@ -72,7 +76,8 @@ def traced(*a, **k):
 if sys.argv[2] == "forbid":
     sfrj.loop._simulate = traced          # what jax.jit would trace: never called when loaded
 import campaigns
-c = campaigns.run("mc-alpha-eta", out=sys.argv[1], cases=8, chunk=8, steps=80, progress=False)
+c = campaigns.run("mc-alpha-eta", out=sys.argv[1], cases=8, chunk=8, steps=80, controller="pi",
+                  progress=False)
 print(json.dumps(c.cases[["final_abs_error_N", "max_plant_residual", "bound_lo_thrust_N",
                           "thrust_min_N"]].to_numpy().tolist()))
 """
@@ -100,7 +105,10 @@ def test_second_process_skips_tracing_too(tmp_path):
     assert run("c", "trace") == first            # damaged: exported again, same numbers
     assert all(f.stat().st_size > 1000 for f in stored)   # and stored again
     off = tmp_path / "off"
-    assert run("d", "trace", SFRJ_CACHE_DIR=str(off), SFRJ_EXPORT="off") == first
+    # the executables still come from the first's persistent cache (JAX's own setting wins,
+    # campaigns/jaxcache.enable), so only the export is off: nothing exported under SFRJ_CACHE_DIR
+    assert run("d", "trace", SFRJ_CACHE_DIR=str(off), SFRJ_EXPORT="off",
+               JAX_COMPILATION_CACHE_DIR=str(tmp_path / "cache")) == first
     assert not list(off.glob("exported/*.export"))
 
 

@@ -45,12 +45,18 @@ def test_vmap_equals_loop(table, controller):
 
 def test_noise_depends_on_case_id_only(table):
     """The excitation stream derives from (seed, case id) alone: the same case in another batch
-    position, or another batch, gives the same run; another seed a different one."""
-    n = 30
-    a, _ = _run(table, "dmac", np.full(n, 100.0), n, case_id=[5, 9])
-    b, _ = _run(table, "dmac", np.full(n, 100.0), n, case_id=[9, 5])
+    position, or another batch, gives the same run; another seed a different one. (The shapes
+    of test_vmap_equals_loop[dmac], 3 cases and 1 case x 40 steps: its programs, none of its
+    own.)"""
+    n = 40
+    a, _ = _run(table, "dmac", np.full(n, 100.0), n, case_id=[5, 9, 2])
+    b, _ = _run(table, "dmac", np.full(n, 100.0), n, case_id=[9, 2, 5])
     c, _ = _run(table, "dmac", np.full(n, 100.0), n, case_id=[5], seed=1)
-    np.testing.assert_array_equal(a.u[0], b.u[1])
+    d, _ = _run(table, "dmac", np.full(n, 100.0), n, case_id=[5])
+    np.testing.assert_array_equal(a.u[0], b.u[2])  # another position
+    # another batch of another shape: a 1-case batch is compiled differently (round-off only,
+    # tests/test_perf_equivalence.py), far below the excitation's own size (sigma_v 1e-3)
+    np.testing.assert_allclose(a.u[0], d.u[0], rtol=1e-12, atol=1e-12)
     assert not np.allclose(a.u[0], c.u[0])
 
 

@@ -85,6 +85,10 @@ def executed(request, tmp_path_factory):
         mp.setenv("SFRJ_NOTEBOOK_SIZE", "small")
         mp.setenv("SFRJ_NOTEBOOK_OUT", str(root / "results"))
         mp.setenv("MPLBACKEND", "Agg")
+        from conftest import SUITE_CACHE
+
+        if SUITE_CACHE:  # a suite run: the compilation cache the other files' subprocesses use
+            mp.setenv("JAX_COMPILATION_CACHE_DIR", SUITE_CACHE)
         runs = root / "runs"
         runs.mkdir()
         return asyncio.run(_run_all(wanted, runs, jobs))

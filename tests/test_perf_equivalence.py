@@ -49,7 +49,10 @@ def test_case_results_do_not_depend_on_peers(table, preset):
     big, big_s = _run(cases, table, n_steps, preset=preset)
     assert big.gain_accepted.any()
     take = lambda idx: jax.tree_util.tree_map(lambda a: a[np.asarray(idx)], cases)  # noqa: E731
-    for idx in ([11, 5, 0], [3, 7, 1, 9], [5, 2, 8, 4, 6, 10, 0]):
+    # other peers at the same shape (the big batch reversed: one program, no compile) and at
+    # two other shapes (3 and 7 cases: each is a program of its own, ~10-20 s to compile, so
+    # two; a 4-case batch was dropped for that reason: the shape's parity was not what it showed)
+    for idx in (list(range(11, -1, -1)), [11, 5, 0], [5, 2, 8, 4, 6, 10, 0]):
         small, small_s = _run(take(idx), table, n_steps, preset=preset)
         for j, i in enumerate(idx):
             for name, a, b in zip(loop.StepOut._fields, big, small, strict=True):
@@ -70,13 +73,15 @@ def test_case_results_do_not_depend_on_peers(table, preset):
 
 def test_split_over_devices_is_bitwise_one_device(table):
     """``simulate`` splits a batch over the devices (one per core on CPU, sfrj/__init__.py);
-    the split is a performance choice only: every output equals the one-device run bitwise."""
+    the split is a performance choice only: every output equals the one-device run bitwise.
+    (The 12 cases x 60 steps of test_case_results_do_not_depend_on_peers[dmac]: the split
+    program is that test's, only the one-device one is compiled here.)"""
     if jax.device_count() < 2:
         pytest.skip("one device only (SFRJ_CPU_DEVICES=1 or a single-core machine)")
-    n_steps = 40
-    _, _, cases = builtin_inputs(16, n_steps)
+    n_steps = 60
+    _, _, cases = builtin_inputs(12, n_steps)
     cfg = loop.LoopConfig(n_steps=n_steps)
-    assert loop.shard_count(16) >= 2
+    assert loop.shard_count(12) >= 2
     split = loop.simulate(cases, cfg, table)
     one = jax.jit(loop._simulate, static_argnames="cfg")(cases, cfg, table)
     for a, b in zip(jax.tree_util.tree_leaves(split), jax.tree_util.tree_leaves(one),

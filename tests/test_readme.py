@@ -94,8 +94,12 @@ def _env(cache: Path) -> dict:
     env["PATH"] = f"{SFRJ.parent}{os.pathsep}{env.get('PATH', '')}"
     env.setdefault("MPLBACKEND", "Agg")
     # one persistent JAX compilation cache for all commands: a program several commands compile
-    # (the plant at one point, the 8-case batch) is compiled once
-    env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
+    # (the plant at one point, the 8-case batch) is compiled once; in a suite run
+    # (tests/run_files.py) the suite's, which the other files' CLI subprocesses use too
+    # (tests/conftest.py ``env``), as they already share the exported programs of SFRJ_CACHE_DIR
+    from conftest import SUITE_CACHE
+
+    env["JAX_COMPILATION_CACHE_DIR"] = SUITE_CACHE or str(cache)
     return env
 
 
