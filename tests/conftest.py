@@ -143,6 +143,23 @@ def main_rc(argv) -> int:
         return int(exc.code)
 
 
+def cli(*args, rc=0):
+    """``sfrj ARGS...`` in this process (:func:`main_rc`, stdout and stderr captured): for the
+    commands that only read and write results (summary, query, plot, status), where the process
+    boundary is not what a test checks and a subprocess would add its start-up (~2-5 s of
+    imports) to every call. Asserts the exit status is ``rc``; returns an object with
+    ``returncode``, ``stdout`` and ``stderr``, as :func:`sfrj` does."""
+    import contextlib
+    import io
+    from types import SimpleNamespace
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main_rc([str(a) for a in args])
+    assert code == rc, f"rc={code}\nstdout:\n{out.getvalue()}\nstderr:\n{err.getvalue()}"
+    return SimpleNamespace(returncode=code, stdout=out.getvalue(), stderr=err.getvalue())
+
+
 def last_json(out: str) -> dict:
     """The JSON object on the last line of a command's stdout."""
     return json.loads(out.strip().splitlines()[-1])

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import scipy.stats
-from conftest import last_json, sfrj
+from conftest import cli, last_json
 
 from campaigns import figures as F
 from campaigns import spec as S
@@ -314,13 +314,13 @@ def test_summarize_by_matches_groupby(sens):
         assert e.value.field == "--by" and "varied_value" in e.value.allowed
 
 
-def test_results_summary_by_cli(env, sens):
+def test_results_summary_by_cli(sens):
     d = str(sens.root)
-    p = sfrj(env, "results", "summary", d, "--by", "varied,varied_value", "--json")
+    p = cli("results", "summary", d, "--by", "varied,varied_value", "--json")
     groups = json.loads(p.stdout.strip().splitlines()[-1])
     assert isinstance(groups, list) and len(groups) == 12
     _check_groups(groups, sens.cases, ["varied", "varied_value"])
-    p = sfrj(env, "results", "summary", d, "--by", "varied")
+    p = cli("results", "summary", d, "--by", "varied")
     lines = p.stdout.strip().splitlines()
     assert lines[0] == "campaign sensitivity: 3 groups by varied (95 % Wilson intervals)"
     assert lines[1].split() == ["varied", "cases", "converged", "rate", "ci95", "rate_feasible",
@@ -329,13 +329,13 @@ def test_results_summary_by_cli(env, sens):
                                                    ["lam", "5", "5"]]
     assert lines[2].split()[3] == "0.500"
     # every group must reach --min-rate: R_1 (1/2) fails it
-    p = sfrj(env, "results", "summary", d, "--by", "varied", "--min-rate", "0.9", rc=1)
+    p = cli("results", "summary", d, "--by", "varied", "--min-rate", "0.9", rc=1)
     assert "group {'varied': 'R_1'}: rate 0.500 < --min-rate 0.9" in p.stderr
-    p = sfrj(env, "results", "summary", d, "--by", "R_1,nope", rc=2)
+    p = cli("results", "summary", d, "--by", "R_1,nope", rc=2)
     assert p.stderr.count("\n") == 1 and "--by='nope'" in p.stderr
     assert "varied_value" in p.stderr and "converged" in p.stderr
     # the whole-campaign summary is unchanged
-    s = last_json(sfrj(env, "results", "summary", d, "--json").stdout)
+    s = last_json(cli("results", "summary", d, "--json").stdout)
     assert s == json.loads(json.dumps(sens.summary()))
 
 
@@ -401,24 +401,24 @@ def test_tornado_table_and_figure(sens):
     assert e.value.field == "--kind" and "sweep" in e.value.allowed
 
 
-def test_plot_cli(env, sens, tmp_path):
+def test_plot_cli(sens, tmp_path):
     d = str(sens.root)
     for kind, extra in (("ecdf", []), ("ecdf", ["--by", "varied"]), ("tornado", [])):
         out = tmp_path / f"{kind}-{len(extra)}.png"
-        p = sfrj(env, "plot", d, "--kind", kind, "--out", str(out), "--json", *extra)
+        p = cli("plot", d, "--kind", kind, "--out", str(out), "--json", *extra)
         assert last_json(p.stdout)["figures"] == [str(out)]
         assert out.read_bytes()[:8] == PNG
-    p = sfrj(env, "plot", d, "--kind", "heatmap", rc=2)           # not a grid
+    p = cli("plot", d, "--kind", "heatmap", rc=2)           # not a grid
     assert p.stderr.count("\n") == 1 and "--kind='heatmap'" in p.stderr and "grid" in p.stderr
-    p = sfrj(env, "plot", d, "--kind", "tornado", "--by", "varied", rc=2)
+    p = cli("plot", d, "--kind", "tornado", "--by", "varied", rc=2)
     assert "--by=" in p.stderr and "heatmap or ecdf" in p.stderr
-    p = sfrj(env, "plot", d, "--kind", "ecdf", "--by", "nope", rc=2)
+    p = cli("plot", d, "--kind", "ecdf", "--by", "nope", rc=2)
     assert "--by='nope'" in p.stderr and "varied" in p.stderr
     assert not (sens.root / "figures").exists()                   # --out was honoured
     assert F.kinds_for(sens) == ["sensitivity"]                   # auto unchanged
 
 
-def test_grid_campaign_directory_cli(env, tmp_path):
+def test_grid_campaign_directory_cli(tmp_path):
     """A synthetic grid case table stored as a campaign directory (the grid contract's spec in
     the manifest): heatmap through auto and --kind, summary --by the axes."""
     draws = 4
@@ -430,14 +430,14 @@ def test_grid_campaign_directory_cli(env, tmp_path):
     c = load(st.root)
     ds = c.to_xarray()
     assert ds["converged"].dims == ("R_1", "controller", "draw")
-    p = sfrj(env, "plot", str(st.root), "--json")
+    p = cli("plot", str(st.root), "--json")
     js = last_json(p.stdout)
     assert js["kinds"][-1] == "heatmap"
     assert all(Path(f).read_bytes()[:8] == PNG for f in js["figures"])
-    p = sfrj(env, "plot", str(st.root), "--kind", "heatmap", "--by", "controller,R_1",
+    p = cli("plot", str(st.root), "--kind", "heatmap", "--by", "controller,R_1",
              "--out", str(tmp_path / "h.png"))
     assert (tmp_path / "h.png").read_bytes()[:8] == PNG
-    p = sfrj(env, "results", "summary", str(st.root), "--by", "R_1,controller", "--json")
+    p = cli("results", "summary", str(st.root), "--by", "R_1,controller", "--json")
     groups = json.loads(p.stdout.strip().splitlines()[-1])
     _check_groups(groups, df, ["R_1", "controller"])
     rate = ds["converged"].mean("draw")
@@ -446,7 +446,7 @@ def test_grid_campaign_directory_cli(env, tmp_path):
                                            controller=g["group"]["controller"]))
 
 
-def test_real_grid_campaign(env, tmp_path):
+def test_real_grid_campaign(tmp_path):
     """A real tiny grid (R_1 x R_2, 2 x 3 cells x 4 draws, 60 steps) run by the grid engine:
     the dataset against the case table, and the CLI's heat map and grouped summary. Skipped
     where grid campaigns (docs/studies.md §1: the grid-r1-r2 built-in) are not in this
@@ -468,7 +468,7 @@ def test_real_grid_campaign(env, tmp_path):
     assert np.array_equal(rate.to_numpy(), want.reindex(rate.index).to_numpy())
     assert F.kinds_for(c)[-1] == "heatmap"
     out = tmp_path / "heat.png"
-    sfrj(env, "plot", str(c.root), "--kind", "heatmap", "--out", str(out))
+    cli("plot", str(c.root), "--kind", "heatmap", "--out", str(out))
     assert out.read_bytes()[:8] == PNG
-    p = sfrj(env, "results", "summary", str(c.root), "--by", "R_1,R_2", "--json")
+    p = cli("results", "summary", str(c.root), "--by", "R_1,R_2", "--json")
     _check_groups(json.loads(p.stdout.strip().splitlines()[-1]), cases, ["R_1", "R_2"])

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import last_json, sfrj
+from conftest import cli, last_json, sfrj
 
 from campaigns.errors import BadInput
 from campaigns.sensitivity import (
@@ -271,13 +271,13 @@ def tiny(env, tmp_path_factory):
     return out
 
 
-def test_cli_end_to_end(env, tiny, tmp_path):
+def test_cli_end_to_end(tiny, tmp_path):
     from scipy.stats import ks_2samp
 
     from campaigns.api import load
 
     png = tmp_path / "mcf.png"
-    p = sfrj(env, "results", "sensitivity", str(tiny), "--output", "converged", "--json",
+    p = cli("results", "sensitivity", str(tiny), "--output", "converged", "--json",
              "--plot", str(png))
     js = last_json(p.stdout)
     assert js["method"] == "mcf" and js["inputs"] == ["alpha", "eta_c"]
@@ -293,22 +293,22 @@ def test_cli_end_to_end(env, tiny, tmp_path):
         assert (row["index"], row["pvalue"]) == (ks.statistic, ks.pvalue)
 
     # pawn on the binary outcome: the same numbers as Campaign.sensitivity in this process
-    p = sfrj(env, "results", "sensitivity", str(tiny), "--output", "converged", "--method",
+    p = cli("results", "sensitivity", str(tiny), "--output", "converged", "--method",
              "pawn", "--json")
     js = last_json(p.stdout)
     r = c.sensitivity("converged", method="pawn")
     assert js["slices"] == 2 and [row["index"] for row in js["results"]] == r["index"].tolist()
 
     # the printed table: a header line, then one row per input
-    p = sfrj(env, "results", "sensitivity", str(tiny), "--output", "final_abs_error_N")
+    p = cli("results", "sensitivity", str(tiny), "--output", "final_abs_error_N")
     lines = p.stdout.strip().splitlines()
     assert lines[0].startswith("mc-alpha-eta: pawn sensitivity of final_abs_error_N")
     assert lines[1].split()[:3] == ["input", "index", "rank"] and len(lines) >= 4
 
 
-def test_cli_refusals(env, tiny):
+def test_cli_refusals(tiny):
     def refused(*args, field):
-        p = sfrj(env, "results", "sensitivity", str(tiny), *args, rc=2)
+        p = cli("results", "sensitivity", str(tiny), *args, rc=2)
         err = p.stderr.strip().splitlines()
         assert len(err) == 1 and field in err[0] and "Traceback" not in p.stderr, p.stderr
         return err[0]

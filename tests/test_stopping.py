@@ -13,7 +13,7 @@ import shutil
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import KILL, last_json, main_rc, sfrj
+from conftest import KILL, cli, last_json, main_rc, sfrj
 from scipy.stats import binomtest
 
 from campaigns.analysis import wilson
@@ -184,14 +184,14 @@ def test_status_summary_and_resume_agree(env, runs):
     s = runs["stop_json"]
     assert s["complete"] and s["cases"] == 28 and s["cases_planned"] == 48
     assert s["stopped"]["reason"] == "half_width"
-    st = last_json(sfrj(env, "campaign", "status", d, "--json").stdout)
+    st = last_json(cli("campaign", "status", d, "--json").stdout)
     assert st["complete"] and st["cases"] == 28 and st["chunks_done"] == 7
     assert st["n_chunks"] == 12 and st["stopped"] == s["stopped"]
-    text = sfrj(env, "campaign", "status", d).stdout
+    text = cli("campaign", "status", d).stdout
     assert "complete, 7/12 chunks, 28 of 48 cases" in text and "stopped (half_width)" in text
-    summ = sfrj(env, "results", "summary", d).stdout
+    summ = cli("results", "summary", d).stdout
     assert "INCOMPLETE" not in summ and "stopped (half_width)" in summ and "at 28 cases" in summ
-    assert last_json(sfrj(env, "results", "summary", d, "--json").stdout)["complete"]
+    assert last_json(cli("results", "summary", d, "--json").stdout)["complete"]
     assert load(d).complete
     # resume: nothing to do, nothing changed (the case files bitwise; the manifest but for the
     # run it logs)
@@ -213,7 +213,7 @@ def test_interrupted_run_resumes_to_the_same_stop(env, runs, tmp_path):
     sfrj(env, *BASE, *RULE, "--out", str(d), rc=-9, extra_env={KILL: f"3:{marker}"})
     assert marker.exists() and not load(d).complete
     assert "stopped" not in json.loads((d / "manifest.json").read_text())
-    assert "INCOMPLETE" in sfrj(env, "campaign", "status", str(d)).stdout
+    assert "INCOMPLETE" in cli("campaign", "status", str(d)).stdout
     sfrj(env, "campaign", "resume", str(d), "--no-progress")
     c = load(d)
     assert c.complete and c.manifest["stopped"] == load(runs["stop"]).manifest["stopped"]
@@ -264,7 +264,7 @@ def test_convergence_plot_renders(env, runs, tmp_path):
     assert "stopping" not in load(plain).spec
     for which, d in (("stop", runs["stop"]), ("cap", runs["cap"]), ("plain", plain)):
         png = tmp_path / f"{which}.png"
-        p = sfrj(env, "plot", str(d), "--kind", "convergence", "--out", str(png))
+        p = cli("plot", str(d), "--kind", "convergence", "--out", str(png))
         assert p.stdout.strip() == str(png)
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
