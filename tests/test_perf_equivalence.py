@@ -49,9 +49,9 @@ def test_case_results_do_not_depend_on_peers(table, preset):
     big, big_s = _run(cases, table, n_steps, preset=preset)
     assert big.gain_accepted.any()
     take = lambda idx: jax.tree_util.tree_map(lambda a: a[np.asarray(idx)], cases)  # noqa: E731
-    # other peers at the same shape (the big batch reversed: one program, no compile) and at
-    # two other shapes (3 and 7 cases: each is a program of its own, ~10-20 s to compile, so
-    # two; a 4-case batch was dropped for that reason: the shape's parity was not what it showed)
+    # other peers at the same shape (the big batch reversed: its program, no compile) and at
+    # two other shapes (3 and 7 cases, one device each). Each shape is a program of its own,
+    # ~10-20 s to compile, so a third one (4 cases, also one device) was dropped for its cost
     for idx in (list(range(11, -1, -1)), [11, 5, 0], [5, 2, 8, 4, 6, 10, 0]):
         small, small_s = _run(take(idx), table, n_steps, preset=preset)
         for j, i in enumerate(idx):
