@@ -23,7 +23,9 @@ Two modes, each printing one table (and ``--json`` for the numbers):
 
 ``suite``  read the per-file JSON that ``tests/conftest.py`` writes when ``SFRJ_PROFILE_DIR`` is
     set (``SFRJ_PROFILE_DIR=DIR python tests/run_files.py``) and print, per test file and in
-    all, the wall time, trace / lower / compile seconds and compiled programs.
+    all, the wall time, trace / lower / compile seconds and compiled programs; with
+    ``SFRJ_PROFILE_FINGERPRINTS=1`` also each program's fingerprint (a hash of its StableHLO),
+    so that one program compiled by several files shows as such (:class:`Recorder`).
 
 Usage::
 
@@ -63,7 +65,7 @@ class Recorder:
     """Sums of JAX's compile-phase durations and counts, from :mod:`jax.monitoring` listeners
     (registered once per process; :meth:`snapshot` reads the running totals)."""
 
-    def __init__(self):
+    def __init__(self, fingerprints: bool = False):
         import jax
 
         self.seconds: dict[str, float] = defaultdict(float)
@@ -86,10 +88,46 @@ class Recorder:
 
         jax.monitoring.register_event_duration_secs_listener(on_duration)
         jax.monitoring.register_event_listener(on_event)
+        self.programs: list[dict] = []  # with fingerprints=True: each call of XLA's compile
+        if fingerprints:
+            self._fingerprint()
+
+    def _fingerprint(self):
+        """Record, for each program handed to XLA (compiled or a persistent-cache hit), its
+        name, a SHA-256 of its StableHLO bytecode, its main signature and the seconds the call
+        took: the same fingerprint in two files is one program compiled twice (or loaded), a
+        different fingerprint with the same name and another signature a near-duplicate. Wraps
+        ``jax._src.compiler.compile_or_get_cached`` (a private function: a profiling aid only,
+        never on the engine's path)."""
+        import hashlib
+
+        from jax._src import compiler
+        from jax._src.interpreters import mlir
+
+        inner, programs = compiler.compile_or_get_cached, self.programs
+
+        def recorded(backend, computation, *args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return inner(backend, computation, *args, **kwargs)
+            finally:
+                sec = time.perf_counter() - t0
+                if sec >= 0.2:
+                    main = next((op for op in computation.body.operations
+                                 if "main" in str(op.attributes["sym_name"])), None)
+                    programs.append({
+                        "name": str(computation.operation.attributes["sym_name"]).strip('"'),
+                        "sha": hashlib.sha256(
+                            mlir.module_to_bytecode(computation)).hexdigest()[:16],
+                        "sig": "" if main is None else str(main.attributes["function_type"])[:600],
+                        "s": sec})
+
+        compiler.compile_or_get_cached = recorded
 
     def snapshot(self) -> dict:
         return {"seconds": dict(self.seconds), "counts": dict(self.counts),
-                "compiles": list(self.compiles), "names": list(self.names)}
+                "compiles": list(self.compiles), "names": list(self.names),
+                "programs": list(self.programs)}
 
 
 class Phases:
@@ -157,7 +195,8 @@ def report(title: str, wall: float, rec: dict, phases: dict, as_json: bool, extr
            "programs_compiled": rec["counts"].get("compile", 0),
            "persistent_cache_hits": rec["counts"].get("cache_hits", 0),
            "traces": rec["counts"].get("trace", 0),
-           "compile_s_each": sorted(rec["compiles"], reverse=True), **(extra or {})}
+           "compile_s_each": sorted(rec["compiles"], reverse=True),
+           "compile_by_name": by_name(rec), **(extra or {})}
     if as_json:
         print(json.dumps(out, indent=1))
         return out
@@ -169,9 +208,20 @@ def report(title: str, wall: float, rec: dict, phases: dict, as_json: bool, extr
     big = out["compile_s_each"][:8]
     if big:
         print("largest compiles [s]: " + ", ".join(f"{x:.1f}" for x in big))
+    print("compiles by program name (count, s): " + ", ".join(
+        f"{n} {c} {t:.1f}" for n, (c, t) in list(out["compile_by_name"].items())[:10]))
     for k, v in (extra or {}).items():
         print(f"{k}: {v}")
     return out
+
+
+def by_name(rec: dict) -> dict:
+    """{program name: [compiles, seconds]}, the most seconds first."""
+    agg: dict = defaultdict(lambda: [0, 0.0])
+    for name, sec in zip(rec.get("names", []), rec["compiles"], strict=False):
+        agg[name][0] += 1
+        agg[name][1] += sec
+    return dict(sorted(agg.items(), key=lambda kv: -kv[1][1]))
 
 
 def _study(args) -> None:
@@ -285,6 +335,19 @@ def _suite(args) -> None:
         print(f"\nprograms of >= {args.min_s:g} s by name and file (compile s, count):")
         for (name, file), (sec, n) in sorted(by.items(), key=lambda kv: -kv[1][0])[:args.top]:
             print(f"{sec:7.1f} {n:4d}  {name:<40} {file}")
+    # with SFRJ_PROFILE_FINGERPRINTS=1: the same program (StableHLO fingerprint) handed to XLA
+    # in more than one file, and how long each call took (a compile, or a persistent-cache load)
+    seen = defaultdict(list)
+    for r in rows:
+        for p in r.get("programs", []):
+            seen[p["sha"]].append((r["file"], p["s"], p["name"]))
+    if seen:
+        multi = {k: v for k, v in seen.items() if len({f for f, _, _ in v}) > 1}
+        big = sum(1 for v in seen.values() if max(s for _, s, _ in v) >= args.min_s)
+        print(f"\nfingerprinted programs: {len(seen)} distinct ({big} of >= {args.min_s:g} s), "
+              f"{len(multi)} in more than one file:")
+        for sha, v in sorted(multi.items(), key=lambda kv: -max(s for _, s, _ in kv[1])):
+            print(f"  {sha} {v[0][2]:<28} " + ", ".join(f"{f} {s:.1f} s" for f, s, _ in v))
 
 
 def main(argv=None) -> None:

@@ -8,6 +8,7 @@ engine's per-case columns and, when asked, the long-format histories of docs/con
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import fields, replace
 from pathlib import Path
 from typing import NamedTuple
@@ -337,17 +338,39 @@ def _reach_limits(fxc: EffectsConfig, eff, ks, n: int):
     return r0_lo, r0_hi, ts
 
 
+#: the last :func:`reachable_range` results, keyed by their exact inputs (see there)
+_REACH_MEMO: OrderedDict = OrderedDict()
+REACH_MEMO_MAX = 64
+
+
 def reachable_range(altitude_m, *, mach=P.MACH_0, equilibrium="table", duration_s=50.0):
     """Reachable thrust [N] at nominal alpha and eta_c over the cowl travel, throughout the first
     ``duration_s`` of the burn (the port radius after it estimated at the nominal cowl), for the
-    mc-altitude-thrust command rule. Returns ``(F_min, F_max)`` arrays."""
+    mc-altitude-thrust command rule. Returns ``(F_min, F_max)`` arrays.
+
+    The port-radius estimate runs op by op (``plant.solve`` outside ``jit``): each call
+    compiles its fixed-point and Newton loop bodies afresh (``jit(scan)``: new closures, new
+    programs; ~1 s a call) and jitting it would round differently (~1e-15) and move every
+    reachable-fraction campaign's commands. So the results are kept instead, per exact input
+    (the altitudes' and Mach numbers' bytes and shapes, the duration, the equilibrium model
+    object itself): a grid's batches and the adaptation study's sweeps ask again and again for
+    the same draws, and a repeated call returns copies of what the first computed, bitwise."""
     eq = equilibrium_model(equilibrium) if isinstance(equilibrium, str) else equilibrium
     h = np.atleast_1d(np.asarray(altitude_m, float))
+    m = np.asarray(mach, float)
+    key = (id(eq), h.shape, h.tobytes(), m.shape, m.tobytes(), float(duration_s))
+    hit = _REACH_MEMO.get(key)
+    if hit is not None and hit[0] is eq:  # (the model kept alive in the entry: no id reuse)
+        _REACH_MEMO.move_to_end(key)
+        return hit[1].copy(), hit[2].copy()
     pr = P.make_params(altitude=h, mach=mach)
     rdot = plant.solve(pr, P.R0_NOMINAL, P.R3_INITIAL, eq).rdot
     r3_end = jnp.minimum(P.R3_INITIAL + rdot * duration_s, P.R3_MAX)
-    lo, hi = _feasible_range(pr, r3_end, eq)
-    return np.asarray(lo), np.asarray(hi)
+    lo, hi = (np.asarray(x) for x in _feasible_range(pr, r3_end, eq))
+    _REACH_MEMO[key] = (eq, lo.copy(), hi.copy())
+    while len(_REACH_MEMO) > REACH_MEMO_MAX:
+        _REACH_MEMO.popitem(last=False)
+    return lo, hi
 
 
 def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> ChunkResult:

@@ -35,7 +35,8 @@ if _PROFILE:
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
     from profile_compile import Recorder as _Recorder
 
-    _RECORDER, _T0 = _Recorder(), _time.perf_counter()
+    _RECORDER = _Recorder(fingerprints=bool(os.environ.get("SFRJ_PROFILE_FINGERPRINTS")))
+    _T0 = _time.perf_counter()
     _TESTS: dict = {}  # per test: wall seconds (setup + call + teardown), compile seconds, programs
 
     @pytest.hookimpl(hookwrapper=True)

@@ -117,6 +117,39 @@ def test_ramp_profiles_and_fraction_commands(table):
     assert cmd[0, 0] > 2 * cmd[0, -1]  # the range shrinks with the climb
 
 
+def test_reachable_range_is_kept_per_exact_input(table, monkeypatch):
+    """engine.reachable_range keeps its results per exact input (a grid's batches ask again and
+    again for the same draws): a repeat returns what the first call computed, bitwise and as
+    copies, without computing; another duration, Mach array or model object computes afresh.
+    Slow twin: the memo emptied, the same inputs computed again give the same bits."""
+    from surrogate.table import default_table_path, load_table
+
+    calls = []
+    inner = engine._feasible_range
+    monkeypatch.setattr(engine, "_feasible_range", lambda *a: calls.append(1) or inner(*a))
+    monkeypatch.setattr(engine, "_REACH_MEMO", type(engine._REACH_MEMO)())
+    h = np.array([24000.0, 30000.0, 34500.0])
+    lo, hi = engine.reachable_range(h, equilibrium=table, duration_s=5.0)
+    lo2, hi2 = engine.reachable_range(h.copy(), equilibrium=table, duration_s=5.0)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(lo2, lo)
+    np.testing.assert_array_equal(hi2, hi)
+    lo2[:] = 0.0  # a copy: the kept result is untouched
+    np.testing.assert_array_equal(engine.reachable_range(h, equilibrium=table,
+                                                         duration_s=5.0)[0], lo)
+    engine.reachable_range(h, equilibrium=table, duration_s=6.0)
+    engine.reachable_range(h, mach=np.full(3, 3.25), equilibrium=table, duration_s=5.0)
+    other = load_table(default_table_path())  # the same file, another model object
+    lo3, hi3 = engine.reachable_range(h, equilibrium=other, duration_s=5.0)
+    assert len(calls) == 4
+    np.testing.assert_array_equal(lo3, lo)  # the same table computes the same bits
+    engine._REACH_MEMO.clear()
+    lo4, hi4 = engine.reachable_range(h, equilibrium=table, duration_s=5.0)
+    assert len(calls) == 5
+    np.testing.assert_array_equal(lo4, lo)
+    np.testing.assert_array_equal(hi4, hi)
+
+
 def test_effect_campaigns_run_end_to_end(tmp_path):
     """Each effect's built-in at a small size: its columns in the case table and histories, the
     manifest's spec, and (mach-ramp down to M 2.5 with the cowl opened) an unstart status."""
