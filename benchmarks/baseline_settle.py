@@ -4,7 +4,7 @@
         [--fractions 0.4 0.7]
 
 12 cases: altitudes 23, 27.3, 31.7, 36 km x Mach 2.6, 3.2, 3.8, nominal alpha and eta_c, the
-command at 40 % of each case's reachable range (campaigns.engine.reachable_range over the run's
+command at 40 % of each case's reachable range (campaigns.execution.engine.reachable_range over the run's
 burn), 400 steps, via sfrj.loop directly. Prints, per controller, each case's settle step (the
 first step from which |F - r| <= 1 % r to the end; -1: not settled) and whether it converged (the
 campaigns' rule: the band over the last 50 steps). ``--fractions f1 f2 ...``: a staircase of
@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from campaigns import analysis, engine
+from campaigns.execution import engine
+from campaigns.results import analysis
 from sfrj import loop
 from surrogate import default_table
 

@@ -2,7 +2,7 @@
 steps in <= 15 min on 2 cores, peak memory <= 4 GB). Not part of the test suite.
 
 Runs ``mc-alpha-eta`` with ``--cases`` cases (default 10^5) through the campaign runner into a
-results directory, the chunk size from :func:`campaigns.memory.default_chunk_size` unless given,
+results directory, the chunk size from :func:`campaigns.core.memory.default_chunk_size` unless given,
 and reports wall time, case rate and the peak RSS of this process and its children.
 
 Usage: ``python benchmarks/bench_stream.py [--cases 100000] [--chunk N] [--histories none]
@@ -39,7 +39,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
 
     import campaigns
-    from campaigns.memory import default_chunk_size
+    from campaigns.core.memory import default_chunk_size
 
     jobs = 1 if args.backend == "local" else (args.jobs or 2)
     chunk = args.chunk or default_chunk_size(args.steps, args.histories, jobs=jobs)

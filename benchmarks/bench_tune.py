@@ -32,8 +32,8 @@ def main(argv=None) -> None:
 
     import jax
 
-    from campaigns import spec as specmod
-    from campaigns import tuning as tune
+    from campaigns import specs as specmod
+    from campaigns.studies import tuner as tune
 
     spec = specmod.load(a.spec, {"cases": a.cases, "steps": a.steps, "controller": a.controller})
     params = tune.parameters(a.controller, a.params.split(",") if a.params else None)

@@ -17,8 +17,10 @@ from dataclasses import replace
 import jax
 import numpy as np
 
-from campaigns import analysis, engine, sampling
-from campaigns import spec as specmod
+from campaigns import sampling
+from campaigns import specs as specmod
+from campaigns.execution import engine
+from campaigns.results import analysis
 from sfrj import loop
 from sfrj.control import dmac
 

@@ -3,7 +3,7 @@ the test suite.
 
 Two modes, each printing one table (and ``--json`` for the numbers):
 
-``study`` / ``campaign``  run ``campaigns.study.run_study`` (or ``campaigns.api.run``) in this
+``study`` / ``campaign``  run ``campaigns.studies.adaptation.run_study`` (or ``campaigns.api.run``) in this
     process with JAX's compile events recorded (:mod:`jax.monitoring`) and the campaign layer's
     phases timed, and split the wall time into
 
@@ -12,10 +12,10 @@ Two modes, each printing one table (and ``--json`` for the numbers):
     ``lower``      jaxpr -> MLIR (``/jax/core/compile/jaxpr_to_mlir_module_duration``)
     ``compile``    XLA compilation (``/jax/core/compile/backend_compile_duration``), one
                    event per distinct program compiled (a persistent-cache hit is not one)
-    ``simulate``   running the compiled loop (``campaigns.engine``'s executable calls, until
+    ``simulate``   running the compiled loop (``campaigns.execution.engine``'s executable calls, until
                    their results are on the host)
-    ``analysis``   ``campaigns.runner.analyze_result`` (metrics, convergence)
-    ``parquet``    ``campaigns.store.Store.write_chunk``
+    ``analysis``   ``campaigns.execution.pipeline.analyze_result`` (metrics, convergence)
+    ``parquet``    ``campaigns.results.store.Store.write_chunk``
     ``other``      the rest (sampling, specs, feasibility ranges, figures, Python)
     =============  =================================================================
 
@@ -35,7 +35,7 @@ Usage::
     python benchmarks/profile_compile.py kernel [--controller dmac] [--cases 200] [--steps 1000]
     python benchmarks/profile_compile.py suite DIR [--json]
 
-``kernel`` times the effects programs (campaigns.engine.program: without and with sensors)
+``kernel`` times the effects programs (campaigns.execution.engine.program: without and with sensors)
 against the lean one on the same cases, warm: the per case-step cost of the data switches.
 
 Use ``SFRJ_CACHE_DIR=$(mktemp -d)`` for a cold start (an empty persistent cache).
@@ -154,7 +154,9 @@ class Phases:
         setattr(owner, name, timed)
 
     def install(self):
-        from campaigns import engine, jaxcache, runner, store
+        from campaigns.execution import engine, runner
+        from campaigns.model import jaxcache
+        from campaigns.results import store
 
         self.wrap(runner, "analyze_result", "analysis")
         self.wrap(store.Store, "write_chunk", "parquet")
@@ -227,7 +229,7 @@ def by_name(rec: dict) -> dict:
 def _study(args) -> None:
     rec = Recorder()
     phases = Phases().install()
-    from campaigns import study
+    from campaigns.studies import adaptation as study
 
     kw = {"draws": args.draws, "steps": args.steps, "progress": False,
           "pi_family": not args.no_pi_family}
@@ -263,10 +265,11 @@ def _kernel(args) -> None:
     import jax
     import numpy as np
 
-    from campaigns import engine
-    from campaigns import spec as S
-    from campaigns.plant_inputs import equilibrium_model
-    from campaigns.sampling import engine_columns, sample_cases
+    from campaigns import specs as S
+    from campaigns.execution import engine
+    from campaigns.model.plant_inputs import equilibrium_model
+    from campaigns.sampling.cases import sample_cases
+    from campaigns.sampling.laws import engine_columns
     from sfrj import loop
 
     eq = equilibrium_model("table")

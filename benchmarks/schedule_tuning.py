@@ -54,10 +54,10 @@ def main(argv=None) -> None:
 
     import numpy as np
 
-    from campaigns import engine
-    from campaigns import tuning as T
     from campaigns.api import resolve
-    from campaigns.spec import spec_hash
+    from campaigns.execution import engine
+    from campaigns.specs.fields import spec_hash
+    from campaigns.studies import tuner as T
     from sfrj.control import baselines
     from sfrj.control.tuning import design_point_table
 

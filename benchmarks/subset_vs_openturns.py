@@ -1,5 +1,5 @@
-"""Subset simulation: campaigns.reliability against OpenTURNS' ``SubsetSampling`` on the linear
-limit state with a known answer (why the project runs its own; campaigns/reliability.py). Not
+"""Subset simulation: campaigns.studies.reliability against OpenTURNS' ``SubsetSampling`` on the linear
+limit state with a known answer (why the project runs its own; campaigns/studies/reliability.py). Not
 part of the test suite; OpenTURNS is not a dependency (``pip install openturns`` to run its
 half).
 
@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def ours(beta, d, n, runs):
-    from campaigns.reliability import subset_simulation
+    from campaigns.studies.reliability import subset_simulation
 
     g = lambda u: u.sum(axis=1) / math.sqrt(d) - beta  # noqa: E731
     res = [subset_simulation(g, d, n=n, p0=0.1, max_levels=12, seed=s) for s in range(runs)]
@@ -70,7 +70,7 @@ def main(argv=None) -> None:
           f"{a.runs} runs")
     print(f"{'implementation':<26} {'mean P_f':>10} {'bias':>7} {'emp. CoV':>9} "
           f"{'reported':>9} {'evals':>7}")
-    for name, fn in (("campaigns.reliability", ours), ("openturns SubsetSampling", openturns)):
+    for name, fn in (("campaigns.studies.reliability", ours), ("openturns SubsetSampling", openturns)):
         try:
             pf, cov, ev = fn(a.beta, a.d, a.n, a.runs)
         except ImportError:

@@ -10,7 +10,7 @@ import sys
 # The persistent compilation cache of the suite run (tests/run_files.py sets SFRJ_TEST_CACHE):
 # a program another file compiled is loaded, not compiled again (results are bitwise the same).
 # Without it (pytest run by hand) the test process uses no persistent cache. The crashes that
-# once kept it off were the executables' memory maps (campaigns/jaxcache.py, MEMO_MAX), not the
+# once kept it off were the executables' memory maps (campaigns/model/jaxcache.py, MEMO_MAX), not the
 # cache. Subprocess tests (the CLI, test_jaxcache, test_readme) keep their own cache settings.
 import jax as _jax  # noqa: E402
 import pytest
@@ -129,7 +129,7 @@ def table():
 
 
 # --- the CLI, in process and as a subprocess ---------------------------------------------------
-#: the documented fault hook of campaigns/runner.py; never inherited by a test's subprocesses
+#: the documented fault hook of campaigns/execution/runner.py; never inherited by a test's subprocesses
 KILL = "SFRJ_FAULT_KILL_CHUNK"
 
 

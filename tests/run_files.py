@@ -3,7 +3,7 @@
 Why not one pytest process: on this project's 2-core CI machines the long-lived suite process
 crashed inside XLA's compiler (SIGSEGV / SIGABRT in ``backend_compile_and_load``) after ~260
 tests. The cause was found later: every XLA CPU executable maps ~900 memory regions, and a
-process that keeps many runs past Linux's ``vm.max_map_count`` (campaigns/jaxcache.py,
+process that keeps many runs past Linux's ``vm.max_map_count`` (campaigns/model/jaxcache.py,
 MEMO_MAX). A fresh interpreter per file bounds what one process keeps, and a crash fails its
 own file only (named, with its output) while the rest still run; so it stays.
 

@@ -26,9 +26,10 @@ import pytest
 from conftest import main_rc
 
 import campaigns
-from campaigns import analysis, engine
-from campaigns import spec as specmod
-from campaigns.errors import BadInput, Inert
+from campaigns import specs as specmod
+from campaigns.core.errors import BadInput, Inert
+from campaigns.execution import engine
+from campaigns.results import analysis
 from sfrj import loop
 from sfrj.control import PRESETS, REGISTRY, _pi_tuned, baselines, tuning
 from sfrj.physics import plant

@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 
 import campaigns
-from campaigns import spec as specmod
-from campaigns.errors import BadInput
+from campaigns import specs as specmod
+from campaigns.core.errors import BadInput
 from sfrj.physics import params as P
 from sfrj.physics import plant
 

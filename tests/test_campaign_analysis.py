@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from scipy.stats import binomtest
 
-from campaigns.analysis import Z95, analyze_case, analyze_chunk, summarize, wilson
+from campaigns.results.analysis import Z95, analyze_case, analyze_chunk, summarize, wilson
 
 
 def test_wilson_closed_form():

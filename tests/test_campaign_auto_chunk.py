@@ -1,5 +1,5 @@
 """``chunk = "auto"`` (the default): the chunk size comes from the case count and the memory
-available (campaigns.memory), is fixed when the campaign is created, and is kept by continued
+available (campaigns.core.memory), is fixed when the campaign is created, and is kept by continued
 runs. A run whose output cannot fit on the disk is refused before anything is written."""
 
 import json
@@ -7,9 +7,10 @@ import json
 import pytest
 from conftest import last_json, sfrj
 
-from campaigns import memory, runner
-from campaigns import spec as specmod
-from campaigns.errors import BadInput
+from campaigns import specs as specmod
+from campaigns.core import memory
+from campaigns.core.errors import BadInput
+from campaigns.execution import runner
 
 
 def test_auto_chunk_resolved_from_memory_and_kept(tmp_path):

@@ -11,18 +11,14 @@ from scipy import stats
 from scipy.special import ndtri
 from scipy.stats import qmc
 
-from campaigns import designs as D
-from campaigns import spec as S
-from campaigns.analysis import summarize
-from campaigns.errors import BadInput
-from campaigns.sampling import (
-    check_draws,
-    draw_param,
-    frozen,
-    random_params,
-    saltelli_problem,
-    sample_cases,
-)
+from campaigns import specs as S
+from campaigns.core.errors import BadInput
+from campaigns.results.analysis import summarize
+from campaigns.sampling import designs as D
+from campaigns.sampling.cases import check_draws, draw_param, sample_cases
+from campaigns.sampling.laws import frozen
+from campaigns.specs import designs as specs_designs
+from campaigns.specs.fields import random_params, saltelli_problem
 
 #: three laws, one of each kind with a non-trivial ppf (all inside their physical ranges)
 LAWS = {
@@ -93,9 +89,9 @@ def test_qmc_marginals_ks(mode):
     assert s["qmc_replicates"] == 10 and random_params(s) == NAMES and S.resolve(s) == s
     for j, (name, law) in enumerate(_laws(s).items()):
         np.testing.assert_array_equal(df[name].to_numpy(), law.ppf(u[:, j]))
-    assert df["qmc_replicate"].tolist() == np.repeat(np.arange(10), D.replicate_sizes(1024, 10)
+    assert df["qmc_replicate"].tolist() == np.repeat(np.arange(10), specs_designs.replicate_sizes(1024, 10)
                                                      ).tolist()
-    assert D.replicate_sizes(1024, 10) == [103] * 4 + [102] * 6
+    assert specs_designs.replicate_sizes(1024, 10) == [103] * 4 + [102] * 6
 
 
 def test_qmc_replicates_are_independent_scramblings():
@@ -231,8 +227,8 @@ def test_qmc_summary_interval_is_student_t_over_replicates():
     """Under sobol / lhs the summary's interval is the t interval over the replicate rates (slow
     twin: the formula mean -/+ t_{R-1, 0.975} s / sqrt(R) by hand), and says so; Wilson where the
     replicates agree and for random sampling."""
-    from campaigns.analysis import wilson
     from campaigns.cli.results import print_summary
+    from campaigns.results.analysis import wilson
 
     reps = np.repeat(np.arange(4), 5)
     conv = np.array([1, 1, 1, 1, 0, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1, 1, 0, 1, 1], bool)
@@ -306,7 +302,7 @@ def test_explicit_design_runs_as_given(tmp_path, monkeypatch):
     table carries each case's replicate and its summary names the interval."""
     import campaigns
     import campaigns.api
-    from campaigns.store import StoreError
+    from campaigns.results.store import StoreError
 
     f = tmp_path / "inputs.csv"
     _write_design(f, ROWS)
@@ -390,7 +386,7 @@ def test_bad_design_keys(over, field):
 def test_design_keys_are_one_list():
     from campaigns import sampling
 
-    assert sampling._DESIGN_KEYS == D.SPEC_KEYS
+    assert sampling.cases.SPEC_KEYS is specs_designs.SPEC_KEYS
 
 
 def test_bad_sampling_without_random_params():

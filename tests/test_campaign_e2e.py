@@ -93,7 +93,7 @@ def test_dask_scheduler_address(ref, env, tmp_path):
 
 def test_sigkill_then_resume_on_joblib_holds_every_case_once(ref, env, tmp_path):
     """SIGKILLed (local backend) at the start of its second chunk, through the documented hook
-    ``SFRJ_FAULT_KILL_CHUNK=1`` (campaigns/runner.py: the process computing chunk 1 kills
+    ``SFRJ_FAULT_KILL_CHUNK=1`` (campaigns/execution/runner.py: the process computing chunk 1 kills
     itself, so the kill lands at the same point on a loaded machine too), then its one written
     chunk torn: the resume on the joblib backend (2 loky processes) reruns every chunk, so this
     is also the joblib run compared with the reference."""

@@ -10,10 +10,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from campaigns import engine, sampling
-from campaigns import spec as S
+from campaigns import sampling
+from campaigns import specs as S
 from campaigns.cli import main
-from campaigns.errors import BadInput
+from campaigns.core.errors import BadInput
+from campaigns.execution import engine
 
 #: spec hashes of the paper's built-ins before the effects existed (commit 179d741): a spec
 #: without [effects] must resolve, hash and therefore resume exactly as before
@@ -185,7 +186,7 @@ def test_effect_campaigns_run_end_to_end(tmp_path):
 
 
 def test_unstart_status_takes_precedence_over_convergence():
-    from campaigns.analysis import analyze_case
+    from campaigns.results.analysis import analyze_case
 
     t = np.full(100, 100.0)
     ok = analyze_case(t, t, [100], tol=0.01, window=50)

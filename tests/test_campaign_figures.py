@@ -14,13 +14,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from campaigns import figures as F
-from campaigns import spec as S
+from campaigns import specs as S
 from campaigns.api import load
-from campaigns.errors import BadInput
-from campaigns.figures import kinds_for, render
-from campaigns.runner import resolve_chunk
-from campaigns.store import Store
+from campaigns.core.errors import BadInput
+from campaigns.execution.runner import resolve_chunk
+from campaigns.results import figures as F
+from campaigns.results.figures import kinds_for, render
+from campaigns.results.store import Store
 
 PNG = b"\x89PNG\r\n\x1a\n"
 STEPS = 20

@@ -5,9 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from campaigns import spec as S
-from campaigns.errors import BadInput
-from campaigns.sampling import ENGINE_COLUMNS, check_draws, draw_param, sample_cases
+from campaigns import specs as S
+from campaigns.core.errors import BadInput
+from campaigns.sampling.cases import check_draws, draw_param, sample_cases
+from campaigns.sampling.laws import ENGINE_COLUMNS
 
 
 def _fake_reachable(alt, *, mach, equilibrium):
@@ -153,9 +154,10 @@ def test_margin_modes():
     {"dist": "uniform", "lo": 0.3, "hi": 0.31},
 ])
 def test_direct_draws_are_scipys(dist):
-    """The direct normal/uniform draw (campaigns.sampling._direct) is bit for bit scipy's frozen
+    """The direct normal/uniform draw (campaigns.sampling.laws.direct_draw) is bit for bit scipy's frozen
     ``rvs`` on the same generator."""
-    from campaigns.sampling import _direct, case_rng, frozen
+    from campaigns.sampling.laws import case_rng, frozen
+    from campaigns.sampling.laws import direct_draw as _direct
 
     law, direct = frozen(dist), _direct(dist)
     for c in range(0, 3000, 7):

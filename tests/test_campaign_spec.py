@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from campaigns import spec as S
-from campaigns.errors import BadInput
+from campaigns import specs as S
+from campaigns.core.errors import BadInput
 
 BUILTINS = ("step", "double-step", "sensitivity", "mc-alpha-eta", "mc-altitude-thrust",
             "mc-altitude-staircase", "full-burn", "climb-23-36", "mach-ramp", "actuator-lag",

@@ -7,9 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from campaigns import spec as S
+from campaigns import specs as S
 from campaigns.api import load
-from campaigns.store import Store, StoreError, atomic_write_bytes, atomic_write_json
+from campaigns.core.atomic import atomic_write_bytes, atomic_write_json
+from campaigns.results.store import Store, StoreError
 
 
 def test_atomic_write_replaces_whole_or_not_at_all(tmp_path):
@@ -24,7 +25,7 @@ def test_atomic_write_replaces_whole_or_not_at_all(tmp_path):
         fh.write(b'{"a": 2, "half')
         raise Boom
 
-    from campaigns.store import _atomic
+    from campaigns.core.atomic import atomic_write as _atomic
 
     with pytest.raises(Boom):
         _atomic(p, bad_write)

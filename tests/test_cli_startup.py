@@ -68,7 +68,7 @@ def test_stub_groups_match_the_modules():
 
 
 def test_list_rows_are_the_resolved_specs():
-    from campaigns import spec as S
+    from campaigns import specs as S
     from campaigns.cli.campaign import _LIST_DEFAULTS, _builtin_rows
 
     rows = _builtin_rows()
@@ -81,9 +81,9 @@ def test_list_rows_are_the_resolved_specs():
 
 
 def test_lazy_choices_are_the_modules_names():
-    from campaigns import runner
-    from campaigns import spec as S
+    from campaigns import specs as S
     from campaigns.cli import build_parser
+    from campaigns.execution import runner
 
     p = build_parser(["campaign", "run"])
     run = p._subparsers._group_actions[0].choices["campaign"]._subparsers._group_actions[0]

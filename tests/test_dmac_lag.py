@@ -196,8 +196,8 @@ def test_sda_takes_any_lags():
 
 
 def test_spec_accepts_lags_and_changes_nothing_without_them():
-    from campaigns import engine
-    from campaigns import spec as specmod
+    from campaigns import specs as specmod
+    from campaigns.execution import engine
 
     base = {"name": "lag-test", "cases": 4, "steps": 80, "histories": "none",
             "controller": "dmac-incr-affine"}
@@ -216,8 +216,8 @@ def test_spec_accepts_lags_and_changes_nothing_without_them():
                                            ({"output_lags": 1.5}, "output_lags"),
                                            ({"output_lags": 3, "input_lags": 2}, "input_lags")])
 def test_spec_refuses_bad_lags(options, field):
-    from campaigns import spec as specmod
-    from campaigns.errors import BadInput
+    from campaigns import specs as specmod
+    from campaigns.core.errors import BadInput
 
     with pytest.raises(BadInput) as exc:
         specmod.resolve({"name": "x", "controller": "dmac-incr", "controller_options": options})
@@ -248,9 +248,9 @@ def test_options_the_preset_cannot_take_exit_2(tmp_path, capsys):
     plan line), and by the engine too; fine for the other incremental presets."""
     from conftest import main_rc
 
-    from campaigns import engine
-    from campaigns import spec as specmod
-    from campaigns.errors import BadInput
+    from campaigns import specs as specmod
+    from campaigns.core.errors import BadInput
+    from campaigns.execution import engine
 
     raw = {"name": "x", "controller": "dmac-incr-lag", "controller_options": {"output_lags": 2}}
     with pytest.raises(BadInput) as exc:

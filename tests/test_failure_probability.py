@@ -1,7 +1,7 @@
-"""The failure margin and ``sfrj reliability`` (campaigns/reliability.py, docs/contracts.md §8,
+"""The failure margin and ``sfrj reliability`` (campaigns/studies/reliability.py, docs/contracts.md §8,
 issue "Rare failures") against their slow twins.
 
-1. ``margin`` (campaigns.analysis.analyze_case): ``converged == (margin <= 0)`` exactly, on
+1. ``margin`` (campaigns.results.analysis.analyze_case): ``converged == (margin <= 0)`` exactly, on
    synthetic cases placed on the band's edge (err == tol * r to the last bit, one ulp either
    side), with NaN, burnout, unstart, a zero command and short segments; and on the 20,000-case
    table of 3.
@@ -30,9 +30,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2, norm
 
-from campaigns import analysis
-from campaigns.errors import BadInput
-from campaigns.reliability import importance_sampling, standard_space, subset_simulation
+from campaigns.core.errors import BadInput
+from campaigns.results import analysis
+from campaigns.sampling.standard import standard_space
+from campaigns.studies.reliability import importance_sampling, subset_simulation
 
 # ----------------------------------------------------------------------------- 1. the margin
 
@@ -166,7 +167,7 @@ def test_no_failure_gives_a_bound_and_seeds_repeat():
 
 def test_bad_options_and_specs_are_refused():
     from campaigns import api
-    from campaigns.reliability import check_options
+    from campaigns.studies.reliability import check_options
 
     for args, field in [(("form", 2000, 0.1, 8, 0), "--method"), (("subset", 50, 0.1, 8, 0), "--n"), (("subset", 10**9, 0.1, 8, 0), "--n"),
                         (("subset", 2000, 0.3, 8, 0), "--p0"), (("subset", 2000, 0.1, 0, 0),
@@ -179,7 +180,7 @@ def test_bad_options_and_specs_are_refused():
         standard_space(api.resolve("mc-altitude-thrust"))
     assert exc.value.field == "commands.rule"
     # a folder that is not this run's is refused before any work, and left as it was
-    from campaigns.reliability import run_reliability
+    from campaigns.studies.reliability import run_reliability
 
     with pytest.raises(BadInput) as exc:
         run_reliability("mc-alpha-eta", Path(__file__).parent, n=100)
@@ -200,7 +201,7 @@ OVER = {"controller": "pi", "steps": 60, "convergence": {"window": 20}}
 @pytest.mark.slow
 def test_engine_estimate_against_brute_force(tmp_path):
     import campaigns
-    from campaigns.reliability import run_reliability
+    from campaigns.studies.reliability import run_reliability
 
     s = run_reliability("mc-alpha-eta", tmp_path / "rel", n=1000, p0=0.1, max_levels=4,
                         seed=0, feasible_only=False, overrides=OVER)

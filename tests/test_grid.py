@@ -1,6 +1,6 @@
 """Grid campaigns (docs/studies.md §1): the slow twin is the cell run as its own campaign.
 
-A grid's cell must equal, bitwise, the campaign :func:`campaigns.spec.cell_spec` describes (the
+A grid's cell must equal, bitwise, the campaign :func:`campaigns.specs.spec.cell_spec` describes (the
 spec with the cell's values and ``cases = draws``): the same sampled inputs (common random
 numbers keyed by the draw), the same noise, the same results, although the grid runs the cell
 batched with other cells (a batch of another size: the loop's numbers do not depend on the batch
@@ -20,8 +20,8 @@ from conftest import main_rc
 
 import campaigns
 from campaigns import api
-from campaigns import spec as specmod
-from campaigns.errors import BadInput
+from campaigns import specs as specmod
+from campaigns.core.errors import BadInput
 
 BASE = {
     "name": "grid-test", "steps": 60, "histories": "all", "chunk": 6,
@@ -107,7 +107,7 @@ def test_effect_switch_axis_drops_the_magnitudes_of_a_switched_off_effect():
     on, off = specmod.cell_spec(s, 0), specmod.cell_spec(s, 1)
     assert on["params"]["tau_a_s"] == {"dist": "fixed", "value": 0.1}
     assert "tau_a_s" not in off["params"] and off["effects"]["actuator"] is False
-    from campaigns.grid import static_key
+    from campaigns.execution.grid import static_key
 
     assert static_key(on) != static_key(off)                    # two compiled batches
     assert static_key(specmod.cell_spec(specmod.resolve(copy.deepcopy(BASE)), 0)) == \

@@ -1,11 +1,11 @@
 """Every input takes effect or is refused (issue "Nothing inert", docs/contracts.md §4.3).
 
-1. **Generated from the spec's declared tables** (``campaigns.spec``: ``PARAMS``,
+1. **Generated from the spec's declared tables** (``campaigns.specs``: ``PARAMS``,
    ``EFFECT_PARAMS``, the ``[effects]`` keys, ``CONTROLLER_OPTIONS``, ``SWEEPABLE``): each leaf
    set to a non-default value, in each context (every controller preset x effect switches), is
    either refused with exit-2 input error naming its field, or changes what the engine
-   receives: the loop's static configuration (``campaigns.engine.loop_config``) or the case
-   inputs (``campaigns.engine.case_inputs`` of the sampled case table). No third outcome.
+   receives: the loop's static configuration (``campaigns.execution.engine.loop_config``) or the case
+   inputs (``campaigns.execution.engine.case_inputs`` of the sampled case table). No third outcome.
 2. **The declarations against the loop** (the slow twin of 1, whose "changes what the engine
    receives" could still be ignored by a controller): in one batch of the effects program, a
    case with a controller parameter changed, the bounds not following, or the bounds' model
@@ -27,10 +27,11 @@ import numpy as np
 import pytest
 from conftest import main_rc
 
-from campaigns import engine, study
-from campaigns import spec as S
-from campaigns.errors import BadInput, Inert
-from campaigns.sampling import sample_cases
+from campaigns import specs as S
+from campaigns.core.errors import BadInput, Inert
+from campaigns.execution import engine
+from campaigns.sampling.cases import sample_cases
+from campaigns.studies import adaptation as study
 from sfrj.control import PRESETS
 
 BASE = {"name": "inert", "cases": 2, "steps": 1000, "histories": "none",

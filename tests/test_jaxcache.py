@@ -1,4 +1,4 @@
-"""The persistent compilation cache of the campaign layer (campaigns/jaxcache.py): a second
+"""The persistent compilation cache of the campaign layer (campaigns/model/jaxcache.py): a second
 process finds the compiled loop on disk, and the numbers do not depend on where the executable
 came from. Real processes, a real cache directory. The campaigns run the ``pi`` controller: the
 cache and the exported programs handle every controller's loop alike (one ``jax.jit`` of
@@ -84,7 +84,7 @@ print(json.dumps(c.cases[["final_abs_error_N", "max_plant_residual", "bound_lo_t
 
 
 def test_second_process_skips_tracing_too(tmp_path):
-    """The exported programs (campaigns/jaxcache.py, jax.export): the first process exports the
+    """The exported programs (campaigns/model/jaxcache.py, jax.export): the first process exports the
     loop it compiled, a second one runs it without tracing the loop at all (its Python body is
     replaced by one that raises), bitwise the same numbers; a damaged entry is exported
     afresh; with SFRJ_EXPORT=off nothing is exported."""
@@ -115,13 +115,13 @@ def test_second_process_skips_tracing_too(tmp_path):
 def test_the_executable_memo_is_bounded_and_eviction_changes_no_number(monkeypatch):
     """The in-process memo keeps at most MEMO_MAX executables (least recently used evicted):
     each CPU executable maps memory regions, and an unbounded memo ran a long study past the
-    kernel's vm.max_map_count (campaigns/jaxcache.py). An evicted executable, compiled again, gives
+    kernel's vm.max_map_count (campaigns/model/jaxcache.py). An evicted executable, compiled again, gives
     bitwise the same numbers; release() drops every kept executable and its mappings."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from campaigns import jaxcache
+    from campaigns.model import jaxcache
 
     def maps() -> int:
         with open("/proc/self/maps") as fh:
@@ -150,7 +150,7 @@ def test_a_bad_memo_size_is_a_warning_not_a_traceback():
     import subprocess
     import sys
 
-    code = "import campaigns.jaxcache as j; print(j.MEMO_MAX)"
+    code = "import campaigns.model.jaxcache as j; print(j.MEMO_MAX)"
     for value, want in (("abc", 24), ("0", 24), ("7", 7)):
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            timeout=120, env=dict(os.environ, SFRJ_EXE_MEMO=value))

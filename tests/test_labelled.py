@@ -27,13 +27,13 @@ import pytest
 import scipy.stats
 from conftest import cli, last_json
 
-from campaigns import figures as F
-from campaigns import spec as S
-from campaigns.analysis import summarize, summarize_by
+from campaigns import specs as S
 from campaigns.api import load, run
-from campaigns.errors import BadInput
-from campaigns.labelled import cases_dataset, list_columns
-from campaigns.store import Store
+from campaigns.core.errors import BadInput
+from campaigns.results import figures as F
+from campaigns.results.analysis import summarize, summarize_by
+from campaigns.results.labelled import cases_dataset, list_columns
+from campaigns.results.store import Store
 
 PNG = b"\x89PNG\r\n\x1a\n"
 STEPS = 60
@@ -244,7 +244,7 @@ def test_heatmap_figure_is_the_rate_map(tmp_path):
     assert [t.get_text() for t in fig.axes[0].get_xticklabels()] == ["dmac", "pi"]
     assert [t.get_text() for t in fig.axes[0].get_yticklabels()] == ["0.1", "1", "10"]
     assert len(fig.axes[0].texts) == 6             # one rate label per cell
-    F._plt().close(fig)
+    F.pyplot().close(fig)
     # the transposed map
     rate, n = F.rate_map(c, ["controller", "R_1"])
     assert rate.dims == ("controller", "R_1") and int(n.min()) == int(n.max()) == draws
@@ -273,7 +273,7 @@ def test_heatmap_of_three_axes_needs_by():
     assert "heatmap" not in F.kinds_for(c)         # auto: 2-D grids only
     fig = F.heatmap_figure(c, ["R_2", "R_1"])
     assert "pooled over controller" in fig.axes[0].get_title()
-    F._plt().close(fig)
+    F.pyplot().close(fig)
 
 
 # --- grouped summaries --------------------------------------------------------------------------
@@ -353,7 +353,7 @@ def test_ecdf_figure_lines_are_scipy_ecdfs(sens):
     fig = F.ecdf_figure(sens)
     ax0, ax1 = fig.axes[:2]
     assert len(ax0.lines) == len(ax1.lines) == 1        # one controller
-    F._plt().close(fig)
+    F.pyplot().close(fig)
     fig = F.ecdf_figure(sens, ["varied"])
     ax0, ax1 = fig.axes[:2]
     groups = list(cases.groupby("varied", sort=True))
@@ -368,8 +368,8 @@ def test_ecdf_figure_lines_are_scipy_ecdfs(sens):
             assert np.array_equal(x, ref.quantiles) and np.array_equal(f, ref.probabilities)
         assert l0.get_label().startswith(f"varied={name} (")
     assert ax1.get_xscale() == "log"
-    F._plt().close(fig)
-    F._plt().close(F.ecdf_figure(sens, ["final_abs_error_N"]))          # 12 groups are fine
+    F.pyplot().close(fig)
+    F.pyplot().close(F.ecdf_figure(sens, ["final_abs_error_N"]))          # 12 groups are fine
     with pytest.raises(BadInput) as e:                                  # 180 are not
         F.ecdf_figure(Synthetic(_grid_cases(AXES2, 30), sens.spec), ["alpha"])
     assert e.value.field == "--by"
@@ -395,7 +395,7 @@ def test_tornado_table_and_figure(sens):
         assert [b.get_width() for b in bars] == order[f"{m}_range"].tolist()
         assert [b.get_x() for b in bars] == order[f"{m}_lo"].tolist()
         assert [x.get_text() for x in ax.get_yticklabels()] == list(order.index)
-    F._plt().close(fig)
+    F.pyplot().close(fig)
     with pytest.raises(BadInput) as e:
         F.tornado_figure(Synthetic(_grid_cases(AXES2, 2), _grid_spec(AXES2, 2)))
     assert e.value.field == "--kind" and "sweep" in e.value.allowed

@@ -1,4 +1,4 @@
-"""The mechanism history plots of the adaptation study (campaigns/mechanisms.py,
+"""The mechanism history plots of the adaptation study (campaigns/studies/mechanisms.py,
 docs/studies.md §9): each mechanism's spec is the study's sweep at one magnitude, its draws are
 the study's draws, the chosen draw follows the rule on the case table (recomputed here with
 pandas), the plotted local slope is the scalar SciPy interpolant of sfrj.reference, and bad
@@ -13,9 +13,9 @@ import pytest
 from conftest import main_rc
 
 from campaigns import api
-from campaigns import spec as specmod
-from campaigns.mechanisms import MECHANISMS, mechanism_spec, run_mechanisms, true_slope
-from campaigns.study import EFFECTS, effect_spec
+from campaigns import specs as specmod
+from campaigns.studies.adaptation import EFFECTS, effect_spec
+from campaigns.studies.mechanisms import MECHANISMS, mechanism_spec, run_mechanisms, true_slope
 from sfrj import control
 from sfrj.reference import reference_slope
 
@@ -54,7 +54,7 @@ def test_chosen_draw_follows_the_rule(mech):
         assert info["outcome"][r["controller"]]["converged"] == bool(r["converged"])
     # the study's draw i is this campaign's draw i (common random numbers)
     study = specmod.resolve(effect_spec("effectiveness", ["pi"], draws=3, steps=80))
-    from campaigns.sampling import sample_cases
+    from campaigns.sampling.cases import sample_cases
 
     st = sample_cases(study, range(3))  # cell 0, draws 0..2: every cell has these draws
     np.testing.assert_array_equal(st["alpha"].to_numpy(), lo.sort_index()["alpha"].to_numpy())

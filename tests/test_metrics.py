@@ -1,4 +1,4 @@
-"""The case metrics beside convergence (docs/contracts.md §4, Metrics; campaigns.analysis
+"""The case metrics beside convergence (docs/contracts.md §4, Metrics; campaigns.results.analysis
 ``case_metrics``): per-segment overshoot and IAE (absolute, relative), actuator travel, steps at
 the rate limit, and their medians in the summary.
 
@@ -26,7 +26,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from campaigns.analysis import (
+from campaigns.api import run
+from campaigns.cli.results import print_summary
+from campaigns.results.analysis import (
     METRIC_COLUMNS,
     SUMMARY_METRICS,
     analyze_case,
@@ -35,8 +37,6 @@ from campaigns.analysis import (
     summarize,
     summarize_by,
 )
-from campaigns.api import run
-from campaigns.cli.results import print_summary
 
 #: sums of <= 120 doubles in another order (fsum vs pairwise): float round-off
 SUM_RTOL = 1e-12

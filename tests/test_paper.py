@@ -1,7 +1,7 @@
-"""The paper-vs-model table (campaigns/paper.py): its failure table counts right, and its
+"""The paper-vs-model table (campaigns/studies/paper.py): its failure table counts right, and its
 small-size analogue, regenerated from runs of the current code, equals docs/paper-small.md (so
 the table cannot go stale silently: a change that moves a number fails here until the document
-is regenerated with ``python -m campaigns.paper --size small``)."""
+is regenerated with ``python -m campaigns.studies.paper --size small``)."""
 
 from pathlib import Path
 
@@ -9,8 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from campaigns import engine, paper
-from campaigns import spec as S
+from campaigns import specs as S
+from campaigns.execution import engine
+from campaigns.studies import paper
 from sfrj import loop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,5 +90,5 @@ def test_small_table_is_current(tmp_path):
     s = res["mc-altitude-thrust/dmac-paper"].summary()
     assert f"{s['converged']}/{s['cases']} = " in text
     assert text == (ROOT / "docs" / "paper-small.md").read_text(), (
-        "docs/paper-small.md is stale: regenerate it with `python -m campaigns.paper --size "
+        "docs/paper-small.md is stale: regenerate it with `python -m campaigns.studies.paper --size "
         f"small --out DIR --markdown docs/paper-small.md` (new text in {tmp_path})")

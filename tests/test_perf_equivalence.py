@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from campaigns.engine import builtin_inputs
+from campaigns.execution.engine import builtin_inputs
 from sfrj import loop
 
 

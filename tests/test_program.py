@@ -1,4 +1,4 @@
-"""One compiled program for every effect campaign (docs/dynamics.md §10, campaigns.engine.program):
+"""One compiled program for every effect campaign (docs/dynamics.md §10, campaigns.execution.engine.program):
 the effects program, whose switches, delays, bounds mode and bounds model are per-case data,
 against the slow twin, each spec's own static program (``engine.loop_config`` and
 ``engine.case_inputs``: the switches as compile-time options). Bitwise: the program takes the
@@ -19,10 +19,12 @@ import jax
 import numpy as np
 import pytest
 
-from campaigns import engine, grid, jaxcache
-from campaigns import spec as S
-from campaigns.plant_inputs import equilibrium_model
-from campaigns.sampling import engine_columns, sample_cases
+from campaigns import specs as S
+from campaigns.execution import engine, grid
+from campaigns.model import jaxcache
+from campaigns.model.plant_inputs import equilibrium_model
+from campaigns.sampling.cases import sample_cases
+from campaigns.sampling.laws import engine_columns
 from sfrj import loop
 from sfrj.control import PRESETS
 

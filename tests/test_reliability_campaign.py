@@ -3,7 +3,7 @@
 Faults (no mocks of JAX, Parquet or processes):
 
 - a worker process SIGKILLed mid-chunk on the joblib (loky) and the dask backends, through the
-  documented hook ``SFRJ_FAULT_KILL_CHUNK=INDEX:MARKER`` (campaigns/runner.py): the process
+  documented hook ``SFRJ_FAULT_KILL_CHUNK=INDEX:MARKER`` (campaigns/execution/runner.py): the process
   computing that chunk kills itself once; the run must rerun it and hold every case once;
 - a full disk (a real tmpfs of a few hundred KB, where this machine lets root mount one) and a
   per-process file-size limit (``RLIMIT_FSIZE``: the kernel refuses writes past it, for root
@@ -41,7 +41,7 @@ from conftest import KILL, assert_same_results, fill_disk, last_json, sfrj
 
 from campaigns.api import load
 from campaigns.cli import main
-from campaigns.store import Store
+from campaigns.results.store import Store
 
 N, CHUNK, STEPS = 8, 2, 40
 BASE = ["mc-alpha-eta", "--cases", str(N), "--controller", "dmac-paper", "--set",

@@ -5,7 +5,7 @@ mm, port radius r_3 59.2-68.6 mm, alpha and eta_c within +-3 sigma of the Monte 
 (4.44e-7 +- 10 %, 0.75 +- 0.05). Every example is a whole *batch* of points through one jitted,
 vectorized call on the shipped table, so one compilation serves all examples and hypothesis can
 afford many points. Invalid inputs go through the real CLI (``campaigns.cli.main``) and the real
-API (``campaigns.run``): exit 2 / :class:`campaigns.errors.BadInput` (a ValueError) naming the
+API (``campaigns.run``): exit 2 / :class:`campaigns.core.errors.BadInput` (a ValueError) naming the
 field, and nothing written.
 """
 
@@ -22,9 +22,9 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import campaigns
-from campaigns import spec as S
+from campaigns import specs as S
 from campaigns.cli import main
-from campaigns.errors import BadInput
+from campaigns.core.errors import BadInput
 from sfrj import loop
 from sfrj.physics import params as P
 from sfrj.physics import plant
@@ -154,7 +154,7 @@ def test_loop_finite_bounded_converged(table, batch):
 
 
 # --- bad input: CLI ---------------------------------------------------------------------------
-#: CLI flag -> (lo, hi) of `sfrj plant` (campaigns.plant_inputs)
+#: CLI flag -> (lo, hi) of `sfrj plant` (campaigns.model.plant_inputs)
 PLANT_FLAGS = {"--altitude-km": (20.0, 40.0), "--mach": (2.5, 3.8), "--r0-mm": (47.88, 59.28),
                "--r3-mm": (59.2, 68.6), "--alpha": (0.0, 4.44e-6), "--eta-c": (0.0, 1.0)}
 

@@ -21,8 +21,9 @@ import pyarrow.parquet as pq
 import pytest
 from conftest import last_json, main_rc, sfrj
 
-from campaigns.api import _dataset, load
-from campaigns.errors import BadInput
+from campaigns.api import load
+from campaigns.core.errors import BadInput
+from campaigns.results.reader import _dataset
 
 N, STEPS = 6, 40
 

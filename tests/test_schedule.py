@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from campaigns import spec as specmod
-from campaigns import tuning as tune
-from campaigns.errors import BadInput
+from campaigns import specs as specmod
+from campaigns.core.errors import BadInput
+from campaigns.studies import tuner as tune
 from sfrj.control import PRESETS, baselines
 from sfrj.control import tuning as ctuning
 

@@ -1,9 +1,9 @@
-"""The declared spec schema (issue 21 item 1, docs/contracts.md §4.5): ``campaigns.schema``.
+"""The declared spec schema (issue 21 item 1, docs/contracts.md §4.5): ``campaigns.specs.schema``.
 
 - The published files are current: ``docs/spec.schema.json`` and the key table of
   docs/contracts.md §4.5 equal what the declaration generates now.
 - The schema and the validator agree: every built-in spec (and each sweep of the adaptation
-  study) is accepted by both ``campaigns.spec.resolve`` and the JSON Schema as an editor reads
+  study) is accepted by both ``campaigns.specs.spec.resolve`` and the JSON Schema as an editor reads
   it (``jsonschema``, draft 2020-12, against the published file); a generated set of bad
   inputs (each parameter just outside its range, a wrong type, each enum's wrong value, an
   unknown key at each level) is refused by both.
@@ -20,9 +20,10 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from campaigns import schema, study
-from campaigns import spec as S
-from campaigns.errors import BadInput
+from campaigns import specs as S
+from campaigns.core.errors import BadInput
+from campaigns.specs import schema
+from campaigns.studies import adaptation as study
 
 HASHES = Path(__file__).with_name("data") / "spec_hashes.json"
 VALIDATOR = jsonschema.Draft202012Validator(json.loads(schema.SCHEMA_PATH.read_text()))
@@ -30,10 +31,10 @@ VALIDATOR = jsonschema.Draft202012Validator(json.loads(schema.SCHEMA_PATH.read_t
 
 def test_published_files_are_current():
     assert schema.SCHEMA_PATH.read_text() == schema.json_schema_text(), \
-        "docs/spec.schema.json is stale: python -m campaigns.schema --write"
+        "docs/spec.schema.json is stale: python -m campaigns.specs.schema --write"
     text = schema.CONTRACTS_PATH.read_text()
     assert schema.contracts_with_table(text) == text, \
-        "the key table of docs/contracts.md §4.5 is stale: python -m campaigns.schema --write"
+        "the key table of docs/contracts.md §4.5 is stale: python -m campaigns.specs.schema --write"
     jsonschema.Draft202012Validator.check_schema(VALIDATOR.schema)
 
 
@@ -59,7 +60,7 @@ def _base() -> dict:
 
 
 def _bad_inputs():
-    """(what, raw) that campaigns.spec refuses, generated from the declared tables."""
+    """(what, raw) that campaigns.specs refuses, generated from the declared tables."""
     needs = {"actuator": {"actuator": True}, "fuel_lag": {"fuel_lag": True},
              "sensors": {"sensors": True}, "ramp": {"trajectory": "ramp"},
              "faults": {"actuator": True, "faults": ["effectiveness", "throat"]},

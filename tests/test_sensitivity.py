@@ -1,4 +1,4 @@
-"""Global sensitivity (campaigns/sensitivity.py, docs/studies.md §4): the slow twins are the
+"""Global sensitivity (campaigns/results/indices.py, docs/studies.md §4): the slow twins are the
 analytic Sobol' indices of the Ishigami function, SALib and SciPy called directly on the same
 data, and one small real campaign through the CLI."""
 
@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 from conftest import cli, last_json, sfrj
 
-from campaigns.errors import BadInput
-from campaigns.sensitivity import (
+from campaigns.core.errors import BadInput
+from campaigns.results.indices import (
     MIN_ROWS,
     given_data_problem,
     pawn_slices,
@@ -160,7 +160,7 @@ import json, sys
 import numpy as np
 from SALib.analyze import delta
 from SALib.test_functions import Ishigami
-from campaigns.sensitivity import given_data_problem, sensitivity
+from campaigns.results.indices import given_data_problem, sensitivity
 import pandas as pd
 X = np.random.default_rng(0).uniform(-np.pi, np.pi, (1000, 3))
 y = Ishigami.evaluate(X, A=7.0, B=0.1)
@@ -330,7 +330,7 @@ def test_sobol_on_a_real_saltelli_campaign_equals_salib(tmp_path):
     from SALib.analyze import sobol
 
     import campaigns
-    from campaigns.sampling import saltelli_problem
+    from campaigns.specs.fields import saltelli_problem
 
     c = campaigns.run("mc-alpha-eta", out=tmp_path / "salt", cases=32, steps=60,
                       histories="none", sampling="saltelli", convergence={"window": 10},

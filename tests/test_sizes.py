@@ -4,7 +4,7 @@ whole campaign.
 
 Each refusal is checked through the CLI in process (exit 2, one line naming the field, the
 estimate and what is available, no results folder), fast: it happens before sampling,
-compilation or the store. The estimate itself (``campaigns.runner.check_memory``) is checked
+compilation or the store. The estimate itself (``campaigns.execution.runner.check_memory``) is checked
 against given amounts of available memory, so the test does not depend on this machine's.
 """
 
@@ -17,10 +17,11 @@ import numpy as np
 import pytest
 from conftest import main_rc
 
-from campaigns import memory, sampling
-from campaigns import spec as S
-from campaigns.errors import BadInput
-from campaigns.runner import check_memory
+from campaigns import sampling
+from campaigns import specs as S
+from campaigns.core import memory
+from campaigns.core.errors import BadInput
+from campaigns.execution.runner import check_memory
 
 
 @pytest.mark.parametrize("argv, field", [

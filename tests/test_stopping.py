@@ -16,9 +16,9 @@ import pytest
 from conftest import KILL, cli, last_json, main_rc, sfrj
 from scipy.stats import binomtest
 
-from campaigns.analysis import wilson
 from campaigns.api import load
-from campaigns.stopping import Stopper, complete, rule_at
+from campaigns.results.analysis import wilson
+from campaigns.results.stopping import Stopper, complete, rule_at
 
 BASE = ["campaign", "run", "mc-alpha-eta", "--cases", "48", "--chunk", "4", "--histories", "none",
         "--set", "steps=60", "--set", "convergence.window=20", "--set", "convergence.tol=0.001",
@@ -34,7 +34,7 @@ def scipy_wilson(k: int, n: int) -> tuple[float, float]:
 
 
 def test_wilson_matches_scipy():
-    """campaigns.analysis.wilson against scipy.stats.binomtest(...).proportion_ci(method=
+    """campaigns.results.analysis.wilson against scipy.stats.binomtest(...).proportion_ci(method=
     "wilson") for every k of small n and spread k of large n; tolerance 1e-12 absolute (both
     are the closed form in float64: they differ by rounding only, ~1e-16)."""
     pairs = [(k, n) for n in range(1, 81) for k in range(n + 1)]
@@ -107,7 +107,7 @@ def test_bad_stopping_values_exit_2(setting, field, capsys, tmp_path):
 
 
 def test_spec_records_stopping_only_where_given():
-    from campaigns import spec as S
+    from campaigns import specs as S
 
     plain = S.load("mc-alpha-eta")
     assert "stopping" not in plain
@@ -270,7 +270,7 @@ def test_convergence_plot_renders(env, runs, tmp_path):
 
 
 def test_completeness_rule():
-    """campaigns.stopping.complete: a stop recorded and exactly its prefix of chunks present."""
+    """campaigns.results.stopping.complete: a stop recorded and exactly its prefix of chunks present."""
     spec = {"cases": 12, "chunk": 4, "stopping": {"half_width": 0.1, "min_cases": 1}}
     assert not complete(spec, {}, [0, 1, 2])                       # no stop recorded
     assert complete(spec, {"stopped": {"chunks": 2}}, [0, 1])

@@ -12,7 +12,7 @@ from conftest import main_rc
 from scipy.stats import binomtest
 
 from campaigns import api
-from campaigns.study import (
+from campaigns.studies.adaptation import (
     EFFECTS,
     THRESHOLD,
     THRESHOLD_COLUMNS,
@@ -105,7 +105,7 @@ def test_two_sided_reading_around_the_nominal_value():
 
 
 def test_every_sweep_resolves_as_a_grid():
-    from campaigns import spec as specmod
+    from campaigns import specs as specmod
 
     for e in EFFECTS:
         s = specmod.resolve(effect_spec(e, ["pi", "dmac"], draws=2, steps=100))
@@ -124,7 +124,7 @@ def test_bad_study_input_exits_2(tmp_path, capsys, argv, field):
 
 
 def test_pi_family_and_tradeoff_plane(tmp_path):
-    from campaigns.study import PI_FAMILY
+    from campaigns.studies.adaptation import PI_FAMILY
 
     s = run_study(tmp_path / "f", controllers=("pi-raw",), effects=["actuator-delay"], draws=2,
                   steps=80, progress=False)

@@ -31,9 +31,10 @@ import numpy as np
 import pytest
 from conftest import last_json, sfrj
 
-from campaigns import spec as specmod
-from campaigns import tuning as tune
-from campaigns.errors import BadInput
+from campaigns import specs as specmod
+from campaigns.core.errors import BadInput
+from campaigns.model.controllers import read_controller_file
+from campaigns.studies import tuner as tune
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"cases": 8, "steps": 200, "convergence.window": 20}
@@ -153,7 +154,7 @@ def test_cli_writes_the_files(tuned):
     assert {"objective", "term_iae", "term_tail", "param_kp", "param_ki", "wall_s"} <= set(h)
     assert s["training"]["seed"] == 0 and s["holdout"]["seed"] == 1
     for method in ("gradient", "cmaes", "tpe"):
-        data = tune.read_controller_file(out / f"{method}.toml")
+        data = read_controller_file(out / f"{method}.toml")
         assert data["base"] == "pi-raw"
         assert data["options"] == pytest.approx(s["methods"][method]["values"], rel=1e-15)
         prov = data["provenance"]
@@ -213,7 +214,7 @@ def _file(tmp_path, text) -> Path:
 ])
 def test_bad_controller_files_are_refused(tmp_path, text, field):
     with pytest.raises(BadInput, match=field.replace(".", r"\.")):
-        tune.read_controller_file(_file(tmp_path, text))
+        read_controller_file(_file(tmp_path, text))
 
 
 def test_a_spec_must_agree_with_the_files_params(tmp_path):
@@ -233,7 +234,7 @@ def test_a_spec_must_agree_with_the_files_params(tmp_path):
 
 def test_resume_refuses_a_changed_file(tmp_path):
     import campaigns
-    from campaigns.store import StoreError
+    from campaigns.results.store import StoreError
 
     f = _file(tmp_path, 'format = 1\nbase = "pi-raw"\n[options]\nki = -0.1\n')
     out = tmp_path / "run"

@@ -19,7 +19,7 @@ import pytest
 from conftest import main_rc
 
 from campaigns import api
-from campaigns import spec as S
+from campaigns import specs as S
 from surrogate.table import default_table_path
 
 TINY = ["--n-phi", "16", "--n-t2", "11", "--n-p4", "9", "--jobs", "1", "--certify-points", "0",

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import sys
 
-from ..errors import BadInput
+from ..core.errors import BadInput
 
 
 def emit_json(obj) -> None:
@@ -36,7 +36,7 @@ def exit_code(exc: BaseException) -> int | None:
     table = sys.modules.get("surrogate.table")
     if table is not None and isinstance(exc, table.TableError):
         return 2
-    runner = sys.modules.get("campaigns.runner")
+    runner = sys.modules.get("campaigns.execution.runner")
     if isinstance(exc, OSError) or (runner is not None and isinstance(exc, runner.RunError)):
         return 1
     return None

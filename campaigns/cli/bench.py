@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BadInput
+from ..core.errors import BadInput
 
 
 def register(sub) -> None:
@@ -95,7 +95,7 @@ def batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool = True)
     """Compile time and medians of the batched loop: batch, floor, one device, optionally SDA-30."""
     import jax
 
-    # real compilations, not loads from the persistent cache (campaigns/jaxcache.py)
+    # real compilations, not loads from the persistent cache (campaigns/model/jaxcache.py)
     cache_was = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
     try:
@@ -110,7 +110,7 @@ def _batch_benchmarks(n_cases: int, n_steps: int, repeats: int, sda: bool) -> di
     from sfrj import loop
     from surrogate import default_table
 
-    from .. import engine
+    from ..execution import engine
 
     eq = default_table()
     _, _, cases = engine.builtin_inputs(n_cases, n_steps)
@@ -173,7 +173,7 @@ def reference_rate(n_cases: int = 2, n_steps: int = 30) -> dict:
     from sfrj.reference import simulate_reference
     from surrogate import CanteraModel
 
-    from .. import engine
+    from ..execution import engine
 
     eq = CanteraModel()
     _, _, cases = engine.builtin_inputs(n_cases, n_steps)

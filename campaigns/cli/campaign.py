@@ -6,14 +6,14 @@ import math
 import tomllib
 from importlib import resources
 
-#: what ``campaign list`` reports of a spec, and its defaults (campaigns.spec.DEFAULTS; the test
+#: what ``campaign list`` reports of a spec, and its defaults (campaigns.specs.fields.DEFAULTS; the test
 #: tests/test_cli_startup.py checks the rows against the resolved specs)
 _LIST_DEFAULTS = {"cases": 1, "steps": 1000, "description": ""}
 
 
 class _Choices:
     """argparse ``choices`` read from their module on first use (a check or the help): the
-    controller names live in ``sfrj.control`` and the backends in ``campaigns.runner``, which
+    controller names live in ``sfrj.control`` and the backends in ``campaigns.execution.runner``, which
     import JAX and pandas; ``campaign list`` needs neither."""
 
     def __init__(self, module: str, name: str):
@@ -43,7 +43,7 @@ class ControllerChoices(_Choices):
     checked by :func:`load_controller_flag` (docs/own-controller.md)."""
 
     def __init__(self):
-        super().__init__("campaigns.spec", "CONTROLLERS")
+        super().__init__("campaigns.specs", "CONTROLLERS")
 
     def __contains__(self, x) -> bool:
         return (isinstance(x, str) and (":" in x or x.endswith(".toml"))
@@ -52,19 +52,19 @@ class ControllerChoices(_Choices):
 
 def load_controller_flag(value, overrides: dict | None = None):
     """A ``--controller`` the user gave: a ``module:NAME`` is imported, checked and registered
-    here (campaigns.controllers.load); a controller file (``FILE.toml``, docs/tuning.md §4) is
+    here (campaigns.model.controllers.load); a controller file (``FILE.toml``, docs/tuning.md §4) is
     read and registered under its absolute path, its ``[params]`` set as the spec's
     ``params.NAME`` in ``overrides`` (a ``--set`` of the same parameter is refused); a preset
     or entry point is looked up. Returns the name to run (None passes)."""
     if value is None:
         return None
-    from ..controllers import load, require
+    from ..model.controllers import load, require
 
     if value.endswith(".toml"):
         from pathlib import Path
 
-        from ..errors import BadInput
-        from ..tuning import load_controller_file
+        from ..core.errors import BadInput
+        from ..model.controllers import load_controller_file
 
         name, params = load_controller_file(str(Path(value).expanduser().resolve()))
         for k, v in params.items():
@@ -99,10 +99,10 @@ def _builtin_rows() -> list[dict]:
     rows = []
     files = {f.name[:-5]: f for f in resources.files("campaigns.builtin").iterdir()
              if f.name.endswith(".toml")}
-    for name in sorted(files):                      # campaigns.spec.builtin_names()
+    for name in sorted(files):                      # campaigns.specs.spec.builtin_names()
         raw = tomllib.loads(files[name].read_text())
         if "sweep" in raw and "cases" not in raw:
-            from ..spec import load
+            from ..specs.spec import load
 
             s = load(name)
         elif "grid" in raw:  # cells x draws, counted from the file (no import of the model)
@@ -129,7 +129,7 @@ def _list(args) -> int:
 
 
 def _backend(args) -> str:
-    from ..errors import BadInput
+    from ..core.errors import BadInput
 
     backend = args.backend
     if backend is None:
@@ -164,9 +164,9 @@ def _run(args) -> int:
     from pathlib import Path
 
     from ..api import load
-    from ..runner import run_spec
-    from ..spec import load as load_spec
-    from ..spec import parse_set
+    from ..execution.runner import run_spec
+    from ..specs.spec import load as load_spec
+    from ..specs.spec import parse_set
 
     overrides = dict(parse_set(item) for item in args.set or [])
     controller = load_controller_flag(args.controller, overrides)
@@ -177,8 +177,8 @@ def _run(args) -> int:
     if args.table is not None:  # relative to the current directory (a spec file's: to the file)
         overrides["table"] = str(Path(args.table).expanduser().resolve())
     spec = load_spec(args.spec, overrides)
-    from ..errors import BadInput
-    from ..spec import overridden_by_grid
+    from ..core.errors import BadInput
+    from ..specs.spec import overridden_by_grid
 
     key = overridden_by_grid(spec, overrides)
     if key is not None:  # an axis sets it in every cell: the override would do nothing
@@ -210,7 +210,7 @@ def _status(args) -> int:
     """``campaign status DIR``: chunks and cases present, complete or not, and why it stopped
     (adaptive stopping); reads the directory, writes nothing."""
     from ..api import load
-    from ..spec import chunk_case_ids, n_chunks
+    from ..specs.spec import chunk_case_ids, n_chunks
     from ._output import emit_json
 
     c = load(args.dir)
@@ -224,7 +224,7 @@ def _status(args) -> int:
     print(f"campaign {s['campaign']}: {'complete' if s['complete'] else 'INCOMPLETE'}, "
           f"{s['chunks_done']}/{s['n_chunks']} chunks, {n} of {s['cases_planned']} cases")
     if s["stopped"]:
-        from ..stopping import describe
+        from ..results.stopping import describe
 
         print(f"  {describe(s['stopped'])}")
     elif not s["complete"]:
@@ -233,7 +233,7 @@ def _status(args) -> int:
 
 
 def _positive_int(text: str) -> int:
-    from ..errors import BadInput
+    from ..core.errors import BadInput
 
     try:
         v = int(text)
@@ -245,13 +245,13 @@ def _positive_int(text: str) -> int:
 
 
 def _min_rate(text: str) -> float:
-    from ..errors import check_range
+    from ..core.errors import check_range
 
     return check_range("--min-rate", text, 0.0, 1.0)
 
 
 def _exec_options(p) -> None:
-    p.add_argument("--backend", choices=_Choices("campaigns.runner", "BACKENDS"), default=None,
+    p.add_argument("--backend", choices=_Choices("campaigns.execution.runner", "BACKENDS"), default=None,
                    metavar="{local,joblib,dask}",
                    help="local (in-process; default), joblib (processes) or dask")
     p.add_argument("--scheduler", default=None, metavar="ADDR",

@@ -8,8 +8,8 @@ import numpy as np
 
 from sfrj.physics import params as P
 
-from .. import jaxcache
-from ..plant_inputs import EQUILIBRIA, check_plant_inputs, equilibrium_model
+from ..model import jaxcache
+from ..model.plant_inputs import EQUILIBRIA, check_plant_inputs, equilibrium_model
 from ._output import emit_json
 
 jaxcache.enable()  # the envelope kernels take seconds to compile: cached across processes
@@ -86,7 +86,7 @@ def _setup(args, **extra):
                            mach=args.mach, alpha=args.alpha, eta_c=args.eta_c, **extra)
     T_t0 = np.nan
     if args.T_t0_K is not None:
-        from ..errors import check_range
+        from ..core.errors import check_range
 
         T_t0 = check_range("--T-t0-K", args.T_t0_K, 300.0, 1500.0, "K")
     from sfrj.physics.params import PlantConfig, make_params
@@ -108,7 +108,7 @@ def _flag(name: str) -> str:
 
 
 def cmd_plant(args) -> int:
-    from ..errors import BadInput
+    from ..core.errors import BadInput
 
     if args.step_response:
         for name in ("r0_mm", "r3_mm"):  # the response starts at the nominal cowl, ignition
@@ -171,7 +171,7 @@ def cmd_envelope(args) -> int:
 def cmd_step_response(args) -> int:
     """``sfrj plant --step-response``: the open-loop thrust response to a cowl step through the
     actuator and the fuel lag (:func:`sfrj.loop.open_loop`), next to the quasi-static plant."""
-    from ..errors import BadInput, check_range
+    from ..core.errors import BadInput, check_range
 
     v, pr, cfg, eq = _setup(args)
     n = int(check_range("--steps", args.steps, 2, 100000))
@@ -236,7 +236,7 @@ def _plot_step(res: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..store import _atomic
+    from ..core.atomic import atomic_write_figure
 
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
     a1.plot(res["t_s"], res["thrust_quasi_static_N"], "--", label="quasi-static")
@@ -249,5 +249,4 @@ def _plot_step(res: dict, path: str) -> None:
     fig.suptitle(f"cowl step {res['step_mm']:g} mm at {res['altitude_km']:g} km, "
                  f"M {res['mach']:g}")
     fig.tight_layout()
-    _atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=100))
-    plt.close(fig)
+    atomic_write_figure(fig, path, dpi=100)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 def _plot(args) -> int:
     from ..api import load
-    from ..errors import BadInput
-    from ..figures import KINDS, kinds_for, render
+    from ..core.errors import BadInput
+    from ..results.figures import KINDS, kinds_for, render
     from ._output import emit_json
 
     c = load(args.dir)

@@ -1,6 +1,6 @@
 """``sfrj reliability SPEC --out DIR``: a controller's failure probability, P(margin > 0) over the
 spec's random inputs, by subset simulation or cross-entropy importance sampling on the batched
-engine (campaigns/reliability.py, docs/contracts.md §8)."""
+engine (campaigns/studies/reliability.py, docs/contracts.md §8)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import sys
 
 
 def _reliability(args) -> int:
-    from ..reliability import check_options, run_reliability
-    from ..spec import parse_set
+    from ..specs.spec import parse_set
+    from ..studies.reliability import check_options, run_reliability
     from ._output import emit_json
 
     check_options(args.method, args.n, args.p0, args.max_levels, args.seed)

@@ -33,7 +33,7 @@ def print_summary(s: dict, out=None) -> None:
               f" mm, rate-limited {_fmt(s.get('rate_limited_steps_median'), '.0f')} steps, "
               f"unstart {_fmt(s.get('unstart_steps_median'), '.0f')} steps", file=out)
     if s.get("stopped"):
-        from ..stopping import describe
+        from ..results.stopping import describe
 
         print(f"  {describe(s['stopped'])}", file=out)
     if not s.get("complete", True):
@@ -53,7 +53,7 @@ def check_min_rate(s: dict, min_rate) -> int:
 
 
 def _min_rate(text: str) -> float:
-    from ..errors import check_range
+    from ..core.errors import check_range
 
     return check_range("--min-rate", text, 0.0, 1.0)
 
@@ -81,7 +81,7 @@ def print_grouped(groups: list[dict], by: list[str], out=None) -> None:
 
 
 def _summary_by(args, c) -> int:
-    from ..analysis import summarize_by
+    from ..results.analysis import summarize_by
     from ._output import emit_json
 
     by = [x.strip() for x in args.by.split(",") if x.strip()]
@@ -153,7 +153,7 @@ def _records(df) -> list[dict]:
 def _emit_frame(df, fmt: str | None, as_json: bool) -> None:
     import json
 
-    from ..errors import BadInput
+    from ..core.errors import BadInput
     from ._output import emit_json
 
     if as_json and fmt is not None:
@@ -175,8 +175,9 @@ def _emit_frame(df, fmt: str | None, as_json: bool) -> None:
 def _query(args) -> int:
     import duckdb
 
-    from ..api import load, select_only
-    from ..errors import BadInput
+    from ..api import load
+    from ..core.errors import BadInput
+    from ..results.reader import select_only
 
     allowed = ("a SQL boolean expression over case columns, read only (no further statements, "
                "no file reads, no settings)")
@@ -215,7 +216,7 @@ def _sql(args) -> int:
     import duckdb
 
     from ..api import load
-    from ..errors import BadInput
+    from ..core.errors import BadInput
 
     c = load(args.dir)
     try:
@@ -237,11 +238,11 @@ def _sensitivity(args) -> int:
     if "numpy" not in sys.modules:
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from ..api import load
-    from ..sensitivity import format_table, sensitivity, to_json, write_plot
+    from ..results.indices import format_table, sensitivity, to_json, write_plot
     from ._output import emit_json
 
     if args.plot is not None and not args.plot.lower().endswith(".png"):
-        from ..errors import BadInput
+        from ..core.errors import BadInput
 
         raise BadInput("--plot", args.plot, "a .png file name")
     result = sensitivity(load(args.dir), args.output, method=args.method, inputs=args.inputs,

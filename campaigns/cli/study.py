@@ -1,4 +1,4 @@
-"""``sfrj study adaptation --out DIR``: the adaptation study (campaigns/study.py,
+"""``sfrj study adaptation --out DIR``: the adaptation study (campaigns/studies/adaptation.py,
 docs/studies.md §8)."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ def _list(text: str) -> list[str]:
 def _adaptation(args) -> int:
     import time
 
-    from ..errors import BadInput
-    from ..study import DEFAULT_CONTROLLERS, run_study
+    from ..core.errors import BadInput
+    from ..studies.adaptation import DEFAULT_CONTROLLERS, run_study
     from ._output import emit_json
 
     for field, v, lo in (("--draws", args.draws, 1), ("--steps", args.steps, 60)):
@@ -65,8 +65,8 @@ def _adaptation(args) -> int:
 def _mechanisms(args) -> int:
     import time
 
-    from ..errors import BadInput
-    from ..mechanisms import run_mechanisms
+    from ..core.errors import BadInput
+    from ..studies.mechanisms import run_mechanisms
     from ._output import emit_json
 
     for field, v, lo in (("--draws", args.draws, 1), ("--steps", args.steps, 60)):
@@ -99,9 +99,9 @@ def register(sub) -> None:
     a.add_argument("--steps", type=int, default=1000, help="controller steps per case")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--controllers", default=None,
-                   help="comma-separated presets (default: campaigns.study.DEFAULT_CONTROLLERS)")
+                   help="comma-separated presets (default: campaigns.studies.adaptation.DEFAULT_CONTROLLERS)")
     a.add_argument("--effects", default=None,
-                   help="comma-separated effects (default all: campaigns.study.EFFECTS)")
+                   help="comma-separated effects (default all: campaigns.studies.adaptation.EFFECTS)")
     a.add_argument("--backend", default="local", choices=("local", "joblib", "dask"))
     a.add_argument("--jobs", type=int, default=None)
     a.add_argument("--no-pi-family", action="store_true",
@@ -116,7 +116,7 @@ def register(sub) -> None:
     m.add_argument("--steps", type=int, default=1000, help="controller steps per case")
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--effects", default=None,
-                   help="comma-separated effects (default all: campaigns.mechanisms.MECHANISMS)")
+                   help="comma-separated effects (default all: campaigns.studies.mechanisms.MECHANISMS)")
     m.add_argument("--no-progress", action="store_true")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=_mechanisms)

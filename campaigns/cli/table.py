@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import BadInput
+from ..core.errors import BadInput
 
 _GRID = (  # (flag, GridSpec field, type, scale to SI, help)
     ("--phi-min", "phi_min", float, 1.0, "lowest phi_G"),

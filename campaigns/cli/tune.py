@@ -13,7 +13,7 @@ def _list(text: str | None) -> list[str] | None:
 
 
 def _bounds(items) -> dict:
-    from ..errors import BadInput
+    from ..core.errors import BadInput
 
     out = {}
     for item in items or []:
@@ -27,10 +27,10 @@ def _bounds(items) -> dict:
 
 
 def _tune(args) -> int:
-    from ..errors import BadInput
-    from ..spec import load as load_spec
-    from ..spec import parse_set
-    from ..tuning import tune
+    from ..core.errors import BadInput
+    from ..specs.spec import load as load_spec
+    from ..specs.spec import parse_set
+    from ..studies.tuner import tune
     from ._output import emit_json
 
     overrides = dict(parse_set(item) for item in args.set or [])

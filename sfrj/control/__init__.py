@@ -23,7 +23,7 @@ and optionally a preset in :data:`PRESETS` (docs/architecture.md).
 from typing import NamedTuple
 
 from . import baselines, dmac, dmac_incr, pi
-from ._hewer import hewer_gain
+from ._hewer import HEWER_MAX_NZ, hewer_gain
 from .base import Bounds, Controller, ControllerConfig, ControlOut, normalize
 from .lqi import (
     CERT_TOL,
@@ -136,5 +136,5 @@ __all__ = [
     "ControlOut", "Controller", "ControllerConfig", "GainResult", "RLSState", "controller_of",
     "dare_residual", "dc_gain", "dmac", "dmac_gain", "dmac_incr", "hewer_gain", "lqi_augment",
     "lqi_gain", "lqr_gain_from_X", "normalize", "pi", "rls_init", "rls_update", "sda_dare",
-    "UserController", "register",
+    "HEWER_MAX_NZ", "UserController", "register",
 ]

@@ -65,7 +65,7 @@ class ControllerConfig:
     batched: ClassVar[tuple[str, ...]] = ()
     #: the per-case controller parameters (``CaseInputs`` fields a campaign's ``[params]`` and
     #: ``[sweep]`` set) that this kind reads; every kind gets the excitation sigma_v on u. A
-    #: campaign that sets another is refused (campaigns.spec.inert_inputs)
+    #: campaign that sets another is refused (campaigns.specs.spec.inert_inputs)
     case_params: ClassVar[tuple[str, ...]] = ("sigma_v",)
     #: whether the kind normalizes by the a-priori envelope (the bounds of ``init``), so that
     #: the bounds' model (``effects.bounds_model``) reaches it

@@ -51,7 +51,7 @@ from . import _pi_tuned, pi
 #: pi's loop-gain products (the start of :func:`design_point_table`'s search)
 LP_PI, LI_PI = _pi_tuned.LP, _pi_tuned.LI
 
-#: the schedule's grid: the model's validated range (campaigns.plant_inputs: 20-40 km, Mach
+#: the schedule's grid: the model's validated range (campaigns.model.plant_inputs: 20-40 km, Mach
 #: 2.5-3.8), 1 km x 0.05 Mach (the tuning point 30 km, Mach 3.25 a node; log-bilinear
 #: interpolation error: docs/controller.md §12)
 ALTITUDES_M = tuple(float(h) for h in np.arange(20_000.0, 40_001.0, 1_000.0))

@@ -24,7 +24,7 @@ L_B = (-0.0065, 0.0, 0.0010, 0.0028)
 P_B = (101_325.0, 22_632.06, 5_474.889, 868.0187)
 
 # The model is valid over 0-47 km geometric (the 32-47 km geopotential layer ends at 47 km);
-# campaigns.plant_inputs limits user inputs to the plant's narrower validated range.
+# campaigns.model.plant_inputs limits user inputs to the plant's narrower validated range.
 
 
 class Atmosphere(NamedTuple):

@@ -19,7 +19,7 @@ file ``MARKER`` (exclusively), and a process that finds it there runs the chunk 
 ``:MARKER`` it kills every process that tries the chunk. Unset, it costs one ``os.environ`` lookup
 per chunk.
 
-Adaptive stopping (a ``[stopping]`` table, campaigns.stopping, docs/studies.md §5): the chunks
+Adaptive stopping (a ``[stopping]`` table, campaigns.results.stopping, docs/studies.md §5): the chunks
 run in case-id order, in waves (one chunk locally, one per worker on joblib and dask), and the
 rule is checked after each chunk written on the contiguous prefix of written chunks; once it
 holds no further wave is started, chunks beyond the stop point are dropped and the manifest
@@ -39,11 +39,18 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from . import spec as specmod
-from .analysis import analyze_chunk
-from .errors import BadInput
-from .sampling import check_draws, engine_columns, sample_cases
-from .store import Store, StoreError, now
+from .. import specs as specmod
+from ..core import memory
+from ..core.errors import BadInput
+from ..core.memory import chunk_for
+from ..model.controllers import file_hash, require
+from ..model.plant_inputs import user_table
+from ..results.stopping import Stopper, complete
+from ..results.store import Store, StoreError, now, read_parquet_verified
+from ..sampling.cases import check_draws
+from . import engine
+from .grid import compute_grid_chunk
+from .pipeline import run_cases
 
 BACKENDS = ("local", "joblib", "dask")
 #: times the runner reruns the unwritten chunks after a worker process died
@@ -78,33 +85,10 @@ def _fault_kill(index: int) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
-def _engine():
-    from . import engine  # the lead's physics engine: imported late (it brings JAX up)
-
-    return engine
-
-
 def table_hash(spec: dict) -> str:
-    """The equilibrium table's hash (:func:`campaigns.engine.table_hash`), recorded in the
+    """The equilibrium table's hash (:func:`campaigns.execution.engine.table_hash`), recorded in the
     manifest so that resume notices a changed table."""
-    return _engine().table_hash(spec)
-
-
-def reachable_fn(spec: dict, size: int):
-    """``engine.reachable_range`` for the ``reachable-uniform`` rule, throughout the run of
-    ``spec``, its altitudes padded to ``size`` (one compiled shape per campaign)."""
-    engine = _engine()
-
-    def reachable(alt, **kw):
-        alt = np.asarray(alt, float)
-        n, n_pad = len(alt), max(size - len(alt), 0)
-        kw["duration_s"] = spec["steps"] * spec["dt_s"]   # reachable throughout this run
-        kw["equilibrium"] = engine.spec_equilibrium(spec)  # the spec's own table, if it has one
-        lo, hi = engine.reachable_range(np.pad(alt, (0, n_pad), mode="edge") if n_pad else alt,
-                                        **kw)
-        return np.asarray(lo)[:n], np.asarray(hi)[:n]
-
-    return reachable
+    return engine.table_hash(spec)
 
 
 def compute_chunk(spec: dict, index: int, pad: bool = True):
@@ -113,60 +97,17 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
     A pure function of (spec, index): this is what runs on every backend.
     """
     _fault_kill(index)
-    from .controllers import require
 
     require(spec["controller"])  # a worker: the user controller its parent process loaded
     if spec.get("grid"):  # a grid's chunk: cells grouped by their static configuration
-        from .grid import compute_grid_chunk
-
         return compute_grid_chunk(spec, index, pad=pad)
-    engine = _engine()
     ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
-    n = len(ids)
     # one batch shape per campaign: every chunk padded to the full chunk size (or to the whole
     # campaign when it is smaller than one chunk)
-    n_pad = min(spec["chunk"], spec["cases"]) - n if pad else 0
-    needs_reach = spec["commands"]["rule"] == "reachable-uniform"
-    inputs = sample_cases(spec, ids, reachable=reachable_fn(spec, n + n_pad) if needs_reach
-                          else None)
-    engine_in = inputs[list(engine_columns(spec))]
-    if n_pad:
-        filler = engine_in.iloc[[n - 1] * n_pad].copy()
-        # spare ids beyond the campaign: never a real case, so nothing is duplicated
-        filler["case_id"] = spec["cases"] + np.arange(n_pad, dtype=np.int64)
-        engine_in = _concat([engine_in, filler])
-    keep = spec["histories"] == "all"
-    res = engine.run_chunk(spec, engine_in.reset_index(drop=True), keep_histories=keep)
-    cases = res.cases.iloc[:n].reset_index(drop=True)
-    got = cases["case_id"].to_numpy()
-    if not np.array_equal(got, ids):
-        raise RuntimeError(f"engine returned case ids {got[:5]}... for chunk {index}, "
-                           f"expected {ids[:5]}...")
-    for col in inputs.columns:          # our own columns (sweep), which the engine never sees
-        if col not in cases.columns:
-            cases[col] = inputs[col].to_numpy()
-    cases = analyze_result(spec, cases, res, n)
-    hist = None
-    if keep and res.histories is not None:
-        h = res.histories
-        hist = h[h["case_id"].isin(ids)].reset_index(drop=True)
+    size = min(spec["chunk"], spec["cases"]) if pad else None
+    cases, hist = run_cases(spec, ids, size=size, keep_histories=spec["histories"] == "all",
+                            label=f"chunk {index}")
     return index, cases, hist
-
-
-def analyze_result(spec: dict, cases, res, n: int):
-    """The convergence columns and metrics (campaigns.analysis) of the first ``n`` rows of the
-    engine's result ``res`` for ``cases``, by ``spec``'s convergence rule."""
-    c = spec["convergence"]
-    return analyze_chunk(cases, np.asarray(res.thrust)[:n], np.asarray(res.command)[:n],
-                         tol=c["tol"], window=c["window"], stop_at_burnout=spec["stop_at_burnout"],
-                         dt=float(spec.get("dt_s", 0.05)), r_0=res.r_0[:n],
-                         rate_limited=None if res.rate_limited is None else res.rate_limited[:n])
-
-
-def _concat(frames):
-    import pandas as pd
-
-    return pd.concat(frames, ignore_index=True)
 
 
 # ----------------------------------------------------------------------------- backends
@@ -271,7 +212,6 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
     """
     store = Store(out)
     th = table_hash(spec)
-    from .controllers import file_hash
 
     ch = file_hash(spec["controller"])
     sh = specmod.spec_hash(spec)
@@ -313,7 +253,7 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
 def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None = None) -> dict:
     """Fix ``chunk = "auto"``: the chunk an existing campaign in ``out`` was created with (so
     that resume and continued runs keep the same chunk boundaries and spec hash), else
-    :func:`campaigns.memory.chunk_for` the case count and the memory available now (one chunk
+    :func:`campaigns.core.memory.chunk_for` the case count and the memory available now (one chunk
     when the campaign fits, else equal chunks of up to 2000 cases)."""
     if spec.get("chunk") != "auto":
         return spec
@@ -330,7 +270,6 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
         if isinstance(stored, int):
             spec["chunk"] = stored
             return spec
-    from .memory import chunk_for
 
     workers = 1 if backend == "local" else (jobs or os.cpu_count() or 1)
     spec["chunk"] = chunk_for(spec["cases"], spec["steps"], spec["histories"], jobs=workers)
@@ -341,10 +280,8 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
 
 def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None:
     """Refuse (BadInput, exit 2) a run whose output cannot fit on the disk holding ``out``:
-    ``n_cases`` cases still to write, estimated by :func:`campaigns.memory.output_bytes`,
-    against :func:`campaigns.memory.free_bytes`. With ``progress``, print the estimate."""
-    from . import memory
-
+    ``n_cases`` cases still to write, estimated by :func:`campaigns.core.memory.output_bytes`,
+    against :func:`campaigns.core.memory.free_bytes`. With ``progress``, print the estimate."""
     need = memory.output_bytes(n_cases, spec["steps"], spec["histories"])
     free = memory.free_bytes(out)
     if progress:
@@ -371,12 +308,10 @@ def _workers(spec: dict, backend: str, jobs: int | None) -> int:
 
 def check_memory(spec: dict, *, workers: int = 1, available: int | None = None) -> None:
     """Refuse (BadInput, exit 2) a run whose chunks cannot fit in the memory available now:
-    ``workers`` x (:data:`campaigns.memory.BASE_BYTES` + chunk x
-    :func:`campaigns.memory.bytes_per_case`) against :func:`campaigns.memory.available_bytes`,
+    ``workers`` x (:data:`campaigns.core.memory.BASE_BYTES` + chunk x
+    :func:`campaigns.core.memory.bytes_per_case`) against :func:`campaigns.core.memory.available_bytes`,
     naming the estimate, the memory available and the input that changes it (``chunk``,
     ``histories``, ``steps``)."""
-    from . import memory
-
     avail = memory.available_bytes() if available is None else int(available)
     steps, chunk = int(spec["steps"]), int(spec["chunk"])
     per_case = memory.bytes_per_case(steps, spec["histories"])
@@ -413,7 +348,7 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
     Parameters
     ----------
     spec : dict
-        Resolved spec (:func:`campaigns.spec.resolve`).
+        Resolved spec (:func:`campaigns.specs.spec.resolve`).
     out : path
         Results directory: created, or continued when it holds the same spec and table.
     backend : {"local", "joblib", "dask"}
@@ -451,8 +386,6 @@ def _check_table(spec: dict) -> None:
     if spec["equilibrium"] != "table":
         return
     from surrogate.table import TableError, default_table, default_table_path
-
-    from .plant_inputs import user_table
 
     path = spec.get("table")
     try:
@@ -530,18 +463,13 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
 
 
 def _complete(spec: dict, manifest: dict, done) -> bool:
-    from .stopping import complete
-
     return complete(spec, manifest, done)
 
 
 def _stopper(spec: dict, store: Store, manifest: dict):
-    """The stopping rule's state for a run of a ``[stopping]`` spec (campaigns.stopping): the
+    """The stopping rule's state for a run of a ``[stopping]`` spec (campaigns.results.stopping): the
     chunks present counted, the rule checked on their prefix (an interrupted run goes on where
     it was; a stop recorded in the manifest stands), and a stop applied to the store."""
-    from .stopping import Stopper
-    from .store import read_parquet_verified
-
     stopped = manifest.get("stopped") if isinstance(manifest.get("stopped"), dict) else None
     stopper = Stopper(spec, stopped)
     done = set(manifest["chunks_done"])

@@ -23,8 +23,12 @@ from sfrj.physics import params as P
 from sfrj.physics import plant
 from sfrj.physics.effects import FAULTS, EffectParams, EffectsConfig, make_effect_params
 
-from . import jaxcache
-from .plant_inputs import equilibrium_model
+from .. import specs as specmod
+from ..model import jaxcache
+from ..model.plant_inputs import equilibrium_model
+from ..sampling.cases import sample_cases
+from ..sampling.laws import ENGINE_COLUMNS
+from ..specs.spec import preset_config
 
 jaxcache.enable()  # the persistent compilation cache, before the loop first compiles
 
@@ -73,10 +77,8 @@ def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
     (``sfrj.control.PRESETS``) with the spec's ``controller_options`` over it: each option the
     preset's config has as a field (``gain_scale``: the PI kinds; ``gain``: DMAC;
     ``noise_variance``: every kind, all of them add the excitation); a resolved spec has no
-    other (campaigns.spec.inert_inputs refuses them). Before, ``noise_variance`` reached the
+    other (campaigns.specs.spec.inert_inputs refuses them). Before, ``noise_variance`` reached the
     ``dmac`` kind only."""
-    from .spec import preset_config
-
     return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
                            effects=effects_config(spec)).with_controller(
         preset_config(controller, spec.get("controller_options")))
@@ -286,9 +288,6 @@ def fraction_commands(spec: dict, cases: pd.DataFrame, eq) -> np.ndarray:
 
 def builtin_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
     """The loop inputs of the first ``n_cases`` cases of a built-in campaign (its sampling)."""
-    from . import spec as specmod
-    from .sampling import ENGINE_COLUMNS, sample_cases
-
     spec = specmod.load(name, {"cases": n_cases})
     table = sample_cases(spec, np.arange(n_cases))[list(ENGINE_COLUMNS)].reset_index(drop=True)
     spec = dict(spec, steps=int(n_steps))  # the command profile cut (or held) to n_steps
@@ -410,7 +409,7 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
         padded = sub.iloc[rows]
         cfg, ci = program(spec, ctrl, padded, None if cmd_all is None else cmd_all[idx][rows])
         # loop.simulate, through its exported program when a process exported it before
-        # (campaigns/jaxcache.py: no tracing; the same program, bitwise)
+        # (campaigns/model/jaxcache.py: no tracing; the same program, bitwise)
         hist, summ = jaxcache.compiled(loop.simulate, (ci, cfg, eq), static=(1,))(ci, eq)
         keep = slice(0, len(sub))
         hist, summ = jax.tree_util.tree_map(lambda a, k=keep: np.asarray(a)[k], (hist, summ))

@@ -8,7 +8,7 @@ method reuses that one program. The objective (:func:`objective_terms`) is a smo
 what the study reports, weighted over the feasible training cases:
 
 ``iae``    the relative IAE, sum_k |F_k - r_k| / r_k dt [s], with |x| smoothed to
-           sqrt(x^2 + d^2) - d (d = 1e-4): the metric ``iae_rel_s`` of campaigns.analysis;
+           sqrt(x^2 + d^2) - d (d = 1e-4): the metric ``iae_rel_s`` of campaigns.results.analysis;
 ``band``   a soft non-convergence: sigmoid(m / 0.1) of the band margin m, a soft maximum
            (log-sum-exp at temperature 0.05) of (|F_k - r_k| / r_k - tol) / tol over each
            segment's convergence window; m <= 0 is converged, so ``band`` ~ the failure rate;
@@ -36,7 +36,7 @@ by its scale: linear, log of the magnitude, or log of 1 - x for a forgetting fac
 
 The true metrics (the convergence rate over feasible cases with its Wilson interval, the median
 settle step, the median relative IAE) are computed by the campaign engine itself
-(campaigns.engine.run_chunk and campaigns.analysis) on *held-out* draws: the same spec with
+(campaigns.execution.engine.run_chunk and campaigns.results.analysis) on *held-out* draws: the same spec with
 another seed, cases the optimiser never saw, for the initial controller and for each method's
 result.
 """
@@ -44,27 +44,25 @@ result.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from .errors import BadInput
+from ..api import resolve
+from ..core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_parquet
+from ..core.errors import BadInput
+from ..execution import engine
+from ..execution.pipeline import case_table, run_table
+from ..model.controllers import CASE_TUNABLE, controller_file_text
+from ..results.analysis import summarize
+from ..results.figures import tune_figure
+from ..sampling.laws import engine_columns
+from ..specs.fields import spec_hash
 
-#: per-case controller parameters ``sfrj tune`` may change, where the controller reads them
-#: (``ControllerConfig.case_params``): name -> (lo, hi, scale); "log1m" is log(1 - x)
-CASE_TUNABLE: dict[str, tuple[float, float, str]] = {
-    "lam": (0.9, 0.99999, "log1m"),
-    "R_theta": (1e-4, 1e6, "log"),
-    "R_1": (1e-4, 1e4, "log"),
-    "R_2": (1e-4, 1e4, "log"),
-    "sigma_v": (1e-7, 1e-1, "log"),
-}
 #: objective terms and their default weights (module docstring)
 TERMS = ("iae", "band", "limit", "tail")
 #: the tail term's share of the feasible cases
@@ -81,7 +79,6 @@ ABS_EPS = 1e-4
 BAND_TEMP = 0.05
 BAND_WIDTH = 0.1
 LIMIT_EDGE, LIMIT_WIDTH = 0.02, 0.01
-FILE_FORMAT = 1
 
 
 @dataclass(frozen=True)
@@ -189,13 +186,8 @@ def parse_objective(text: str | None) -> dict[str, float]:
 
 def _case_table(spec: dict):
     """The engine's case table of every case of ``spec`` (its seed), in case-id order."""
-    from .runner import reachable_fn
-    from .sampling import engine_columns, sample_cases
-
     n = int(spec["cases"])
-    reach = reachable_fn(spec, n) if spec["commands"]["rule"] == "reachable-uniform" else None
-    table = sample_cases(spec, np.arange(n), reachable=reach)
-    return table[list(engine_columns(spec))].reset_index(drop=True)
+    return case_table(spec, np.arange(n))[list(engine_columns(spec))].reset_index(drop=True)
 
 
 def evaluate(spec: dict, controller: str, values: dict | None = None, params=()) -> dict:
@@ -203,12 +195,8 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
     every case of ``spec``, by the campaign engine and its analysis: ``{"cases", "feasible",
     "converged", "rate", "rate_ci95", "settle_step_median", "segment_settle_step_median",
     "iae_rel_s_median"}`` (the medians over the converged feasible cases, and their segments;
-    the IAE's over the feasible ones) and the
+    the IAE's over the feasible ones whose IAE is finite: summarize's rule) and the
     per-case table under ``"table"``."""
-    from . import engine
-    from .analysis import wilson
-    from .runner import analyze_result
-
     values = values or {}
     spec = dict(spec)
     table = _case_table(spec)
@@ -221,19 +209,19 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
             table[p.name] = float(values[p.name])
     table["controller"] = name
     spec["controller"] = name
-    res = engine.run_chunk(spec, table, keep_histories=False)
-    cases = analyze_result(spec, res.cases, res, len(table))
+    cases, _ = run_table(spec, table)
     feas = cases["feasible"].to_numpy(bool)
-    conv = cases["converged"].to_numpy(bool) & feas
-    k, n = int(conv.sum()), int(feas.sum())
-    settle = cases.loc[conv, "settle_step"]
-    seg = [int(x) for steps in cases.loc[conv, "segment_settle_steps"] for x in steps]
-    iae = cases.loc[feas, "iae_rel_s"]
-    return {"cases": len(cases), "feasible": n, "converged": k,
-            "rate": k / n if n else math.nan, "rate_ci95": list(wilson(k, n)) if n else None,
-            "settle_step_median": float(settle.median()) if len(settle) else math.nan,
-            "segment_settle_step_median": float(np.median(seg)) if seg else math.nan,
-            "iae_rel_s_median": float(iae.median()) if len(iae) else math.nan,
+    # the campaigns' own summary (campaigns.results.analysis.summarize) over the feasible cases
+    s = summarize(cases[feas], spec["name"])
+
+    def num(x):
+        return math.nan if x is None else x
+
+    return {"cases": len(cases), "feasible": s["cases"], "converged": s["converged"],
+            "rate": num(s["rate"]), "rate_ci95": s["ci95"] if s["cases"] else None,
+            "settle_step_median": num(s["settle_step_median"]),
+            "segment_settle_step_median": num(s["segment_settle_step_median"]),
+            "iae_rel_s_median": num(s["iae_rel_s_median"]),
             "table": cases}
 
 
@@ -407,8 +395,6 @@ class Problem:
         import jax.numpy as jnp
 
         from sfrj import loop
-
-        from . import engine
 
         self.spec, self.controller, self.params, self.weights = spec, controller, params, weights
         spec = dict(spec, controller=controller)
@@ -592,88 +578,6 @@ def run_tpe(prob: Problem, iterations: int, seed: int = 0, budget_s: float | Non
 # The controller file
 
 
-def controller_file_text(base: str, values: dict, params: list[Param], provenance: dict) -> str:
-    """A controller file (docs/tuning.md §4): the base controller, its tuned config fields
-    (``[options]``), its tuned per-case parameters (``[params]``) and the provenance."""
-    def lit(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v) if math.isfinite(v) else ('"nan"' if math.isnan(v) else '"inf"')
-        if isinstance(v, (list, tuple)):
-            return "[" + ", ".join(lit(x) for x in v) + "]"
-        return json.dumps(str(v))
-
-    lines = ["# sfrj controller file (docs/tuning.md §4): written by sfrj tune", "",
-             f"format = {FILE_FORMAT}", f"base = {lit(base)}", ""]
-    opts = {p.name: values[p.name] for p in params if p.where == "option"}
-    case = {p.name: values[p.name] for p in params if p.where == "case"}
-    if opts:
-        lines += ["[options]"] + [f"{k} = {lit(float(v))}" for k, v in opts.items()] + [""]
-    if case:
-        lines += ["[params]"] + [f"{k} = {lit(float(v))}" for k, v in case.items()] + [""]
-    lines += ["[provenance]"] + [f"{k} = {lit(v)}" for k, v in provenance.items()]
-    return "\n".join(lines) + "\n"
-
-
-def read_controller_file(path, field: str = "--controller") -> dict:
-    """``{"base", "options", "params", "provenance"}`` of a controller file, validated: a base
-    that may run here (a preset, an installed entry point, a module loaded on the command
-    line: the file itself never names code to import), options that are tunable fields of its
-    config, params the base reads, every value a finite number in its declared box."""
-    from sfrj.control import PRESETS
-
-    from .controllers import require
-
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise BadInput(field, str(path), f"a readable controller file ({exc.strerror})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise BadInput(field, str(path), f"a controller file in TOML ({exc})") from None
-    extra = set(raw) - {"format", "base", "options", "params", "provenance"}
-    if extra:
-        raise BadInput(f"{path}: {sorted(extra)[0]}", "", "format, base, [options], [params], "
-                       "[provenance]")
-    if raw.get("format") != FILE_FORMAT:
-        raise BadInput(f"{path}: format", raw.get("format"), str(FILE_FORMAT))
-    base = raw.get("base")
-    if not isinstance(base, str) or base.endswith(".toml"):
-        raise BadInput(f"{path}: base", base, "the name of a registered controller")
-    require(base, field=f"{path}: base")
-    cfg = PRESETS[base]
-    declared = dict(type(cfg).tunable)
-    out = {"base": base, "options": {}, "params": {}, "provenance": raw.get("provenance", {})}
-    for section, table in (("options", declared),
-                           ("params", {k: CASE_TUNABLE[k] for k in cfg.case_params
-                                       if k in CASE_TUNABLE})):
-        for k, v in (raw.get(section) or {}).items():
-            where = f"{path}: {section}.{k}"
-            if k not in table:
-                raise BadInput(where, v, f"a tunable {section[:-1]} of {base}: "
-                               + (", ".join(table) or "none"))
-            lo, hi, _ = table[k]
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and min(lo, hi) <= v <= max(lo, hi)):
-                raise BadInput(where, v, f"a number in [{lo:g}, {hi:g}]")
-            out[section][k] = float(v)
-    return out
-
-
-def load_controller_file(path, field: str = "--controller") -> tuple[str, dict]:
-    """Register the controller of a controller file as a preset named by the file's path (as
-    given); returns ``(name, params)``: ``params`` the per-case values the file sets, which the
-    caller applies as ``params.NAME`` of the spec."""
-    from sfrj.control import PRESETS
-
-    data = read_controller_file(path, field)
-    cfg = dataclasses.replace(PRESETS[data["base"]], **data["options"])
-    name = str(path)
-    PRESETS[name] = cfg
-    return name, data["params"]
-
-
 # ---------------------------------------------------------------------------------------------
 # The whole run
 
@@ -710,9 +614,6 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     -------
     dict : the summary (``summary.json``)
     """
-    from .api import resolve
-    from .spec import spec_hash
-
     spec = resolve(spec)  # a built-in name, a TOML path, or a (raw or resolved) spec dict
     if spec.get("grid"):
         raise BadInput("spec", spec["name"], "a campaign without [grid] (tune one controller)")
@@ -809,8 +710,6 @@ def _truth(spec, controller, values, plist) -> dict:
 def _write(out: Path, summary: dict, rows: list, spec: dict, controller: str, plist) -> None:
     import pandas as pd
 
-    from .store import atomic_write_bytes, atomic_write_json, atomic_write_parquet
-
     out.mkdir(parents=True, exist_ok=True)
     for method, res in summary["methods"].items():
         prov = {"spec": spec["name"], "spec_hash": summary["spec_hash"],
@@ -828,6 +727,5 @@ def _write(out: Path, summary: dict, rows: list, spec: dict, controller: str, pl
     history = pd.DataFrame(rows)
     atomic_write_parquet(out / "history.parquet", history)
     atomic_write_json(out / "summary.json", summary)
-    from .figures import tune_figure
 
     tune_figure(history, out / "tune.png")

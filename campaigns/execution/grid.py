@@ -2,9 +2,9 @@
 (docs/studies.md §1).
 
 A resolved grid spec (``spec["grid"] = {"axes": [{"key", "name", "values"}, ...], "draws": D}``,
-:func:`campaigns.spec.resolve`) has ``cells x D`` cases: case ``cell * D + draw``, the cell index
+:func:`campaigns.specs.spec.resolve`) has ``cells x D`` cases: case ``cell * D + draw``, the cell index
 in C order over the axes (the last fastest). Cell ``c`` is the campaign
-:func:`campaigns.spec.cell_spec` (the spec with the cell's values set and ``cases = D``), and the
+:func:`campaigns.specs.spec.cell_spec` (the spec with the cell's values set and ``cases = D``), and the
 grid's draw ``i`` of that cell is that campaign's case ``i``: the same sampled inputs (every
 stream keyed by (seed, draw)) and the same excitation and sensor noise (keyed by (seed, draw) in
 the engine). So every cell sees the same random inputs (common random numbers), and a cell equals
@@ -16,7 +16,7 @@ controller options, steps, ...), and each group runs in batches of one size per 
 (:func:`batch_size`: a cell's draws), the last padded. Cells that differ only in batched values
 (plant parameters, DMAC hyperparameters, effect magnitudes) share a group; cells whose groups
 differ only in what the compiled program takes as data (effect switches, delays, a PI's
-``gain_scale``: ``campaigns.engine.program``) share its program.
+``gain_scale``: ``campaigns.execution.engine.program``) share its program.
 """
 
 from __future__ import annotations
@@ -24,8 +24,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import spec as specmod
-from .sampling import engine_columns, sample_cases
+from .. import specs as specmod
+from ..sampling.laws import engine_columns
+from .pipeline import case_table, run_table
 
 #: resolved-spec keys that do not change the compiled batch (they are per-case columns, or
 #: bookkeeping)
@@ -65,10 +66,7 @@ def batch_size(spec: dict) -> int:
 
 def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
     """Sample, simulate and analyze chunk ``index`` of a grid campaign: ``(index, cases,
-    histories | None)``, as :func:`campaigns.runner.compute_chunk`."""
-    from .runner import _engine, analyze_result, reachable_fn
-
-    engine = _engine()
+    histories | None)``, as :func:`campaigns.execution.runner.compute_chunk`."""
     ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
     full = min(spec["chunk"], spec["cases"])
     coords = coordinates(spec, ids)
@@ -77,10 +75,7 @@ def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
         cs = specmod.cell_spec(spec, int(cell))
         sel = coords[coords["cell"] == cell]
         draws = sel["draw"].to_numpy()
-        needs_reach = cs["commands"]["rule"] == "reachable-uniform"
-        rows = sample_cases(cs, draws, reachable=reachable_fn(cs, full) if needs_reach
-                            else None)
-        rows = rows[list(engine_columns(cs))].copy()
+        rows = case_table(cs, draws, size=full)[list(engine_columns(cs))].copy()
         rows["case_id"] = sel["case_id"].to_numpy()
         rows["draw"] = draws
         groups.setdefault(static_key(cs), []).append((cs, rows))
@@ -92,20 +87,11 @@ def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
         group = pd.concat([r for _, r in members], ignore_index=True)
         for lo in range(0, len(group), size):
             rows = group.iloc[lo:lo + size].reset_index(drop=True)
-            n = len(rows)
-            n_pad = size - n if pad else 0
-            if n_pad:
-                filler = rows.iloc[[n - 1] * n_pad].copy()
-                # spare ids beyond the campaign: never a real case, so nothing is duplicated
-                filler["case_id"] = spec["cases"] + np.arange(n_pad, dtype=np.int64)
-                rows = pd.concat([rows, filler], ignore_index=True)
-            res = engine.run_chunk(cs, rows, keep_histories=keep)
-            cases = res.cases.iloc[:n].reset_index(drop=True)
-            cases = analyze_result(cs, cases, res, n)
+            cases, hist = run_table(cs, rows, size=size if pad else None,
+                                    spare_from=spec["cases"], keep_histories=keep)
             case_parts.append(cases)
-            if keep and res.histories is not None:
-                h = res.histories
-                hist_parts.append(h[h["case_id"] < spec["cases"]])
+            if hist is not None:
+                hist_parts.append(hist)
     out = pd.concat(case_parts, ignore_index=True).sort_values("case_id", kind="stable")
     out = out.reset_index(drop=True)
     if not np.array_equal(out["case_id"].to_numpy(), ids):

@@ -29,13 +29,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .errors import BadInput
-from .spec import chunk_case_ids, n_chunks, spec_hash
+from ..core import BadInput
+from ..core.atomic import TMP_PREFIX, atomic_write_json, atomic_write_parquet
+from ..specs import chunk_case_ids, n_chunks, spec_hash
 
 MANIFEST = "manifest.json"
 LOCK = ".lock"
 MANIFEST_FORMAT = 1
-_TMP_PREFIX = ".tmp-"
 
 
 class StoreError(BadInput):
@@ -51,82 +51,7 @@ def now() -> str:
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
 
-# ----------------------------------------------------------------------------- atomic files
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _umask()  # read once: os.umask sets it process-wide while it reads it
-
-
-def _naming(exc: OSError, path) -> OSError:
-    """``exc`` as an OSError whose message names ``path`` (pyarrow's carry no errno)."""
-    if exc.errno is not None:
-        return OSError(exc.errno, exc.strerror or str(exc), str(path))
-    return OSError(f"cannot write {path}: {exc}")
-
-
-def _atomic(path: Path, write) -> None:
-    """Write ``path`` atomically: a temporary in the same directory, fsync, rename.
-
-    An OSError (disk full, file too large, read-only or unwritable directory) leaves no
-    temporary and the old file (if any) intact; it is re-raised naming ``path``.
-    """
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=_TMP_PREFIX + path.name + ".", dir=path.parent)
-    except OSError as exc:
-        raise _naming(exc, path) from exc
-    try:
-        # mkstemp creates 0600; results are ordinary files, readable as the umask allows
-        os.fchmod(fd, 0o666 & ~_UMASK)
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        if isinstance(exc, OSError):
-            raise _naming(exc, path) from exc
-        raise
-    try:  # make the rename itself durable
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temporary name in the same directory + rename)."""
-    _atomic(path, lambda fh: fh.write(data))
-
-
-def atomic_write_json(path: Path, obj) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
-
-
-def atomic_write_parquet(path: Path, df) -> None:
-    """Write a DataFrame as Parquet (zstd) to ``path`` atomically."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    table = pa.Table.from_pandas(df, preserve_index=False)
-    # page CRCs: a flipped bit in a data page is detected on read (check_chunk(verify=True)),
-    # not silently decoded into wrong numbers
-    _atomic(path, lambda fh: pq.write_table(table, fh, compression="zstd",
-                                            write_page_checksum=True))
+# ----------------------------------------------------------------------------- reading
 
 
 def read_parquet_verified(path, columns=None, filters=None):
@@ -322,7 +247,7 @@ class Store:
         n = 0
         for d in (self.root, self.cases_dir, self.hist_dir):
             if d.is_dir():
-                for p in d.glob(_TMP_PREFIX + "*"):
+                for p in d.glob(TMP_PREFIX + "*"):
                     p.unlink(missing_ok=True)
                     n += 1
         return n

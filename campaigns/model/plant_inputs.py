@@ -9,7 +9,7 @@ import functools
 
 from sfrj.physics import params as P
 
-from .errors import BadInput, check_range
+from ..core.errors import BadInput, check_range
 
 EQUILIBRIA = ("table", "cantera")
 

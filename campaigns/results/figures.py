@@ -24,7 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BadInput
+from ..core.errors import BadInput
+from .analysis import wilson
+from .labelled import grid_axes
+from .labelled import cases_dataset
+from .labelled import scalar_columns
 
 KINDS = ("history", "sensitivity", "scatter", "histories", "convergence")
 
@@ -32,7 +36,8 @@ KINDS = ("history", "sensitivity", "scatter", "histories", "convergence")
 MAX_TRACES = 200
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (imported when a figure is drawn)."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -66,7 +71,7 @@ def _need_histories(c, kind):
 def history_figure(c, case_id: int | None = None):
     """Closed-loop history of one case (4 panels, like paper Figs. 3-4)."""
     _need_histories(c, "history")
-    plt = _plt()
+    plt = pyplot()
     if case_id is None:
         case_id = int(c.cases["case_id"].iloc[0])
     h = c.histories([case_id])
@@ -100,7 +105,7 @@ def history_figure(c, case_id: int | None = None):
 
 def sensitivity_figure(c):
     """One panel per swept hyperparameter: the thrust of every value (paper Fig. 5)."""
-    plt = _plt()
+    plt = pyplot()
     cases = c.cases
     names = list(dict.fromkeys(cases["varied"]))
     ncol = 2 if len(names) > 1 else 1
@@ -140,7 +145,7 @@ def sensitivity_figure(c):
 
 def scatter_figure(c):
     """Converged / not over the sampled inputs (paper Figs. 6-7)."""
-    plt = _plt()
+    plt = pyplot()
     cases = c.cases
     fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
     spec = c.spec
@@ -189,7 +194,7 @@ def scatter_figure(c):
 def histories_figure(c):
     """Time histories of the converged cases; thrust / command where commands vary per case."""
     _need_histories(c, "histories")
-    plt = _plt()
+    plt = pyplot()
     cases = c.cases
     all_ids = cases.loc[cases["converged"].to_numpy(bool), "case_id"].to_numpy()
     ids = all_ids[:MAX_TRACES]
@@ -224,9 +229,7 @@ def convergence_figure(c):
     Wilson band (top) and the band's half-width (bottom, log-log); under ``[stopping]`` the
     target half-width, the ``max_fail_rate`` threshold (as a rate, 1 - max_fail_rate) and the
     stop point are marked."""
-    from .analysis import wilson
-
-    plt = _plt()
+    plt = pyplot()
     conv = c.cases["converged"].to_numpy(bool)          # sorted by case_id (Campaign.cases)
     n = np.arange(1, conv.size + 1)
     k = np.cumsum(conv)
@@ -285,8 +288,6 @@ def _label(v) -> str:
 def kinds_for(c) -> list[str]:
     """The figure kinds that fit campaign ``c`` (a :class:`campaigns.api.Campaign`): the paper's
     (:func:`_paper_kinds_for`), plus ``heatmap`` for a grid with two axes."""
-    from .labelled import grid_axes
-
     kinds = _paper_kinds_for(c)
     axes = grid_axes(c.spec)
     if axes and len(axes) == 2:
@@ -315,8 +316,6 @@ def rate_map(c, by=None):
     BadInput
         ``--kind`` for a campaign without a grid or a 1-axis grid; ``--by`` naming no two axes.
     """
-    from .labelled import cases_dataset, grid_axes
-
     axes = grid_axes(c.spec)
     if not axes:
         raise BadInput("--kind", "heatmap", "heatmap only for a grid campaign (a spec with "
@@ -342,7 +341,7 @@ def rate_map(c, by=None):
 
 def heatmap_figure(c, by=None):
     """Convergence rate per cell of a 2-D grid (two axes of a larger one: ``by``)."""
-    plt = _plt()
+    plt = pyplot()
     rate, n = rate_map(c, by)
     ydim, xdim = rate.dims
     fig, ax = plt.subplots(figsize=(1.2 + 0.9 * max(rate.shape[1], 4),
@@ -369,8 +368,6 @@ def heatmap_figure(c, by=None):
 
 def _groups(cases, by, what: str):
     """[(label, sub-table)] of the cases grouped by the scalar columns ``by`` (sorted)."""
-    from .labelled import scalar_columns
-
     allowed = scalar_columns(cases)
     for col in by:
         if col not in allowed:
@@ -394,7 +391,7 @@ def _groups(cases, by, what: str):
 def ecdf_figure(c, by=None):
     """ECDFs of the settle step (converged cases) and the final |error| (cases with a finite
     one), one line per controller (or per group of the columns ``by``)."""
-    plt = _plt()
+    plt = pyplot()
     by = ["controller"] if by is None else list(by)
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
     positive = True
@@ -471,7 +468,7 @@ def tornado_figure(c, by=None):
     if not c.spec.get("sweep") or "varied" not in cases or "varied_value" not in cases:
         raise BadInput("--kind", "tornado", "tornado only for a one-at-a-time sweep (a spec "
                        "with [sweep]: case columns varied, varied_value)")
-    plt = _plt()
+    plt = pyplot()
     table = tornado_table(cases)
     fig, axes = plt.subplots(1, 2, figsize=(11, 1.5 + 0.6 * len(table)), constrained_layout=True)
     for ax, m, title in ((axes[0], "rate", "convergence rate"),
@@ -504,17 +501,6 @@ LABELLED_KINDS = {"heatmap": heatmap_figure, "ecdf": ecdf_figure, "tornado": tor
 KINDS = KINDS + tuple(LABELLED_KINDS)
 
 
-def _write(fig, path) -> Path:
-    """Save ``fig`` as the PNG ``path`` (atomically) and close it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from .store import _atomic
-
-    _atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=120))
-    _plt().close(fig)
-    return path
-
-
 def render(c, kind: str, path, case_id: int | None = None, by=None) -> Path:
     """Draw figure ``kind`` of campaign ``c`` into the PNG ``path`` (``by``: the columns of
     ``heatmap`` and ``ecdf``, a list or ``"A,B"``)."""
@@ -525,7 +511,7 @@ def render(c, kind: str, path, case_id: int | None = None, by=None) -> Path:
     if c.cases.empty:
         raise BadInput("DIR", str(c.root), "a campaign with at least one finished chunk")
     if kind in LABELLED_KINDS:  # docs/studies.md §6
-        return _write(LABELLED_KINDS[kind](c, by=_by_list(by)), path)
+        return atomic_write_figure(LABELLED_KINDS[kind](c, by=_by_list(by)), path)
     if by is not None:
         raise BadInput("--by", by, "only with --kind heatmap or ecdf")
     fig = {"history": lambda: history_figure(c, case_id),
@@ -533,13 +519,13 @@ def render(c, kind: str, path, case_id: int | None = None, by=None) -> Path:
            "scatter": lambda: scatter_figure(c),
            "histories": lambda: histories_figure(c),
            "convergence": lambda: convergence_figure(c)}[kind]()
-    return _write(fig, path)
+    return atomic_write_figure(fig, path)
 
 
 def tune_figure(history, path) -> Path:
     """``sfrj tune``'s figure: the training objective against evaluations and against wall
     time [s], one line per method (its best so far, and each evaluation as a dot)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for method, g in history.groupby("method", sort=False):
         best = np.minimum.accumulate(g["objective"].to_numpy(float))
@@ -552,4 +538,4 @@ def tune_figure(history, path) -> Path:
     axes[0].set_yscale("log")
     axes[0].legend()
     fig.tight_layout()
-    return _write(fig, Path(path))
+    return atomic_write_figure(fig, Path(path))

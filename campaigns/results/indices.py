@@ -37,7 +37,10 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from .errors import BadInput
+from ..core.errors import BadInput
+from ..specs.fields import saltelli_problem
+from .figures import pyplot
+from ..specs.fields import random_params
 
 METHODS = ("pawn", "delta", "rbd_fast", "sobol", "mcf")
 
@@ -77,10 +80,8 @@ _DELTA_FORBIDDEN = ("_raw", "_balanced", "_step", "_conf")
 
 def sobol_problem(spec: dict) -> dict:
     """The SALib problem of a Saltelli design: the design's own definition
-    (:func:`campaigns.sampling.saltelli_problem`: the unit cube of the spec's random parameters,
+    (:func:`campaigns.specs.fields.saltelli_problem`: the unit cube of the spec's random parameters,
     each column mapped by its law's quantile function)."""
-    from .sampling import saltelli_problem
-
     return saltelli_problem(spec)
 
 
@@ -143,7 +144,6 @@ def _inputs(campaign_or_cases, df: pd.DataFrame, inputs, output: str) -> list[st
         if not _is_campaign(campaign_or_cases):
             raise BadInput("--inputs", None, "input columns (a case table on its own does not "
                            "say which parameters were drawn)")
-        from .sampling import random_params
 
         names = random_params(campaign_or_cases.spec)
         if not names:
@@ -276,7 +276,7 @@ def sensitivity(campaign_or_cases, output: str, method: str | None = None, input
         Default ``"mcf"`` for a boolean output, ``"pawn"`` otherwise.
     inputs : list of str or str, optional
         Numeric case columns [default: the parameters the campaign draws at random,
-        ``campaigns.sampling.random_params(spec)``; required for a bare case table].
+        ``campaigns.specs.fields.random_params(spec)``; required for a bare case table].
     seed : int
         Seed of the bootstrap intervals (NumPy's global generator is restored afterwards).
     sampling : str, optional
@@ -470,10 +470,8 @@ def format_table(result: pd.DataFrame) -> str:
 
 def figure(result: pd.DataFrame):
     """A bar chart of the index per input, by rank, with the 95 % interval where there is one
-    (matplotlib, Agg; the house style of :mod:`campaigns.figures`)."""
-    from .figures import _plt
-
-    plt = _plt()
+    (matplotlib, Agg; the house style of :mod:`campaigns.results.figures`)."""
+    plt = pyplot()
     a = result.attrs
     n = len(result)
     fig, ax = plt.subplots(figsize=(max(6.0, 1.0 + 0.9 * n), 4.2), constrained_layout=True)
@@ -506,14 +504,9 @@ def write_plot(result: pd.DataFrame, path) -> str:
     """Draw :func:`figure` into the PNG ``path`` (written atomically); returns the path."""
     from pathlib import Path
 
-    from .figures import _plt
-    from .store import _atomic
-
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise BadInput("--plot", str(path), "a .png file name")
     fig = figure(result)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic(path, lambda fh: fig.savefig(fh, format="png", dpi=120))
-    _plt().close(fig)
+    atomic_write_figure(fig, path)
     return str(path)

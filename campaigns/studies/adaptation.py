@@ -21,6 +21,16 @@ import json
 import math
 from pathlib import Path
 
+from .. import api
+from ..core.atomic import atomic_write_figure, atomic_write_text
+from ..core.errors import BadInput, Inert
+from ..model import jaxcache
+from ..model.controllers import known
+from ..results.analysis import summarize_by
+from ..results.figures import pyplot
+from ..specs import CONTROLLERS
+from ..specs.spec import resolve
+
 #: the MC1 draws and the nominal 100 N step at 30 km every sweep starts from
 _BASE = {
     "steps": 1000, "histories": "none",
@@ -157,9 +167,6 @@ def family_spec(effect: str, draws: int, steps: int, seed: int = 0) -> dict:
 def _unreached(spec: dict) -> str | None:
     """None where the sweep's effect reaches a controller of ``spec``, else why not (e.g. the
     bounds' model for controllers that do not normalize): such a sweep is not run."""
-    from .errors import Inert
-    from .spec import resolve
-
     try:
         resolve(spec)
     except Inert as exc:
@@ -215,8 +222,6 @@ def reading(rows: list[dict], values: list, nominal) -> dict:
 
 
 def _rows(c, by: list[str]) -> list[dict]:
-    from .analysis import summarize_by
-
     rows = []
     for g in summarize_by(c.cases, c.name, by):
         # the rate over the feasible cases: a command the plant cannot reach (with this
@@ -234,16 +239,11 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
     """Run every effect's sweep into ``out`` and write the summary, thresholds and figures;
     with ``pi_family`` also each effect's PI family (:data:`PI_FAMILY`) and the trade-off
     plane (``OUT/figures/<effect>-tradeoff.png``)."""
-    from . import api, jaxcache
-    from .errors import BadInput
-    from .spec import CONTROLLERS
-
     out = Path(out)
     effects = list(EFFECTS) if effects is None else list(effects)
     for e in effects:
         if e not in EFFECTS:
             raise BadInput("--effects", e, "comma-separated effects: " + ", ".join(EFFECTS))
-    from .controllers import known
 
     for c in controllers:
         if not known(c):
@@ -292,15 +292,16 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
             es["adaptive_points"] = [_plane_point(rows, values, "controller", ctrl,
                                                   es["nominal"]) for ctrl in controllers]
             tradeoff_figure(es, e, out / "figures" / f"{e}-tradeoff.png")
-        # the effects share their programs (campaigns.engine.program): kept, unless the
-        # process's memory maps near Linux's limit (campaigns/jaxcache.py, MEMO_MAX)
+        # the effects share their programs (campaigns.execution.engine.program): kept, unless the
+        # process's memory maps near Linux's limit (campaigns/model/jaxcache.py, MEMO_MAX)
         jaxcache.release_if_crowded()
-    _write_text(out / "summary.json", json.dumps(summary, indent=1, default=_json))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=json_default),
+                      parents=True)
     lines = [",".join(THRESHOLD_COLUMNS)]
     for e, s in summary["effects"].items():
         for ctrl, v in s.get("holds_up_to", {}).items():
             lines.append(",".join(_csv(x) for x in _threshold_row(e, ctrl, v, s)))
-    _write_text(out / "thresholds.csv", "\n".join(lines) + "\n")
+    atomic_write_text(out / "thresholds.csv", "\n".join(lines) + "\n", parents=True)
     return summary
 
 
@@ -345,9 +346,7 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
     """The trade-off plane: nominal median settle step against the largest magnitude held at
     95 % (its index among the swept values: -1 where even the first fails), the PI family's
     curve and each controller's point."""
-    from .figures import _plt, _write
-
-    plt = _plt()
+    plt = pyplot()
     values = es["values"]
     idx = {v: i for i, v in enumerate(values)}
 
@@ -392,27 +391,19 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
            ylabel="largest magnitude held at 95 %" + (f" [{unit}]" if unit else ""),
            title=f"{effect}: speed against robustness")
     ax.legend(fontsize=8)
-    return _write(fig, path)
+    return atomic_write_figure(fig, path)
 
 
-def _json(x):
+def json_default(x):
+    """``json.dumps``'s default for the study's numbers (NaN as null)."""
     if isinstance(x, float) and math.isnan(x):
         return None
     return float(x) if hasattr(x, "__float__") else str(x)
 
 
-def _write_text(path: Path, text: str) -> None:
-    from .store import _atomic
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic(path, lambda fh: fh.write(text.encode()))
-
-
 def figure(effect_summary: dict, effect: str, path: Path) -> Path:
     """Rate (95 % Wilson band) against the magnitude, one line per controller."""
-    from .figures import _plt, _write
-
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
     values = effect_summary["values"]
     x = list(range(len(values)))
@@ -429,4 +420,4 @@ def figure(effect_summary: dict, effect: str, path: Path) -> Path:
     ax.set(xlabel=f"{effect_summary['key']}" + (f" [{unit}]" if unit else ""),
            ylabel="convergence rate", ylim=(-0.02, 1.02), title=f"{effect}: {effect_summary['what']}")
     ax.legend(fontsize=8)
-    return _write(fig, path)
+    return atomic_write_figure(fig, path)

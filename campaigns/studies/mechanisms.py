@@ -3,10 +3,10 @@
 study's own draws rerun with histories kept, and one figure of a draw where the controller that
 loses fails (docs/studies.md §9).
 
-:data:`MECHANISMS` holds, per effect of :data:`campaigns.study.EFFECTS`, the magnitude, the
+:data:`MECHANISMS` holds, per effect of :data:`campaigns.studies.adaptation.EFFECTS`, the magnitude, the
 controllers compared and the *loser* (the controller whose failure the figure shows) and
 *winner*. :func:`run_mechanisms` runs, per effect, one grid campaign (the effect's spec of
-:func:`campaigns.study.effect_spec` with the swept key fixed at that magnitude, ``draws`` draws
+:func:`campaigns.studies.adaptation.effect_spec` with the swept key fixed at that magnitude, ``draws`` draws
 x the controllers, histories kept) under ``OUT/<effect>``; draw i is the study's draw i (common
 random numbers: every stream takes the draw index, docs/studies.md §1). It then picks the first
 draw where the loser fails on a feasible case and the winner converges (if there is none, the
@@ -35,6 +35,13 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+
+from .. import api
+from ..core.atomic import atomic_write_figure, atomic_write_text
+from ..core.errors import BadInput
+from ..model import jaxcache
+from ..results.figures import pyplot
+from .adaptation import EFFECTS, effect_spec, json_default
 
 #: effect -> magnitude, controllers compared, the controller whose failure is shown and the one
 #: that holds (both among ``controllers``), and what the figure is meant to show
@@ -103,8 +110,6 @@ MECHANISMS: dict[str, dict] = {
 
 def mechanism_spec(effect: str, draws: int, steps: int, seed: int = 0) -> dict:
     """The raw grid spec of one mechanism: the study's sweep at one magnitude, histories kept."""
-    from .study import EFFECTS, effect_spec
-
     m = MECHANISMS[effect]
     spec = effect_spec(effect, m["controllers"], draws, steps, seed)
     spec["grid"][EFFECTS[effect]["key"]] = [m["value"]]
@@ -163,10 +168,6 @@ def run_mechanisms(out, *, effects=None, draws: int = 8, steps: int = 1000, seed
                    progress: bool = True) -> dict:
     """Run each mechanism's campaign into ``OUT/<effect>``, plot its figure, write
     ``OUT/mechanisms.json``; return that summary."""
-    from . import api, jaxcache
-    from .errors import BadInput
-    from .study import _json, _write_text
-
     out = Path(out)
     effects = list(MECHANISMS) if effects is None else list(effects)
     for e in effects:
@@ -190,20 +191,18 @@ def run_mechanisms(out, *, effects=None, draws: int = 8, steps: int = 1000, seed
                                  "eta_c": float(chosen["eta_c"].iloc[0]),
                                  "outcome": outcome, "converged_of_draws": rates}
         figure(c, e, chosen, summary["effects"][e], out / "figures" / f"mechanism-{e}.png")
-        # the effects share their programs (campaigns.engine.program): kept, unless the
-        # process's memory maps near Linux's limit (campaigns/jaxcache.py, MEMO_MAX)
+        # the effects share their programs (campaigns.execution.engine.program): kept, unless the
+        # process's memory maps near Linux's limit (campaigns/model/jaxcache.py, MEMO_MAX)
         jaxcache.release_if_crowded()
-    _write_text(out / "mechanisms.json", json.dumps(summary, indent=1, default=_json))
+    atomic_write_text(out / "mechanisms.json", json.dumps(summary, indent=1, default=json_default),
+                      parents=True)
     return summary
 
 
 def figure(c, effect: str, chosen, info: dict, path: Path) -> Path:
     """Thrust and command, u, and the identified DC gain (against the nominal plant's local
     slope where it is defined) of each controller on the chosen draw."""
-    from .figures import _plt, _write
-    from .study import EFFECTS
-
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True, constrained_layout=True)
     ids = chosen["case_id"].tolist()
     hist = c.histories(case_ids=ids)
@@ -242,4 +241,4 @@ def figure(c, effect: str, chosen, info: dict, path: Path) -> Path:
     head = (f"{effect}: {e['key']} = {info['value']:g}; {pick}: alpha = {info['alpha']:.3g}, "
             f"eta_c = {info['eta_c']:.3f}")
     fig.suptitle("\n".join([head, *textwrap.wrap(info["shows"], 110)]), fontsize=9)
-    return _write(fig, path)
+    return atomic_write_figure(fig, path)

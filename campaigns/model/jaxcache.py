@@ -19,6 +19,8 @@ import os
 from collections import OrderedDict
 from pathlib import Path
 
+from ..core.atomic import atomic_write_bytes
+
 MIN_COMPILE_S = 1.0
 MAX_BYTES = 1 << 30
 
@@ -206,7 +208,7 @@ def _exported(fn, args: tuple, static: tuple[int, ...], path: Path):
         try:
             exp = jax.export.export(jax.jit(flat))(*leaves)
             out_tree = out["tree"]
-            _write_atomic(path, pickle.dumps((exp.serialize(), out_tree)))
+            _write_export(path, pickle.dumps((exp.serialize(), out_tree)))
         except Exception:  # noqa: BLE001 - not exportable (a custom call, ...): the usual path
             return None
     call = jax.jit(exp.call)
@@ -229,16 +231,11 @@ def _exported(fn, args: tuple, static: tuple[int, ...], path: Path):
     return _FromExport(call.lower(*leaves).compile(), out_tree)
 
 
-def _write_atomic(path: Path, blob: bytes) -> None:
-    """Write ``blob`` to ``path`` atomically; a failure only means the next process exports
-    again."""
-    import tempfile
-
+def _write_export(path: Path, blob: bytes) -> None:
+    """Write an export atomically (campaigns.core.atomic) and keep the newest MAX_EXPORTS; a
+    failure only means the next process exports again."""
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, blob)
         files = sorted(path.parent.glob("*.export"), key=lambda p: p.stat().st_mtime)
         for old in files[:-MAX_EXPORTS]:
             old.unlink(missing_ok=True)

@@ -26,6 +26,9 @@ import math
 
 import numpy as np
 import pandas as pd
+from ..sampling.designs import replicate_interval
+from ..core.errors import BadInput
+from .labelled import scalar_columns
 
 #: two-sided 95 % normal quantile, Phi^-1(0.975)
 Z95 = 1.959963984540054
@@ -335,7 +338,6 @@ def _replicate_cis(cases: pd.DataFrame, conv: np.ndarray, feas: np.ndarray):
     spread to read, e.g. all converged), it is Wilson's of the pooled count, and says so."""
     if "qmc_replicate" not in cases or not len(cases):
         return None
-    from .designs import replicate_interval
 
     rep = cases["qmc_replicate"].to_numpy(np.int64)
     groups = [rep == r for r in np.unique(rep)]
@@ -441,7 +443,7 @@ def summarize_by(cases: pd.DataFrame, campaign: str, by, field: str = "--by") ->
     by : list of str
         Scalar case columns (a list-valued column such as ``commands_N`` cannot group).
     field : str
-        The name :class:`~campaigns.errors.BadInput` gives an unknown column.
+        The name :class:`~campaigns.core.errors.BadInput` gives an unknown column.
 
     Returns
     -------
@@ -449,9 +451,6 @@ def summarize_by(cases: pd.DataFrame, campaign: str, by, field: str = "--by") ->
         One :func:`summarize` dict per group, plus ``group``: ``{column: value}``; groups in the
         sorted order of their values (pandas ``groupby``, missing values a group of their own).
     """
-    from .errors import BadInput
-    from .labelled import scalar_columns
-
     by = [by] if isinstance(by, str) else list(by)
     allowed = scalar_columns(cases)
     if not by:

@@ -32,7 +32,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from .errors import BadInput
+from ..core.errors import BadInput
 
 #: the history columns that index the long format (never variables)
 HISTORY_INDEX = ("case_id", "k")

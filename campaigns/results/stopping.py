@@ -6,7 +6,7 @@ the rule is checked at every chunk boundary of the contiguous prefix of written 
 checked yet (so the stop point is the first chunk boundary whose prefix of cases ``0..n-1``
 satisfies the rule, whatever order the chunks arrived in, and a resumed run finds the same one).
 The rule, at a prefix of ``n >= min_cases`` cases of which ``k`` converged, with ``[lo, hi]``
-the 95 % Wilson interval of ``k / n`` (:func:`campaigns.analysis.wilson`):
+the 95 % Wilson interval of ``k / n`` (:func:`campaigns.results.analysis.wilson`):
 
 ``half_width``     ``(hi - lo) / 2 <= half_width``;
 ``max_fail_rate``  the 95 % Wilson interval of the failure rate ``(n - k) / n`` lies wholly
@@ -20,7 +20,7 @@ removed, so a stopped campaign holds exactly the cases ``0..n-1`` and is complet
 
 from __future__ import annotations
 
-from . import spec as specmod
+from .. import specs as specmod
 from .analysis import wilson
 
 REASONS = ("half_width", "max_fail_rate", "cap")

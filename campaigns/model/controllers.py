@@ -22,11 +22,17 @@ process was given on its command line (or registered through the Python API). Na
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
+import json
+import math
 import os
 import sys
+import tomllib
+from pathlib import Path
 
-from .errors import BadInput
+from ..core import BadInput
+from .plant_inputs import equilibrium_model
 
 #: entry-point group of installed controller packages
 GROUP = "sfrj.controllers"
@@ -113,8 +119,6 @@ def known(name: str) -> bool:
 
         if not Path(name).is_file():
             return False
-        from .tuning import load_controller_file
-
         load_controller_file(name, field="controller")
         return True
     if name in _presets():
@@ -153,8 +157,6 @@ def check(name: str) -> None:
 
     from sfrj import loop
 
-    from .plant_inputs import equilibrium_model
-
     cfg = loop.LoopConfig(n_steps=3).with_controller(name)
     ccfg = cfg.controller
     # the batched and tunable fields as data, as campaigns and sfrj tune run them
@@ -174,3 +176,102 @@ def check(name: str) -> None:
         what = " ".join(str(exc).split())[:300]
         raise BadInput("--controller", name, f"a controller the loop can run: "
                        f"{type(exc).__name__}: {what}") from None
+
+
+# ----------------------------------------------------------------------------- controller files
+# (docs/tuning.md §4: what `sfrj tune` writes and `--controller FILE.toml` reads)
+
+
+#: per-case controller parameters ``sfrj tune`` may change, where the controller reads them
+#: (``ControllerConfig.case_params``): name -> (lo, hi, scale); "log1m" is log(1 - x)
+CASE_TUNABLE: dict[str, tuple[float, float, str]] = {
+    "lam": (0.9, 0.99999, "log1m"),
+    "R_theta": (1e-4, 1e6, "log"),
+    "R_1": (1e-4, 1e4, "log"),
+    "R_2": (1e-4, 1e4, "log"),
+    "sigma_v": (1e-7, 1e-1, "log"),
+}
+
+
+FILE_FORMAT = 1
+
+
+def controller_file_text(base: str, values: dict, params: list, provenance: dict) -> str:
+    """A controller file (docs/tuning.md §4): the base controller, its tuned config fields
+    (``[options]``), its tuned per-case parameters (``[params]``) and the provenance."""
+    def lit(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v) if math.isfinite(v) else ('"nan"' if math.isnan(v) else '"inf"')
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(lit(x) for x in v) + "]"
+        return json.dumps(str(v))
+
+    lines = ["# sfrj controller file (docs/tuning.md §4): written by sfrj tune", "",
+             f"format = {FILE_FORMAT}", f"base = {lit(base)}", ""]
+    opts = {p.name: values[p.name] for p in params if p.where == "option"}
+    case = {p.name: values[p.name] for p in params if p.where == "case"}
+    if opts:
+        lines += ["[options]"] + [f"{k} = {lit(float(v))}" for k, v in opts.items()] + [""]
+    if case:
+        lines += ["[params]"] + [f"{k} = {lit(float(v))}" for k, v in case.items()] + [""]
+    lines += ["[provenance]"] + [f"{k} = {lit(v)}" for k, v in provenance.items()]
+    return "\n".join(lines) + "\n"
+
+
+def read_controller_file(path, field: str = "--controller") -> dict:
+    """``{"base", "options", "params", "provenance"}`` of a controller file, validated: a base
+    that may run here (a preset, an installed entry point, a module loaded on the command
+    line: the file itself never names code to import), options that are tunable fields of its
+    config, params the base reads, every value a finite number in its declared box."""
+    from sfrj.control import PRESETS
+
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise BadInput(field, str(path), f"a readable controller file ({exc.strerror})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise BadInput(field, str(path), f"a controller file in TOML ({exc})") from None
+    extra = set(raw) - {"format", "base", "options", "params", "provenance"}
+    if extra:
+        raise BadInput(f"{path}: {sorted(extra)[0]}", "", "format, base, [options], [params], "
+                       "[provenance]")
+    if raw.get("format") != FILE_FORMAT:
+        raise BadInput(f"{path}: format", raw.get("format"), str(FILE_FORMAT))
+    base = raw.get("base")
+    if not isinstance(base, str) or base.endswith(".toml"):
+        raise BadInput(f"{path}: base", base, "the name of a registered controller")
+    require(base, field=f"{path}: base")
+    cfg = PRESETS[base]
+    declared = dict(type(cfg).tunable)
+    out = {"base": base, "options": {}, "params": {}, "provenance": raw.get("provenance", {})}
+    for section, table in (("options", declared),
+                           ("params", {k: CASE_TUNABLE[k] for k in cfg.case_params
+                                       if k in CASE_TUNABLE})):
+        for k, v in (raw.get(section) or {}).items():
+            where = f"{path}: {section}.{k}"
+            if k not in table:
+                raise BadInput(where, v, f"a tunable {section[:-1]} of {base}: "
+                               + (", ".join(table) or "none"))
+            lo, hi, _ = table[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and min(lo, hi) <= v <= max(lo, hi)):
+                raise BadInput(where, v, f"a number in [{lo:g}, {hi:g}]")
+            out[section][k] = float(v)
+    return out
+
+
+def load_controller_file(path, field: str = "--controller") -> tuple[str, dict]:
+    """Register the controller of a controller file as a preset named by the file's path (as
+    given); returns ``(name, params)``: ``params`` the per-case values the file sets, which the
+    caller applies as ``params.NAME`` of the spec."""
+    from sfrj.control import PRESETS
+
+    data = read_controller_file(path, field)
+    cfg = dataclasses.replace(PRESETS[data["base"]], **data["options"])
+    name = str(path)
+    PRESETS[name] = cfg
+    return name, data["params"]
+

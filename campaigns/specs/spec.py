@@ -2,7 +2,7 @@
 
 A spec is read with :mod:`tomllib`, merged with ``--set key=value`` overrides (dotted keys, values
 parsed as TOML literals), then validated *before anything runs*: unknown keys, wrong types and out
-of range values raise :class:`~campaigns.errors.BadInput` naming the field by its dotted path and
+of range values raise :class:`~campaigns.core.errors.BadInput` naming the field by its dotted path and
 the allowed range (the CLI turns that into exit 2). The result of :func:`resolve` is a plain,
 JSON-serializable ``dict`` with every default filled in; it is what the engine receives, what is
 hashed (:func:`spec_hash`) and what is stored in ``manifest.json``.
@@ -20,7 +20,7 @@ Schema (every key optional unless noted; defaults in brackets)::
     equilibrium = "table"          # ["table"] table | cantera
     histories = "all"              # ["all"] all | none: keep the per-step history
     chunk = "auto"                 # ["auto"] cases per chunk (the unit of work and of storage);
-                                   #   "auto": from the memory available (campaigns.memory), fixed
+                                   #   "auto": from the memory available (campaigns.core.memory), fixed
                                    #   when the campaign is created and kept by resume
     stop_at_burnout = false        # [false] true: the run ends at burnout (full burn); burnout is
                                    #   then the end of the last segment, not a failure
@@ -84,7 +84,7 @@ Schema (every key optional unless noted; defaults in brackets)::
     R_theta = [1.0, 10.0]          #   case i runs point i mod n_points of the concatenated lists,
     lam = [0.99, 1.0]              #   all other params as in [params]
 
-    # study designs (docs/studies.md §2-§3, campaigns.designs); absent: plain random sampling
+    # study designs (docs/studies.md §2-§3, campaigns.specs.designs); absent: plain random sampling
     sampling = "random"            # ["random"] random | sobol | lhs | saltelli: how the random
                                    #   params (sampling.random_params) are drawn; sobol/lhs: a
                                    #   scrambled Sobol' / Latin hypercube design through each
@@ -120,148 +120,55 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import hashlib
 import json
 import math
 import tomllib
 from importlib import resources
 from pathlib import Path
 
-from sfrj.control import PRESETS
-from sfrj.physics.params import ALPHA_NOMINAL, ALTITUDE_NOMINAL_M, ETA_C_NOMINAL, MACH_0
+from sfrj.control import HEWER_MAX_NZ, PRESETS, dmac_incr
+from sfrj.physics.effects import BOUNDS_MODELS, FAULTS
 
-from . import plant_inputs
-from .errors import BadInput, Inert, in_range, interval
-
-#: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
-#: ranges are the model's validated ones (campaigns.plant_inputs, docs/contracts.md §7): the plant and the
-#: shipped table hold over 20-40 km at Mach 2.5-3.8 (the paper's envelope is 23-36 km).
-PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
-    "alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, ""),
-    "eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, ""),
-    "altitude_m": (ALTITUDE_NOMINAL_M, plant_inputs.ALTITUDE_KM[0] * 1e3,
-                   plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m"),
-    "lam": (0.999, 0.0, 1.0, True, ""),
-    "R_theta": (1e2, 0.0, None, True, ""),
-    "R_1": (1.0, 0.0, None, True, ""),
-    "R_2": (1.0, 0.0, None, True, ""),
-    "sigma_v": (1e-3, 0.0, None, False, ""),
-}
-#: per-case magnitudes of the plant effects (docs/dynamics.md): nominal, lo, hi, lo_open, unit,
-#: and the [effects] switch that needs them. A resolved spec has them in ``params`` only when
-#: that effect is on (so specs without effects resolve, hash and sample exactly as before).
-EFFECT_PARAMS: dict[str, tuple[float, float | None, float | None, bool, str, str]] = {
-    "altitude_end_m": (ALTITUDE_NOMINAL_M, plant_inputs.ALTITUDE_KM[0] * 1e3,
-                       plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m", "ramp"),
-    "mach_end": (MACH_0, plant_inputs.MACH[0], plant_inputs.MACH[1], False, "", "ramp"),
-    "tau_a_s": (0.0, 0.0, 5.0, False, "s", "actuator"),
-    "rate_mm_s": (1e9, 0.0, 1e9, True, "mm/s", "actuator"),
-    "k_e": (1.0, 0.0, 10.0, True, "", "actuator"),
-    "kappa_m2_s": (1e-7, 0.0, 1e-4, True, "m^2/s", "fuel_lag"),
-    "beta": (0.0, 0.0, 1.0, False, "", "fuel_lag"),
-    "noise_p_t4": (0.0, 0.0, 0.5, False, "", "sensors"),
-    "noise_X_CO": (0.0, 0.0, 0.5, False, "", "sensors"),
-    "noise_thrust": (0.0, 0.0, 0.5, False, "", "sensors"),
-    "tau_p_t4_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
-    "tau_X_CO_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
-    "tau_thrust_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
-    "fault_step": (500.0, 0.0, 1e7, False, "steps", "faults"),
-    "fault_ke": (1.0, 0.0, 10.0, True, "", "effectiveness"),
-    "fault_throat": (0.0, -0.5, 0.5, False, "", "throat"),
-    # the normalization bounds' own model (effects.bounds_model = "model", docs/dynamics.md §4.1)
-    "model_alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, "",
-                    "bounds_model"),
-    "model_eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, "",
-                    "bounds_model"),
-}
-#: what each parameter is (the schema's descriptions, docs/contracts.md §4.5)
-PARAM_HELP = {
-    "alpha": "regression-law coefficient alpha", "eta_c": "combustion efficiency",
-    "altitude_m": "geometric altitude (the start of a ramp)", "lam": "RLS forgetting factor",
-    "R_theta": "RLS initial information (P_0 = I / R_theta)", "R_1": "LQI state weight (x I)",
-    "R_2": "LQI input weight", "sigma_v": "excitation on u (a std, or a variance with "
-    "noise_variance)", "altitude_end_m": "altitude at the end of the ramp",
-    "mach_end": "Mach at the end of the ramp", "tau_a_s": "actuator time constant",
-    "rate_mm_s": "actuator rate limit", "k_e": "cowl effectiveness (actuator gain)",
-    "kappa_m2_s": "fuel thermal diffusivity (lag tau = kappa / rdot^2)",
-    "beta": "instant share of the regression (fuel lag)",
-    "noise_p_t4": "relative noise std of p_t4", "noise_X_CO": "relative noise std of X_CO",
-    "noise_thrust": "relative noise std of the thrust", "tau_p_t4_s": "p_t4 sensor lag",
-    "tau_X_CO_s": "X_CO sensor lag", "tau_thrust_s": "thrust sensor lag",
-    "fault_step": "step of the faults", "fault_ke": "effectiveness factor after the fault",
-    "fault_throat": "relative throat-radius change after the fault (deposition < 0)",
-    "model_alpha": "alpha of the normalization bounds' model",
-    "model_eta_c": "eta_c of the normalization bounds' model",
-}
-#: an effect magnitude's switch (EFFECT_PARAMS' last column) as users write it
-SWITCH_TEXT = {"ramp": 'effects.trajectory = "ramp"',
-               "effectiveness": 'effects.faults = ["effectiveness"]',
-               "throat": 'effects.faults = ["throat"]',
-               "faults": "effects.faults (non-empty)",
-               "bounds_model": 'effects.bounds_model = "model"'}
-TRAJECTORIES = ("constant", "ramp", "table")
-_EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "knots": int,
-                "actuator": bool, "actuator_delay_steps": int, "fuel_lag": bool, "sensors": bool,
-                "sensor_delay_steps": list, "faults": list, "bounds_model": str}
-
-#: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
-SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
-
-#: the controller presets of the package (sfrj.control.PRESETS at import; user controllers,
-#: registered later, are checked by campaigns.controllers)
-CONTROLLERS = tuple(PRESETS)
-EQUILIBRIA = ("table", "cantera")
-HISTORIES = ("all", "none")
-DISTS = ("normal", "truncnorm", "uniform", "fixed")
-RULES = ("fixed", "reachable-uniform", "reachable-fraction")
-
-_TOP = {
-    "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
-    "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
-    "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
-    "effects": dict, "controller_options": dict, "grid": dict, "stopping": dict,
-    # study designs (campaigns.designs, docs/studies.md §2-§3); `design` is a path or a table
-    "sampling": str, "qmc_replicates": int, "saltelli": dict, "correlation": dict,
-    "design": object,
-    # a user's equilibrium table (docs/contracts.md §4.4)
-    "table": str,
-}
-#: controller_options: the ControllerConfig fields a spec may override, and their allowed values
-#: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12;
-#: input_lags, output_lags: dmac-incr, integers in [1, 4], docs/controller.md §13.4)
-CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda")),
-                      "gain_scale": (float, None), "input_lags": (int, None),
-                      "output_lags": (int, None)}
-MARGIN_MODES = ("width", "relative")
-_DIST_KEYS = {
-    "normal": ("mean", "std"),
-    "truncnorm": ("mean", "std", "lo", "hi"),
-    "uniform": ("lo", "hi"),
-    "fixed": ("value",),
-}
-_COMMAND_KEYS = {
-    "fixed": {"rule": str, "values_N": list, "segment_steps": list},
-    "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "margin_mode": str,
-                          "segment_steps": list},
-    "reachable-fraction": {"rule": str, "fractions": list, "segment_steps": list},
-}
-
-DEFAULTS = {
-    "description": "",
-    "cases": 1,
-    "seed": 0,
-    "steps": 1000,
-    "dt_s": 0.05,
-    "mach": MACH_0,
-    "controller": "dmac",
-    "equilibrium": "table",
-    "histories": "all",
-    "chunk": "auto",
-    "stop_at_burnout": False,
-}
-
-SPEC_FORMAT = 1
-
+from ..core import BadInput, Inert, interval
+from ..model import plant_inputs
+from ..model.controllers import read_controller_file, require
+from .designs import SPEC_KEYS, resolve_designs
+from .fields import (
+    COMMAND_KEYS,
+    CONTROLLER_OPTIONS,
+    CONTROLLER_PARAMS,
+    DEFAULTS,
+    DIST_KEYS,
+    DISTS,
+    EFFECT_DEFAULTS,
+    EFFECT_KEYS,
+    EFFECT_PARAMS,
+    EQUILIBRIA,
+    GRID_KEYS,
+    GRID_PREFIXES,
+    HISTORIES,
+    MARGIN_MODES,
+    NEEDS,
+    PARAMS,
+    RULES,
+    SAME_AS,
+    SPEC_FORMAT,
+    STOPPING_KEYS,
+    SWEEPABLE,
+    SWITCH_TEXT,
+    TOP_KEYS,
+    TRAJECTORIES,
+    active_effect_params,
+    canonical_json,
+    check_type,
+    check_unknown,
+    check_value,
+    effect_needs,
+    int_at_least,
+    presets_where,
+    support_max,
+    sweep_points,
+)
 
 # ----------------------------------------------------------------------------- loading
 
@@ -334,8 +241,6 @@ def _check_controller_file(spec: dict) -> None:
     """A controller file's ``[params]`` (docs/tuning.md §4) are the spec's: each must be the
     spec's fixed value (``--controller FILE`` on the command line sets them), never silently
     dropped."""
-    from .tuning import read_controller_file
-
     for name, value in read_controller_file(spec["controller"], "controller")["params"].items():
         law = spec["params"][name]
         if law != {"dist": "fixed", "value": value}:
@@ -350,7 +255,7 @@ def _resolve_table(raw: dict, spec: dict) -> None:
     hash); its contents' hash goes to the manifest (resume refuses a changed table)."""
     if "table" not in raw:
         return
-    path = _check_type("table", raw["table"], str)
+    path = check_type("table", raw["table"], str)
     if spec["equilibrium"] != "table":
         raise Inert("table", path, 'only with equilibrium = "table" (cantera uses no table)')
     p = Path(path).expanduser().resolve()
@@ -399,86 +304,39 @@ def apply_overrides(raw: dict, overrides: dict | None) -> dict:
 # ----------------------------------------------------------------------------- validation
 
 
-def _type_name(t) -> str:
-    return {str: "a string", int: "an integer", float: "a number", bool: "a boolean",
-            dict: "a table", list: "a list"}[t]
-
-
-def _check_type(field: str, value, t):
-    """Return ``value`` coerced to type ``t`` (ints accepted for floats), else raise BadInput."""
-    if t is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise BadInput(field, value, _type_name(t))
-        value = float(value)
-        if not math.isfinite(value):
-            raise BadInput(field, value, "a finite number")
-        return value
-    if t is int and (isinstance(value, bool) or not isinstance(value, int)):
-        raise BadInput(field, value, _type_name(t))
-    if not isinstance(value, t):
-        raise BadInput(field, value, _type_name(t))
-    return value
-
-
-def _unknown(field_prefix: str, table: dict, allowed) -> None:
-    for key in table:
-        if key not in allowed:
-            name = f"{field_prefix}{key}"
-            raise BadInput(name, table[key], "one of the keys " + ", ".join(sorted(allowed)))
-
-
-def _check_value(field: str, x: float, name: str) -> float:
-    _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
-    if not in_range(x, lo, hi, lo_open):
-        raise BadInput(field, x, interval(lo, hi, lo_open, unit))
-    return x
-
-
-def _int_at_least(field: str, value, lo: int) -> int:
-    value = _check_type(field, value, int)
-    if value < lo:
-        raise BadInput(field, value, f"an integer >= {lo}")
-    return value
-
-
-#: ``{"dist": "same_as", "param": P}``: the parameter takes P's value in every case (the default
-#: end of an altitude ramp is its start)
-_SAME_AS = {"altitude_end_m": "altitude_m"}
-
-
 def _resolve_param(name: str, value) -> dict:
     field = f"params.{name}"
     if isinstance(value, dict) and value.get("dist") == "same_as":
-        if _SAME_AS.get(name) != value.get("param") or set(value) != {"dist", "param"}:
+        if SAME_AS.get(name) != value.get("param") or set(value) != {"dist", "param"}:
             raise BadInput(f"{field}.dist", "same_as",
-                           f"same_as only as {{dist = \"same_as\", param = \"{_SAME_AS[name]}\"}}"
-                           if name in _SAME_AS else "one of " + ", ".join(DISTS))
+                           f"same_as only as {{dist = \"same_as\", param = \"{SAME_AS[name]}\"}}"
+                           if name in SAME_AS else "one of " + ", ".join(DISTS))
         return dict(value)
     if not isinstance(value, dict):
-        x = _check_value(field, _check_type(field, value, float), name)
+        x = check_value(field, check_type(field, value, float), name)
         return {"dist": "fixed", "value": x}
     dist = value.get("dist", "fixed" if "value" in value else None)
     if dist is None:
         raise BadInput(f"{field}.dist", None, "one of " + ", ".join(DISTS))
-    dist = _check_type(f"{field}.dist", dist, str)
+    dist = check_type(f"{field}.dist", dist, str)
     if dist not in DISTS:
         raise BadInput(f"{field}.dist", dist, "one of " + ", ".join(DISTS))
-    keys = _DIST_KEYS[dist]
-    _unknown(f"{field}.", value, ("dist", *keys) + (("group",) if dist != "fixed" else ()))
+    keys = DIST_KEYS[dist]
+    check_unknown(f"{field}.", value, ("dist", *keys) + (("group",) if dist != "fixed" else ()))
     out: dict = {"dist": dist}
     for k in keys:
         if k not in value:
             raise BadInput(f"{field}.{k}", None, f"a number (required by dist={dist!r})")
-        out[k] = _check_type(f"{field}.{k}", value[k], float)
+        out[k] = check_type(f"{field}.{k}", value[k], float)
     if "group" in value:  # recorded only where given (the hash of older specs is kept)
-        out["group"] = _int_at_least(f"{field}.group", value["group"], 1)
+        out["group"] = int_at_least(f"{field}.group", value["group"], 1)
     if "std" in out and out["std"] < 0:
         raise BadInput(f"{field}.std", out["std"], "[0, inf)")
     # the support must lie inside the parameter's range: bounds are checked here, and normal
     # draws (unbounded support) are checked again when sampled (sampling.py)
     for k in ("value", "mean", "lo", "hi"):
         if k in out:
-            _check_value(f"{field}.{k}", out[k], name)
+            check_value(f"{field}.{k}", out[k], name)
     if "lo" in out and out["lo"] > out["hi"]:
         raise BadInput(f"{field}.lo", out["lo"], f"<= {field}.hi = {out['hi']:g}")
     if dist == "truncnorm" and not out["lo"] <= out["mean"] <= out["hi"]:
@@ -493,10 +351,10 @@ def _resolve_segments(field: str, seg, n: int, steps: int) -> list[int]:
             raise BadInput(field, None, f"a list of {n} segment lengths summing to steps={steps}"
                            f" (steps is not divisible by {n})")
         return [steps // n] * n
-    seg = _check_type(field, seg, list)
+    seg = check_type(field, seg, list)
     if len(seg) != n:
         raise BadInput(field, seg, f"a list of {n} integers >= 1 (one per command)")
-    seg = [_int_at_least(f"{field}[{i}]", s, 1) for i, s in enumerate(seg)]
+    seg = [int_at_least(f"{field}[{i}]", s, 1) for i, s in enumerate(seg)]
     if sum(seg) != steps:
         raise BadInput(field, seg, f"integers >= 1 summing to steps={steps}")
     return seg
@@ -508,10 +366,10 @@ def _number_list(raw: dict, key: str, what: str, ok, allowed: str) -> list[float
     field = f"commands.{key}"
     if key not in raw:
         raise BadInput(field, None, what)
-    vals = _check_type(field, raw[key], list)
+    vals = check_type(field, raw[key], list)
     if not vals:
         raise BadInput(field, vals, what)
-    vals = [_check_type(f"{field}[{i}]", v, float) for i, v in enumerate(vals)]
+    vals = [check_type(f"{field}[{i}]", v, float) for i, v in enumerate(vals)]
     for i, v in enumerate(vals):
         if not ok(v):
             raise BadInput(f"{field}[{i}]", v, allowed)
@@ -520,11 +378,11 @@ def _number_list(raw: dict, key: str, what: str, ok, allowed: str) -> list[float
 
 def _resolve_commands(raw, steps: int) -> dict:
     raw = {"rule": "fixed", "values_N": [100.0]} if raw is None else raw
-    raw = _check_type("commands", raw, dict)
-    rule = _check_type("commands.rule", raw.get("rule", "fixed"), str)
+    raw = check_type("commands", raw, dict)
+    rule = check_type("commands.rule", raw.get("rule", "fixed"), str)
     if rule not in RULES:
         raise BadInput("commands.rule", rule, "one of " + ", ".join(RULES))
-    _unknown("commands.", raw, _COMMAND_KEYS[rule])
+    check_unknown("commands.", raw, COMMAND_KEYS[rule])
     if rule == "fixed":
         vals = _number_list(raw, "values_N", "a non-empty list of commands > 0 [N]",
                             lambda v: v > 0, "(0, inf) N")
@@ -537,11 +395,11 @@ def _resolve_commands(raw, steps: int) -> dict:
         seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), len(fr),
                                 steps)
         return {"rule": rule, "fractions": fr, "segment_steps": seg}
-    n = _int_at_least("commands.n_commands", raw.get("n_commands", 5), 1)
-    margin = _check_type("commands.margin", raw.get("margin", 0.05), float)
+    n = int_at_least("commands.n_commands", raw.get("n_commands", 5), 1)
+    margin = check_type("commands.margin", raw.get("margin", 0.05), float)
     if not 0 <= margin < 0.5:
         raise BadInput("commands.margin", margin, "[0, 0.5)")
-    mode = _check_type("commands.margin_mode", raw.get("margin_mode", "width"), str)
+    mode = check_type("commands.margin_mode", raw.get("margin_mode", "width"), str)
     if mode not in MARGIN_MODES:
         raise BadInput("commands.margin_mode", mode, "one of " + ", ".join(MARGIN_MODES))
     seg = _resolve_segments("commands.segment_steps", raw.get("segment_steps"), n, steps)
@@ -550,13 +408,13 @@ def _resolve_commands(raw, steps: int) -> dict:
 
 
 def _resolve_controller_options(raw) -> dict:
-    raw = _check_type("controller_options", raw, dict)
-    _unknown("controller_options.", raw, CONTROLLER_OPTIONS)
+    raw = check_type("controller_options", raw, dict)
+    check_unknown("controller_options.", raw, CONTROLLER_OPTIONS)
     out = {}
     for key, value in raw.items():
         t, allowed = CONTROLLER_OPTIONS[key]
         field = f"controller_options.{key}"
-        value = _check_type(field, value, t)
+        value = check_type(field, value, t)
         if allowed is not None and value not in allowed:
             raise BadInput(field, value, "one of " + ", ".join(allowed))
         if key == "gain_scale" and not value > 0.0:
@@ -570,17 +428,15 @@ def _check_lags(options: dict) -> None:
     """``input_lags`` / ``output_lags`` (dmac-incr, docs/controller.md §13.4): integers in
     [1, MAX_LAGS], and with ``gain = "hewer"`` (the default) a realized state of at most
     HEWER_MAX_NZ = 3 output_lags + input_lags - 1 states."""
-    from sfrj.control import _hewer, dmac_incr
-
     for key in ("input_lags", "output_lags"):
         if key in options and not 1 <= options[key] <= dmac_incr.MAX_LAGS:
             raise BadInput(f"controller_options.{key}", options[key],
                            f"an integer in [1, {dmac_incr.MAX_LAGS}]")
     n_z = 3 * options.get("output_lags", 1) + options.get("input_lags", 1) - 1
-    if options.get("gain", "hewer") == "hewer" and n_z > _hewer.HEWER_MAX_NZ:
+    if options.get("gain", "hewer") == "hewer" and n_z > HEWER_MAX_NZ:
         key = "input_lags" if "input_lags" in options else "output_lags"
         raise BadInput(f"controller_options.{key}", options[key],
-                       f"3 output_lags + input_lags - 1 <= {_hewer.HEWER_MAX_NZ} with gain = "
+                       f"3 output_lags + input_lags - 1 <= {HEWER_MAX_NZ} with gain = "
                        "'hewer' (or controller_options.gain = 'sda')")
 
 
@@ -589,7 +445,7 @@ def preset_config(controller: str, options: dict | None):
     fields over it (the others are refused by :func:`inert_inputs`); options that make an
     invalid config (e.g. ``dmac-incr-lag``'s 4 input lags with ``output_lags = 2`` exceed the
     Hewer gain's state size) raise BadInput naming the option. :func:`resolve` calls it so
-    that they are refused before any work; ``campaigns.engine.loop_config`` builds the loop's
+    that they are refused before any work; ``campaigns.execution.engine.loop_config`` builds the loop's
     controller with it."""
     ccfg = PRESETS[controller]
     names = {f.name for f in dataclasses.fields(ccfg)}
@@ -605,27 +461,17 @@ def preset_config(controller: str, options: dict | None):
                        f"a value the {controller} preset accepts: {exc}") from None
 
 
-#: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default
-#: None: absent unless given
-STOPPING_KEYS = {
-    "half_width": (float, lambda x: 0.0 < x <= 0.5, "(0, 0.5]", None),
-    "max_fail_rate": (float, lambda x: 0.0 < x < 1.0, "(0, 1)", None),
-    "min_cases": (int, lambda x: x >= 1, "an integer >= 1", 100),
-    "every": (int, lambda x: x >= 1, "an integer >= 1", 50),
-}
-
-
 def _resolve_stopping(raw) -> dict:
     """The ``[stopping]`` table (docs/studies.md §5): the rule(s) given, ``min_cases`` and
     ``every`` filled in."""
-    raw = _check_type("stopping", raw, dict)
-    _unknown("stopping.", raw, STOPPING_KEYS)
+    raw = check_type("stopping", raw, dict)
+    check_unknown("stopping.", raw, STOPPING_KEYS)
     out = {}
     for key, (t, ok, allowed, default) in STOPPING_KEYS.items():
         if key not in raw and default is None:
             continue
         field = f"stopping.{key}"
-        value = _check_type(field, raw.get(key, default), t)
+        value = check_type(field, raw.get(key, default), t)
         if not ok(value):
             raise BadInput(field, value, allowed)
         out[key] = value
@@ -635,16 +481,16 @@ def _resolve_stopping(raw) -> dict:
 
 
 def _resolve_sweep(raw) -> dict:
-    raw = _check_type("sweep", raw, dict)
+    raw = check_type("sweep", raw, dict)
     out = {}
     for name, vals in raw.items():
         field = f"sweep.{name}"
         if name not in SWEEPABLE:
             raise BadInput(field, vals, "a sweep over one of " + ", ".join(SWEEPABLE))
-        vals = _check_type(field, vals, list)
+        vals = check_type(field, vals, list)
         if not vals:
             raise BadInput(field, vals, "a non-empty list of values")
-        out[name] = [_check_value(f"{field}[{i}]", _check_type(f"{field}[{i}]", v, float), name)
+        out[name] = [check_value(f"{field}[{i}]", check_type(f"{field}[{i}]", v, float), name)
                      for i, v in enumerate(vals)]
     if not out:
         raise BadInput("sweep", raw, "a table param -> non-empty list of values")
@@ -653,11 +499,9 @@ def _resolve_sweep(raw) -> dict:
 
 def _resolve_effects(raw, steps: int) -> dict:
     """The ``[effects]`` table, every switch filled in (docs/dynamics.md)."""
-    from sfrj.physics.effects import FAULTS
-
-    raw = _check_type("effects", raw, dict)
-    _unknown("effects.", raw, _EFFECT_KEYS)
-    val = {k: _check_type(f"effects.{k}", raw[k], t) for k, t in _EFFECT_KEYS.items() if k in raw}
+    raw = check_type("effects", raw, dict)
+    check_unknown("effects.", raw, EFFECT_KEYS)
+    val = {k: check_type(f"effects.{k}", raw[k], t) for k, t in EFFECT_KEYS.items() if k in raw}
     out = {"trajectory": val.get("trajectory", "constant"), "bounds": val.get("bounds", "follow"),
            "knots": val.get("knots", 17), "actuator": val.get("actuator", False),
            "actuator_delay_steps": val.get("actuator_delay_steps", 0),
@@ -669,8 +513,6 @@ def _resolve_effects(raw, steps: int) -> dict:
     if out["bounds"] not in ("follow", "frozen"):
         raise BadInput("effects.bounds", out["bounds"], "one of follow, frozen")
     if "bounds_model" in val:  # recorded only where given (older specs keep their hash)
-        from sfrj.physics.effects import BOUNDS_MODELS
-
         if val["bounds_model"] not in BOUNDS_MODELS:
             raise BadInput("effects.bounds_model", val["bounds_model"],
                            "one of " + ", ".join(BOUNDS_MODELS))
@@ -704,7 +546,7 @@ def _resolve_trajectory_table(rows) -> list[list[float]]:
     for i, row in enumerate(rows):
         if not isinstance(row, list) or len(row) != 3:
             raise BadInput(f"{field}[{i}]", row, "a row [t_s, altitude_m, mach]")
-        t, h, m = (_check_type(f"{field}[{i}]", x, float) for x in row)
+        t, h, m = (check_type(f"{field}[{i}]", x, float) for x in row)
         lo_h, hi_h = (x * 1e3 for x in plant_inputs.ALTITUDE_KM)
         if not lo_h <= h <= hi_h:
             raise BadInput(f"{field}[{i}].altitude_m", h, interval(lo_h, hi_h, unit="m"))
@@ -714,93 +556,6 @@ def _resolve_trajectory_table(rows) -> list[list[float]]:
             raise BadInput(f"{field}[{i}].t_s", t, "0 for the first row, then increasing [s]")
         out.append([t, h, m])
     return out
-
-
-def effect_needs(effects: dict | None) -> set[str]:
-    """The switches of a resolved ``[effects]`` that need magnitudes in ``params``."""
-    if not effects:
-        return set()
-    needs = {k for k in ("actuator", "fuel_lag", "sensors") if effects[k]}
-    if effects.get("bounds_model") == "model":
-        needs.add("bounds_model")
-    if effects["trajectory"] == "ramp":
-        needs.add("ramp")
-    if effects["faults"]:
-        needs.add("faults")
-        needs |= set(effects["faults"]) & {"effectiveness", "throat"}
-    return needs
-
-
-def active_effect_params(spec: dict) -> list[str]:
-    """The effect magnitudes a resolved spec samples (in :data:`EFFECT_PARAMS` order)."""
-    needs = effect_needs(spec.get("effects"))
-    return [name for name, row in EFFECT_PARAMS.items() if row[5] in needs]
-
-
-#: the effects' switches at their defaults (an [effects] key at its default changes nothing)
-_EFFECT_DEFAULTS = {"trajectory": "constant", "bounds": "follow", "knots": 17, "actuator": False,
-                    "actuator_delay_steps": 0, "fuel_lag": False, "sensors": False,
-                    "sensor_delay_steps": [0, 0, 0], "faults": [], "bounds_model": "nominal"}
-#: the controller parameters of [params] and [sweep] that some kind does not read
-#: (ControllerConfig.case_params)
-CONTROLLER_PARAMS = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
-#: what each controller option does (the schema's descriptions, docs/contracts.md §4.5)
-OPTION_HELP = {
-    "noise_variance": "read sigma_v as a variance (true: the paper's N(0, sigma_v I)) or a "
-                      "standard deviation",
-    "gain": "hewer (warm Hewer + certificate, SDA-30 fallback) or sda (SDA-30 with the "
-            "acceptance test at every step)",
-    "gain_scale": "both PI gains times this factor (the PI family), > 0",
-    "input_lags": "input increments in the incremental DMAC's regressor (1-4)",
-    "output_lags": "output increments in the incremental DMAC's regressor (1-4)",
-}
-
-
-def _presets_where(pred) -> str:
-    """The presets whose config satisfies ``pred``, as users read them."""
-    return ", ".join(name for name, c in PRESETS.items() if pred(c))
-
-
-def _needs_table() -> dict[str, str]:
-    """Each input's prerequisite in words (docs/contracts.md §4.3, §4.5): what
-    :func:`inert_inputs` refuses it without. Declared once: the schema's ``needs``, the key
-    table and the refusals' messages come from here."""
-    kinds = _presets_where
-    out = {f"params.{k}": f"a controller that reads it ({kinds(lambda c, k=k: k in type(c).case_params)})"
-           for k in CONTROLLER_PARAMS}
-    for name, row in EFFECT_PARAMS.items():
-        out[f"params.{name}"] = SWITCH_TEXT.get(row[5], f"effects.{row[5]} = true")
-    out["params.fault_step"] += ", and a law whose whole support is <= steps - 1"
-    out["sweep"] = ("a controller that reads the swept params (lam, R_theta, R_1, R_2: "
-                    f"{kinds(lambda c: 'lam' in type(c).case_params)}; sigma_v: any)")
-    for key in CONTROLLER_OPTIONS:
-        out[f"controller_options.{key}"] = (
-            "a controller whose config has it ("
-            + kinds(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)}) + ")")
-    moving = 'effects.trajectory = "ramp" or "table"'
-    out.update({
-        "effects.actuator_delay_steps": "effects.actuator = true",
-        "effects.sensor_delay_steps": "effects.sensors = true",
-        "effects.knots": moving,
-        "effects.bounds": f"{moving}, and a controller whose normalization follows the "
-                          f"envelope ({kinds(lambda c: c.follows_bounds())})",
-        "effects.bounds_model": "a controller that normalizes by the bounds "
-                                f"({kinds(lambda c: c.uses_bounds)})",
-        "effects.faults": '"effectiveness" and "stuck": effects.actuator = true',
-        "effects.trajectory_table": 'effects.trajectory = "table"',
-        "table": 'equilibrium = "table"',
-    })
-    return out
-
-
-NEEDS = _needs_table()
-
-
-def support_max(dist: dict) -> float:
-    """The largest value a resolved parameter law can take (inf for a normal law)."""
-    if dist["dist"] == "fixed":
-        return dist["value"]
-    return dist.get("hi", math.inf)
 
 
 def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
@@ -845,13 +600,13 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             ("sensor_delay_steps", e["sensors"], NEEDS["effects.sensor_delay_steps"]),
             ("knots", moving, NEEDS["effects.knots"]),
             ("bounds", moving, NEEDS["effects.knots"])):  # the trajectory part of its needs
-        if changed(f"effects.{key}", e[key], _EFFECT_DEFAULTS[key]) and not switch:
+        if changed(f"effects.{key}", e[key], EFFECT_DEFAULTS[key]) and not switch:
             out.append((f"effects.{key}", e[key], needs))
-    if (moving and changed("effects.bounds", e["bounds"], _EFFECT_DEFAULTS["bounds"])
+    if (moving and changed("effects.bounds", e["bounds"], EFFECT_DEFAULTS["bounds"])
             and not ccfg.follows_bounds()):
         out.append(("effects.bounds", e["bounds"],
                     "a controller whose normalization follows the envelope "
-                    f"({_presets_where(lambda c: c.follows_bounds())}); controller = {name!r} "
+                    f"({presets_where(lambda c: c.follows_bounds())}); controller = {name!r} "
                     + ("keeps its scaling frozen at step 0 (follow_scaling = false)"
                        if ccfg.uses_bounds else "does not normalize by the bounds")))
     if (changed("effects.bounds_model", e.get("bounds_model", "nominal"), "nominal")
@@ -881,11 +636,6 @@ def _refuse_inert(spec: dict) -> None:
         raise Inert(field, value, f"only with {needs}")
 
 
-def sweep_points(spec: dict) -> list[tuple[str, float]]:
-    """The sweep's points in order: ``[(param, value), ...]`` (empty without a sweep)."""
-    return [(k, v) for k, vals in (spec.get("sweep") or {}).items() for v in vals]
-
-
 def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = True) -> dict:
     """Validate a raw spec (plus dotted overrides) and return the fully resolved spec.
 
@@ -898,12 +648,12 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
         naming the offending field by its dotted path and the allowed values.
     """
     raw = apply_overrides(raw, overrides)
-    _unknown("", raw, _TOP)
+    check_unknown("", raw, TOP_KEYS)
     if "grid" in raw:
         return _resolve_grid_spec(raw)
-    for key, t in _TOP.items():
+    for key, t in TOP_KEYS.items():
         if key in raw and not (key == "chunk" and raw[key] == "auto"):
-            raw[key] = _check_type(key, raw[key], t)
+            raw[key] = check_type(key, raw[key], t)
     if raw.get("format", SPEC_FORMAT) != SPEC_FORMAT:
         raise BadInput("format", raw["format"], f"{SPEC_FORMAT} (the spec format this code reads)")
     spec: dict = {"format": SPEC_FORMAT}
@@ -912,16 +662,14 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
         raise BadInput("name", spec["name"], "a non-empty name without '/'")
     for key, default in DEFAULTS.items():
         spec[key] = raw.get(key, default)
-    spec["seed"] = _int_at_least("seed", spec["seed"], 0)
-    spec["steps"] = _int_at_least("steps", spec["steps"], 1)
+    spec["seed"] = int_at_least("seed", spec["seed"], 0)
+    spec["steps"] = int_at_least("steps", spec["steps"], 1)
     if spec["chunk"] != "auto":  # 'auto' is fixed by the runner (runner.resolve_chunk)
-        spec["chunk"] = _int_at_least("chunk", spec["chunk"], 1)
+        spec["chunk"] = int_at_least("chunk", spec["chunk"], 1)
     if not 0 < spec["dt_s"] <= 10.0:
         raise BadInput("dt_s", spec["dt_s"], "(0, 10] s")
     if not plant_inputs.MACH[0] <= spec["mach"] <= plant_inputs.MACH[1]:
         raise BadInput("mach", spec["mach"], f"[{plant_inputs.MACH[0]:g}, {plant_inputs.MACH[1]:g}]")
-    from .controllers import require
-
     # a preset, an installed entry point, or a module:NAME this process was given on its
     # command line: a spec never imports code (docs/own-controller.md)
     require(spec["controller"])
@@ -929,15 +677,15 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
         if spec[key] not in allowed:
             raise BadInput(key, spec[key], "one of " + ", ".join(allowed))
 
-    conv = _check_type("convergence", raw.get("convergence", {}), dict)
-    _unknown("convergence.", conv, ("tol", "window"))
-    tol = _check_type("convergence.tol", conv.get("tol", 0.01), float)
+    conv = check_type("convergence", raw.get("convergence", {}), dict)
+    check_unknown("convergence.", conv, ("tol", "window"))
+    tol = check_type("convergence.tol", conv.get("tol", 0.01), float)
     if not tol > 0:
         raise BadInput("convergence.tol", tol, "(0, inf) (relative)")
-    window = _int_at_least("convergence.window", conv.get("window", 50), 1)
+    window = int_at_least("convergence.window", conv.get("window", 50), 1)
     spec["convergence"] = {"tol": tol, "window": window}
 
-    params = _check_type("params", raw.get("params", {}), dict)
+    params = check_type("params", raw.get("params", {}), dict)
     if "effects" in raw:
         spec["effects"] = _resolve_effects(raw["effects"], spec["steps"])
     active = active_effect_params(spec)
@@ -946,7 +694,7 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
             need = EFFECT_PARAMS[name][5]
             switch = SWITCH_TEXT.get(need, f"effects.{need} = true")
             raise BadInput(f"params.{name}", params[name], f"used only with {switch}")
-    _unknown("params.", params, [*PARAMS, *active])
+    check_unknown("params.", params, [*PARAMS, *active])
     spec["params"] = {name: _resolve_param(name, params.get(name, PARAMS[name][0]))
                       for name in PARAMS}
     for name in active:
@@ -971,7 +719,7 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
         spec["sweep"] = _resolve_sweep(raw["sweep"])
         n_points = len(sweep_points(spec))
         spec["cases"] = raw.get("cases", n_points)
-    spec["cases"] = _int_at_least("cases", spec["cases"], 1)
+    spec["cases"] = int_at_least("cases", spec["cases"], 1)
     _resolve_designs(raw, spec)
     _resolve_table(raw, spec)
     if "stopping" in raw:  # recorded only where given (older specs keep their hash)
@@ -983,9 +731,7 @@ def resolve(raw: dict, overrides: dict | None = None, *, check_inert: bool = Tru
 
 def _resolve_designs(raw: dict, spec: dict) -> None:
     """``sampling``, ``qmc_replicates``, ``[correlation]``, ``design`` (docs/studies.md §2-§3):
-    recorded only where given (campaigns.designs.resolve_designs)."""
-    from .designs import SPEC_KEYS, resolve_designs
-
+    recorded only where given (campaigns.specs.designs.resolve_designs)."""
     if not SPEC_KEYS.isdisjoint(raw) or "qmc_replicates" in raw or "saltelli" in raw:
         resolve_designs(raw, spec)
 
@@ -995,16 +741,6 @@ def load(name_or_path, overrides: dict | None = None) -> dict:
     if isinstance(name_or_path, dict):
         return resolve(name_or_path, overrides)
     return resolve(load_raw(name_or_path), overrides)
-
-
-def canonical_json(spec: dict) -> str:
-    """The spec as canonical JSON (sorted keys, no spaces): what :func:`spec_hash` hashes."""
-    return json.dumps(spec, sort_keys=True, separators=(",", ":"))
-
-
-def spec_hash(spec: dict) -> str:
-    """sha256 (hex) of the canonical JSON of a resolved spec."""
-    return hashlib.sha256(canonical_json(spec).encode()).hexdigest()
 
 
 def spec_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
@@ -1022,7 +758,7 @@ def spec_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
 def _fixed_chunk(spec: dict) -> int:
     if not isinstance(spec["chunk"], int):
         raise ValueError("chunk = 'auto' must be fixed before chunks exist "
-                         "(campaigns.runner.resolve_chunk)")
+                         "(campaigns.execution.runner.resolve_chunk)")
     return spec["chunk"]
 
 
@@ -1048,10 +784,6 @@ def convergence_text(spec: dict) -> str:
 
 # ----------------------------------------------------------------------------- grids
 
-#: spec fields a grid axis may vary (docs/studies.md §1): top-level keys, and prefixes of dotted
-#: ones. The others (cases, seed, steps, chunk, histories, convergence, ...) are the campaign's.
-GRID_KEYS = ("controller", "mach", "dt_s", "equilibrium")
-GRID_PREFIXES = ("params.", "effects.", "controller_options.", "commands.")
 #: case-table columns an axis name may not take (the grid's own and the engine's identifiers)
 _GRID_RESERVED = {"case_id", "seed", "cell", "draw", "status", "converged", "feasible"}
 
@@ -1121,7 +853,7 @@ def _resolve_grid_spec(raw: dict) -> dict:
     """A spec with ``[grid]``: the spec without it resolved as the campaign's base (it must be
     valid alone), every cell resolved as its own campaign (``cell_raw``: bad values name
     ``grid.KEY[i]``), ``cases`` = cells x draws."""
-    grid = _check_type("grid", raw["grid"], dict)
+    grid = check_type("grid", raw["grid"], dict)
     if isinstance(grid.get("axes"), list):  # a resolved spec's grid (resume re-resolves it)
         flat = {"draws": grid.get("draws")}
         flat.update({a["key"]: a["values"] for a in grid["axes"] if isinstance(a, dict)})
@@ -1129,7 +861,7 @@ def _resolve_grid_spec(raw: dict) -> dict:
         flat = _flatten_grid(grid)
     if "draws" not in flat:
         raise BadInput("grid.draws", None, "an integer >= 1 (random draws per cell)")
-    draws = _int_at_least("grid.draws", flat.pop("draws"), 1)
+    draws = int_at_least("grid.draws", flat.pop("draws"), 1)
     if not flat:
         raise BadInput("grid", grid, "at least one axis KEY = [values] besides draws")
     if "sweep" in raw:
@@ -1146,7 +878,7 @@ def _resolve_grid_spec(raw: dict) -> dict:
         if key not in GRID_KEYS and not key.startswith(GRID_PREFIXES):
             raise BadInput(field, values, "an axis over " + ", ".join(GRID_KEYS) + " or a key "
                            "under " + ", ".join(p + "*" for p in GRID_PREFIXES))
-        values = _check_type(field, values, list)
+        values = check_type(field, values, list)
         if not values:
             raise BadInput(field, values, "a non-empty list of values")
         for i, v in enumerate(values):

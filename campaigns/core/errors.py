@@ -18,7 +18,7 @@ class BadInput(ValueError):
 
 
 class Inert(BadInput):
-    """An input that would take no effect in its context (campaigns.spec.inert_inputs): a
+    """An input that would take no effect in its context (campaigns.specs.spec.inert_inputs): a
     :class:`BadInput` (exit 2) that a caller composing specs (the adaptation study) may tell
     apart from an invalid one."""
 

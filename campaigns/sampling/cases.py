@@ -12,7 +12,7 @@ A distribution with ``group = G`` is drawn per group of ``G`` consecutive case i
 cases (five commands, each from its own case stream) per altitude draw.
 
 A spec with ``sampling``, ``[correlation]`` or ``design`` (docs/studies.md §2-§3) takes the values
-its study design fixes (:func:`campaigns.designs.design_values`); the range check of the draws
+its study design fixes (:func:`campaigns.sampling.designs.design_values`); the range check of the draws
 applies to them alike.
 """
 
@@ -23,114 +23,16 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import pandas as pd
 
-from .errors import BadInput, in_range, interval
-from .spec import EFFECT_PARAMS, PARAMS, active_effect_params, sweep_points
-
-#: fixed stream number of every random quantity (never renumber: it would change old campaigns)
-STREAMS = {"alpha": 1, "eta_c": 2, "altitude_m": 3, "lam": 4, "R_theta": 5, "R_1": 6, "R_2": 7,
-           "sigma_v": 8, "commands": 100,
-           # plant effects (sampled only when their effect is on: spec.active_effect_params)
-           "altitude_end_m": 9, "mach_end": 10, "tau_a_s": 11, "rate_mm_s": 12, "k_e": 13,
-           "kappa_m2_s": 14, "beta": 15, "noise_p_t4": 16, "noise_X_CO": 17, "noise_thrust": 18,
-           "tau_p_t4_s": 19, "tau_X_CO_s": 20, "tau_thrust_s": 21, "fault_step": 22,
-           "fault_ke": 23, "fault_throat": 24, "model_alpha": 25, "model_eta_c": 26}
-
-#: the columns the engine's ``run_chunk`` reads, in order
-ENGINE_COLUMNS = ("case_id", "seed", "alpha", "eta_c", "altitude_m", "commands_N",
-                  "segment_steps", "controller", "lam", "R_theta", "R_1", "R_2", "sigma_v")
-
-
-def engine_columns(spec: dict) -> tuple[str, ...]:
-    """The columns ``run_chunk`` reads for ``spec``: :data:`ENGINE_COLUMNS` and the active
-    effect magnitudes (and the command fractions of the ``reachable-fraction`` rule)."""
-    extra = tuple(active_effect_params(spec))
-    if spec["commands"]["rule"] == "reachable-fraction":
-        extra += ("command_fractions",)
-    return ENGINE_COLUMNS + extra
-
-
-def case_rng(seed: int, case_id: int, stream: int) -> np.random.Generator:
-    """The generator of one random quantity of one case (depends on its arguments only)."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), int(case_id), int(stream)]))
-
-
-def frozen(dist: dict):
-    """The resolved distribution ``dist`` as a frozen ``scipy.stats`` law, or None if constant."""
-    kind = dist["dist"]
-    if kind == "fixed":
-        return None
-    if kind in ("normal", "truncnorm") and dist["std"] == 0:
-        return None
-    if kind == "uniform" and dist["hi"] == dist["lo"]:
-        return None
-    from scipy import stats  # imported when used: ~0.5-1 s, and the common laws draw without it
-
-    if kind == "normal":
-        return stats.norm(loc=dist["mean"], scale=dist["std"])
-    if kind == "truncnorm":
-        m, s = dist["mean"], dist["std"]
-        return stats.truncnorm((dist["lo"] - m) / s, (dist["hi"] - m) / s, loc=m, scale=s)
-    if kind == "uniform":
-        if dist["hi"] == dist["lo"]:
-            return None
-        return stats.uniform(loc=dist["lo"], scale=dist["hi"] - dist["lo"])
-    raise ValueError(kind)
-
-
-def _direct(dist: dict):
-    """One draw of the normal and uniform laws as scipy's frozen ``rvs`` computes it (its
-    ``_rvs`` times ``scale`` plus ``loc``, the same numbers, tests/test_campaign_sampling.py)
-    without its per-call argument checks (~3/4 of a draw's time: 10^6 cases draw 2 x 10^6);
-    None for the other laws (scipy's ``rvs``) and for constant ones (:func:`frozen`)."""
-    if dist["dist"] == "normal" and dist["std"] != 0:
-        loc, scale = float(dist["mean"]), float(dist["std"])
-        return lambda rng: rng.standard_normal() * scale + loc
-    if dist["dist"] == "uniform" and dist["hi"] != dist["lo"]:
-        loc, scale = float(dist["lo"]), float(dist["hi"] - dist["lo"])
-        return lambda rng: rng.uniform(0.0, 1.0) * scale + loc
-    return None
-
-
-def _constant(dist: dict) -> float:
-    return dist.get("value", dist.get("mean", dist.get("lo")))
-
-
-def random_params(spec: dict) -> list[str]:
-    """The parameters a resolved spec draws at random, in sampling order (:data:`PARAMS`, then
-    the active effect magnitudes): every law that :func:`frozen` does not reduce to a constant,
-    except ``same_as`` (a copy of another draw). These are the columns of a space-filling
-    design and the default inputs of a sensitivity analysis (docs/studies.md §2, §4)."""
-    names = [*PARAMS, *active_effect_params(spec)]
-    out = []
-    for name in names:
-        dist = spec["params"].get(name)
-        if dist is None or dist["dist"] in ("fixed", "same_as"):
-            continue
-        if (dist["dist"] in ("normal", "truncnorm") and dist["std"] == 0) or (
-                dist["dist"] == "uniform" and dist["hi"] == dist["lo"]):
-            continue
-        out.append(name)
-    return out
-
-
-def saltelli_problem(spec: dict) -> dict:
-    """The SALib problem of a resolved spec: ``{"num_vars": D, "names": random_params(spec),
-    "bounds": [[0, 1]] * D}`` (the unit cube; each column is mapped by its law's ``ppf``).
-
-    One definition for the design (``sampling = "saltelli"``: :func:`campaigns.designs.unit_design`,
-    docs/studies.md §2) and the analysis (docs/studies.md §4: ``SALib.analyze.sobol.analyze(
-    problem, Y, calc_second_order=False)`` on the case table sorted by ``case_id``)."""
-    names = random_params(spec)
-    return {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
-
-
-#: the spec keys of a study design (campaigns.designs.SPEC_KEYS: docs/studies.md §2-§3)
-_DESIGN_KEYS = frozenset(("sampling", "correlation", "design"))
+from ..core import BadInput, in_range, interval
+from ..specs import EFFECT_PARAMS, PARAMS, active_effect_params, sweep_points
+from ..specs.designs import SPEC_KEYS
+from .designs import REPLICATE_COLUMN, design_values, replicate_of
+from .laws import ENGINE_COLUMNS, STREAMS, case_rng, constant_value, direct_draw, frozen
 
 
 def _stream_draws(spec: dict, name: str, dist: dict, case_ids: np.ndarray) -> np.ndarray | None:
     """Draws of ``name`` from the case streams (None for a constant law)."""
-    draw = _direct(dist)
+    draw = direct_draw(dist)
     if draw is None:
         law = frozen(dist)
         if law is None:
@@ -153,14 +55,12 @@ def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
     if dist["dist"] == "same_as":  # e.g. a ramp's end altitude defaults to its start's draw
         return draw_param(spec, dist["param"], case_ids)
     out = None
-    if not _DESIGN_KEYS.isdisjoint(spec):  # a study design (campaigns.designs) may fix them
-        from .designs import design_values
-
+    if not SPEC_KEYS.isdisjoint(spec):  # a study design (campaigns.specs.designs) may fix them
         out = design_values(spec, name, case_ids)
     if out is None:
         out = _stream_draws(spec, name, dist, case_ids)
         if out is None:
-            return np.full(case_ids.shape, float(_constant(dist)))
+            return np.full(case_ids.shape, float(constant_value(dist)))
     _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
     bad = ~in_range(out, lo, hi, lo_open)
     if bad.any():
@@ -224,7 +124,7 @@ def sample_cases(spec: dict, case_ids: Iterable[int], reachable: Callable | None
     Parameters
     ----------
     spec : dict
-        A resolved spec (:func:`campaigns.spec.resolve`).
+        A resolved spec (:func:`campaigns.specs.spec.resolve`).
     case_ids : iterable of int
         Case ids (0 <= id < spec["cases"]).
     reachable : callable, optional
@@ -237,8 +137,6 @@ def sample_cases(spec: dict, case_ids: Iterable[int], reachable: Callable | None
     for name in active_effect_params(spec):
         cols[name] = draw_param(spec, name, ids)
     if spec.get("sampling") in ("sobol", "lhs"):  # the replicate of each case (its interval)
-        from .designs import REPLICATE_COLUMN, replicate_of
-
         cols[REPLICATE_COLUMN] = replicate_of(spec, ids)
     if "fault_step" in cols:
         cols["fault_step"] = np.floor(cols["fault_step"])  # a step: drawn, then floored

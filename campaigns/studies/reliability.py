@@ -3,13 +3,13 @@
 cross-entropy importance sampling (``importance``, :func:`importance_sampling`) on the batched
 engine.
 
-The failure margin is the case column ``margin`` (:func:`campaigns.analysis.analyze_case`):
+The failure margin is the case column ``margin`` (:func:`campaigns.results.analysis.analyze_case`):
 the worst relative tracking error over each segment's convergence window less the band, +inf for
 a non-finite run, an unstart or a burnout; ``converged == (margin <= 0)``. By default the event is
 a failure *of a reachable command* (``feasible_only``: an infeasible case counts as not failing,
 margin -inf, as the campaigns' rate over feasible cases does); ``feasible_only=False`` counts it.
 
-**Standard space.** The spec's random parameters (:func:`campaigns.sampling.random_params`, in
+**Standard space.** The spec's random parameters (:func:`campaigns.specs.fields.random_params`, in
 that order) are mapped from independent standard normals u through the same quantile functions
 the QMC designs use (docs/studies.md §2): ``x_j = F_j^-1(Phi(u_j))``, with a ``[correlation]``
 block's Gaussian copula first (``u -> L u`` on its parameters). A normal law's tail beyond the
@@ -60,7 +60,6 @@ runs exactly once and the estimate is bitwise the same.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import time
@@ -70,7 +69,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BadInput
+from .. import api
+from ..api import resolve
+from ..core.atomic import atomic_write_figure, atomic_write_json, atomic_write_parquet
+from ..core.errors import BadInput
+from ..sampling.standard import StandardSpace, standard_space
+from ..specs.fields import spec_hash
 
 #: the options this module's methods take, with their defaults
 METHODS = ("subset", "importance")
@@ -85,75 +89,6 @@ MAX_N = 1_000_000
 
 
 # ----------------------------------------------------------------------------- standard space
-
-
-@dataclass
-class StandardSpace:
-    """The map u (independent standard normals) -> the spec's random parameters."""
-
-    names: list[str]
-    laws: list
-    lo: np.ndarray
-    hi: np.ndarray
-    corr_idx: list[int] = field(default_factory=list)
-    corr_L: np.ndarray | None = None
-
-    @property
-    def d(self) -> int:
-        return len(self.names)
-
-    def to_physical(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(x [n, d], clipped [n])``: the physical values of the points ``u [n, d]``, and
-        whether a value fell beyond its parameter's range (then it is the range's edge)."""
-        from scipy.special import ndtr
-
-        v = np.array(u, dtype=float, copy=True)
-        if self.corr_idx:
-            v[:, self.corr_idx] = v[:, self.corr_idx] @ self.corr_L.T
-        x = np.empty_like(v)
-        for j, law in enumerate(self.laws):
-            # the upper tail through isf(Phi(-u)): no 1 - Phi(u) rounding at u ~ 5-8
-            x[:, j] = np.where(v[:, j] > 0, law.isf(ndtr(-v[:, j])), law.ppf(ndtr(v[:, j])))
-        clipped = np.any((x < self.lo) | (x > self.hi), axis=1)
-        return np.clip(x, self.lo, self.hi), clipped
-
-
-def standard_space(spec: dict) -> StandardSpace:
-    """The standard space of a resolved spec (module docstring); BadInput where the spec draws
-    something no design can fix (a grouped law, random commands, a sweep, a grid or a design of
-    its own)."""
-    from .sampling import frozen, random_params
-    from .spec import EFFECT_PARAMS, PARAMS
-
-    for key in ("grid", "sweep", "design", "sampling"):
-        if spec.get(key):
-            raise BadInput(key, "<set>", "absent: sfrj reliability chooses every case's inputs "
-                           "itself (a plain random spec)")
-    if spec["commands"]["rule"] == "reachable-uniform":
-        raise BadInput("commands.rule", "reachable-uniform",
-                       '"fixed" or "reachable-fraction" (reachable-uniform draws each case\'s '
-                       "commands from its case id, outside the standard space)")
-    names = random_params(spec)
-    if not names:
-        raise BadInput("params", "<no random parameter>",
-                       "at least one random law (normal, truncnorm or uniform)")
-    laws, lo, hi = [], [], []
-    for name in names:
-        dist = spec["params"][name]
-        if int(dist.get("group", 1)) != 1:
-            raise BadInput(f"params.{name}.group", dist["group"],
-                           "absent (a reliability point is one case)")
-        laws.append(frozen(dist))
-        _, a, b, lo_open, _ = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
-        a = -math.inf if a is None else float(a)
-        lo.append(np.nextafter(a, math.inf) if lo_open else a)
-        hi.append(math.inf if b is None else float(b))
-    space = StandardSpace(names, laws, np.array(lo), np.array(hi))
-    corr = spec.get("correlation")
-    if corr:
-        space.corr_idx = [names.index(p) for p in corr["params"]]
-        space.corr_L = np.linalg.cholesky(np.asarray(corr["matrix"], dtype=float))
-    return space
 
 
 # ----------------------------------------------------------------------------- subset simulation
@@ -415,9 +350,6 @@ class EngineLimitState:
     def __call__(self, u: np.ndarray) -> np.ndarray:
         import pandas as pd
 
-        from . import api
-        from .store import atomic_write_parquet
-
         i = self.calls
         self.calls += 1
         x, clipped = self.space.to_physical(u)
@@ -478,10 +410,6 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
     """Estimate a spec's failure probability into ``out`` (module docstring); returns the
     summary written to ``out/reliability.json``."""
     import pandas as pd
-
-    from .api import resolve
-    from .spec import spec_hash
-    from .store import atomic_write_json, atomic_write_parquet
 
     check_options(method, n, p0, max_levels, seed)
     spec = resolve(name_or_spec, overrides)
@@ -558,10 +486,4 @@ def levels_figure(out: Path, pts, names: list[str], res: SubsetResult) -> Path:
     ax.set_title(f"P_f {'<=' if res.bound else '='} {res.pf:.3g}")
     ax.legend(fontsize=7, markerscale=2)
     fig.tight_layout()
-    from .store import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return atomic_write_figure(fig, path, dpi=100)

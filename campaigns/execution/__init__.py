@@ -1,0 +1,96 @@
+"""Running a campaign (docs/architecture.md §1): the engine (case table -> batched loop ->
+columns), the one pipeline, grid chunks, the runner and its backends.
+"""
+
+from __future__ import annotations
+
+from . import engine, grid, pipeline, runner
+from .engine import (
+    DELAY_CAPACITY,
+    REACH_MEMO_MAX,
+    ChunkResult,
+    builtin_inputs,
+    case_inputs,
+    effect_params,
+    effects_config,
+    fraction_commands,
+    lift,
+    loop_config,
+    profiles,
+    program,
+    program_effect_params,
+    program_effects,
+    reachable_range,
+    run_chunk,
+    semantic_history,
+    spec_equilibrium,
+)
+from .grid import (
+    batch_size,
+    compute_grid_chunk,
+    coordinates,
+    static_key,
+)
+from .pipeline import (
+    analyze_result,
+    case_table,
+    reachable_fn,
+    run_cases,
+    run_table,
+)
+from .runner import (
+    BACKENDS,
+    FAULT_KILL_CHUNK,
+    WORKER_RETRIES,
+    RunError,
+    check_disk,
+    check_memory,
+    compute_chunk,
+    prepare,
+    resolve_chunk,
+    run_spec,
+)
+
+__all__ = [
+    "BACKENDS",
+    "ChunkResult",
+    "DELAY_CAPACITY",
+    "FAULT_KILL_CHUNK",
+    "REACH_MEMO_MAX",
+    "RunError",
+    "WORKER_RETRIES",
+    "analyze_result",
+    "batch_size",
+    "builtin_inputs",
+    "case_inputs",
+    "case_table",
+    "check_disk",
+    "check_memory",
+    "compute_chunk",
+    "compute_grid_chunk",
+    "coordinates",
+    "effect_params",
+    "effects_config",
+    "engine",
+    "fraction_commands",
+    "grid",
+    "lift",
+    "loop_config",
+    "pipeline",
+    "prepare",
+    "profiles",
+    "program",
+    "program_effect_params",
+    "program_effects",
+    "reachable_fn",
+    "reachable_range",
+    "resolve_chunk",
+    "run_cases",
+    "run_chunk",
+    "run_spec",
+    "run_table",
+    "runner",
+    "semantic_history",
+    "spec_equilibrium",
+    "static_key",
+]

@@ -1,0 +1,382 @@
+"""The declared fields of a campaign spec (docs/contracts.md §4): every key's type, range, unit,
+default and prerequisite ("needs"), the leaf checks that refuse a bad value naming its dotted
+field, and the spec-level facts derived from a resolved spec alone (which effect magnitudes it
+samples, which parameters are random, its canonical JSON and hash).
+
+:mod:`campaigns.specs.spec` resolves a raw spec with these tables; :mod:`campaigns.specs.schema`
+publishes them as pydantic models, the JSON Schema and the key table of docs/contracts.md §4.5.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+
+from sfrj.control import PRESETS
+from sfrj.physics.params import ALPHA_NOMINAL, ALTITUDE_NOMINAL_M, ETA_C_NOMINAL, MACH_0
+
+from ..core import BadInput, in_range, interval
+from ..model import plant_inputs
+
+#: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
+#: ranges are the model's validated ones (campaigns.model.plant_inputs, docs/contracts.md §7): the plant and the
+#: shipped table hold over 20-40 km at Mach 2.5-3.8 (the paper's envelope is 23-36 km).
+PARAMS: dict[str, tuple[float, float | None, float | None, bool, str]] = {
+    "alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, ""),
+    "eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, ""),
+    "altitude_m": (ALTITUDE_NOMINAL_M, plant_inputs.ALTITUDE_KM[0] * 1e3,
+                   plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m"),
+    "lam": (0.999, 0.0, 1.0, True, ""),
+    "R_theta": (1e2, 0.0, None, True, ""),
+    "R_1": (1.0, 0.0, None, True, ""),
+    "R_2": (1.0, 0.0, None, True, ""),
+    "sigma_v": (1e-3, 0.0, None, False, ""),
+}
+
+
+#: per-case magnitudes of the plant effects (docs/dynamics.md): nominal, lo, hi, lo_open, unit,
+#: and the [effects] switch that needs them. A resolved spec has them in ``params`` only when
+#: that effect is on (so specs without effects resolve, hash and sample exactly as before).
+EFFECT_PARAMS: dict[str, tuple[float, float | None, float | None, bool, str, str]] = {
+    "altitude_end_m": (ALTITUDE_NOMINAL_M, plant_inputs.ALTITUDE_KM[0] * 1e3,
+                       plant_inputs.ALTITUDE_KM[1] * 1e3, False, "m", "ramp"),
+    "mach_end": (MACH_0, plant_inputs.MACH[0], plant_inputs.MACH[1], False, "", "ramp"),
+    "tau_a_s": (0.0, 0.0, 5.0, False, "s", "actuator"),
+    "rate_mm_s": (1e9, 0.0, 1e9, True, "mm/s", "actuator"),
+    "k_e": (1.0, 0.0, 10.0, True, "", "actuator"),
+    "kappa_m2_s": (1e-7, 0.0, 1e-4, True, "m^2/s", "fuel_lag"),
+    "beta": (0.0, 0.0, 1.0, False, "", "fuel_lag"),
+    "noise_p_t4": (0.0, 0.0, 0.5, False, "", "sensors"),
+    "noise_X_CO": (0.0, 0.0, 0.5, False, "", "sensors"),
+    "noise_thrust": (0.0, 0.0, 0.5, False, "", "sensors"),
+    "tau_p_t4_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
+    "tau_X_CO_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
+    "tau_thrust_s": (0.0, 0.0, 10.0, False, "s", "sensors"),
+    "fault_step": (500.0, 0.0, 1e7, False, "steps", "faults"),
+    "fault_ke": (1.0, 0.0, 10.0, True, "", "effectiveness"),
+    "fault_throat": (0.0, -0.5, 0.5, False, "", "throat"),
+    # the normalization bounds' own model (effects.bounds_model = "model", docs/dynamics.md §4.1)
+    "model_alpha": (ALPHA_NOMINAL, plant_inputs.ALPHA[0], plant_inputs.ALPHA[1], True, "",
+                    "bounds_model"),
+    "model_eta_c": (ETA_C_NOMINAL, plant_inputs.ETA_C[0], plant_inputs.ETA_C[1], True, "",
+                    "bounds_model"),
+}
+
+
+#: what each parameter is (the schema's descriptions, docs/contracts.md §4.5)
+PARAM_HELP = {
+    "alpha": "regression-law coefficient alpha", "eta_c": "combustion efficiency",
+    "altitude_m": "geometric altitude (the start of a ramp)", "lam": "RLS forgetting factor",
+    "R_theta": "RLS initial information (P_0 = I / R_theta)", "R_1": "LQI state weight (x I)",
+    "R_2": "LQI input weight", "sigma_v": "excitation on u (a std, or a variance with "
+    "noise_variance)", "altitude_end_m": "altitude at the end of the ramp",
+    "mach_end": "Mach at the end of the ramp", "tau_a_s": "actuator time constant",
+    "rate_mm_s": "actuator rate limit", "k_e": "cowl effectiveness (actuator gain)",
+    "kappa_m2_s": "fuel thermal diffusivity (lag tau = kappa / rdot^2)",
+    "beta": "instant share of the regression (fuel lag)",
+    "noise_p_t4": "relative noise std of p_t4", "noise_X_CO": "relative noise std of X_CO",
+    "noise_thrust": "relative noise std of the thrust", "tau_p_t4_s": "p_t4 sensor lag",
+    "tau_X_CO_s": "X_CO sensor lag", "tau_thrust_s": "thrust sensor lag",
+    "fault_step": "step of the faults", "fault_ke": "effectiveness factor after the fault",
+    "fault_throat": "relative throat-radius change after the fault (deposition < 0)",
+    "model_alpha": "alpha of the normalization bounds' model",
+    "model_eta_c": "eta_c of the normalization bounds' model",
+}
+
+
+#: an effect magnitude's switch (EFFECT_PARAMS' last column) as users write it
+SWITCH_TEXT = {"ramp": 'effects.trajectory = "ramp"',
+               "effectiveness": 'effects.faults = ["effectiveness"]',
+               "throat": 'effects.faults = ["throat"]',
+               "faults": "effects.faults (non-empty)",
+               "bounds_model": 'effects.bounds_model = "model"'}
+
+
+TRAJECTORIES = ("constant", "ramp", "table")
+
+
+EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "knots": int,
+                "actuator": bool, "actuator_delay_steps": int, "fuel_lag": bool, "sensors": bool,
+                "sensor_delay_steps": list, "faults": list, "bounds_model": str}
+
+
+#: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
+SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+
+#: the controller presets of the package (sfrj.control.PRESETS at import; user controllers,
+#: registered later, are checked by campaigns.model.controllers)
+CONTROLLERS = tuple(PRESETS)
+
+
+EQUILIBRIA = ("table", "cantera")
+
+
+HISTORIES = ("all", "none")
+
+
+DISTS = ("normal", "truncnorm", "uniform", "fixed")
+
+
+RULES = ("fixed", "reachable-uniform", "reachable-fraction")
+
+
+TOP_KEYS = {
+    "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
+    "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
+    "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
+    "effects": dict, "controller_options": dict, "grid": dict, "stopping": dict,
+    # study designs (campaigns.specs.designs, docs/studies.md §2-§3); `design` is a path or a table
+    "sampling": str, "qmc_replicates": int, "saltelli": dict, "correlation": dict,
+    "design": object,
+    # a user's equilibrium table (docs/contracts.md §4.4)
+    "table": str,
+}
+
+
+#: controller_options: the ControllerConfig fields a spec may override, and their allowed values
+#: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12;
+#: input_lags, output_lags: dmac-incr, integers in [1, 4], docs/controller.md §13.4)
+CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "sda")),
+                      "gain_scale": (float, None), "input_lags": (int, None),
+                      "output_lags": (int, None)}
+
+
+MARGIN_MODES = ("width", "relative")
+
+
+DIST_KEYS = {
+    "normal": ("mean", "std"),
+    "truncnorm": ("mean", "std", "lo", "hi"),
+    "uniform": ("lo", "hi"),
+    "fixed": ("value",),
+}
+
+
+COMMAND_KEYS = {
+    "fixed": {"rule": str, "values_N": list, "segment_steps": list},
+    "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "margin_mode": str,
+                          "segment_steps": list},
+    "reachable-fraction": {"rule": str, "fractions": list, "segment_steps": list},
+}
+
+
+DEFAULTS = {
+    "description": "",
+    "cases": 1,
+    "seed": 0,
+    "steps": 1000,
+    "dt_s": 0.05,
+    "mach": MACH_0,
+    "controller": "dmac",
+    "equilibrium": "table",
+    "histories": "all",
+    "chunk": "auto",
+    "stop_at_burnout": False,
+}
+
+
+SPEC_FORMAT = 1
+
+
+def type_name(t) -> str:
+    return {str: "a string", int: "an integer", float: "a number", bool: "a boolean",
+            dict: "a table", list: "a list"}[t]
+
+
+def check_type(field: str, value, t):
+    """Return ``value`` coerced to type ``t`` (ints accepted for floats), else raise BadInput."""
+    if t is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise BadInput(field, value, type_name(t))
+        value = float(value)
+        if not math.isfinite(value):
+            raise BadInput(field, value, "a finite number")
+        return value
+    if t is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise BadInput(field, value, type_name(t))
+    if not isinstance(value, t):
+        raise BadInput(field, value, type_name(t))
+    return value
+
+
+def check_unknown(field_prefix: str, table: dict, allowed) -> None:
+    for key in table:
+        if key not in allowed:
+            name = f"{field_prefix}{key}"
+            raise BadInput(name, table[key], "one of the keys " + ", ".join(sorted(allowed)))
+
+
+def check_value(field: str, x: float, name: str) -> float:
+    _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
+    if not in_range(x, lo, hi, lo_open):
+        raise BadInput(field, x, interval(lo, hi, lo_open, unit))
+    return x
+
+
+def int_at_least(field: str, value, lo: int) -> int:
+    value = check_type(field, value, int)
+    if value < lo:
+        raise BadInput(field, value, f"an integer >= {lo}")
+    return value
+
+
+#: ``{"dist": "same_as", "param": P}``: the parameter takes P's value in every case (the default
+#: end of an altitude ramp is its start)
+SAME_AS = {"altitude_end_m": "altitude_m"}
+
+
+#: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default
+#: None: absent unless given
+STOPPING_KEYS = {
+    "half_width": (float, lambda x: 0.0 < x <= 0.5, "(0, 0.5]", None),
+    "max_fail_rate": (float, lambda x: 0.0 < x < 1.0, "(0, 1)", None),
+    "min_cases": (int, lambda x: x >= 1, "an integer >= 1", 100),
+    "every": (int, lambda x: x >= 1, "an integer >= 1", 50),
+}
+
+
+def effect_needs(effects: dict | None) -> set[str]:
+    """The switches of a resolved ``[effects]`` that need magnitudes in ``params``."""
+    if not effects:
+        return set()
+    needs = {k for k in ("actuator", "fuel_lag", "sensors") if effects[k]}
+    if effects.get("bounds_model") == "model":
+        needs.add("bounds_model")
+    if effects["trajectory"] == "ramp":
+        needs.add("ramp")
+    if effects["faults"]:
+        needs.add("faults")
+        needs |= set(effects["faults"]) & {"effectiveness", "throat"}
+    return needs
+
+
+def active_effect_params(spec: dict) -> list[str]:
+    """The effect magnitudes a resolved spec samples (in :data:`EFFECT_PARAMS` order)."""
+    needs = effect_needs(spec.get("effects"))
+    return [name for name, row in EFFECT_PARAMS.items() if row[5] in needs]
+
+
+#: the effects' switches at their defaults (an [effects] key at its default changes nothing)
+EFFECT_DEFAULTS = {"trajectory": "constant", "bounds": "follow", "knots": 17, "actuator": False,
+                    "actuator_delay_steps": 0, "fuel_lag": False, "sensors": False,
+                    "sensor_delay_steps": [0, 0, 0], "faults": [], "bounds_model": "nominal"}
+
+
+#: the controller parameters of [params] and [sweep] that some kind does not read
+#: (ControllerConfig.case_params)
+CONTROLLER_PARAMS = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+
+#: what each controller option does (the schema's descriptions, docs/contracts.md §4.5)
+OPTION_HELP = {
+    "noise_variance": "read sigma_v as a variance (true: the paper's N(0, sigma_v I)) or a "
+                      "standard deviation",
+    "gain": "hewer (warm Hewer + certificate, SDA-30 fallback) or sda (SDA-30 with the "
+            "acceptance test at every step)",
+    "gain_scale": "both PI gains times this factor (the PI family), > 0",
+    "input_lags": "input increments in the incremental DMAC's regressor (1-4)",
+    "output_lags": "output increments in the incremental DMAC's regressor (1-4)",
+}
+
+
+def presets_where(pred) -> str:
+    """The presets whose config satisfies ``pred``, as users read them."""
+    return ", ".join(name for name, c in PRESETS.items() if pred(c))
+
+
+def _needs_table() -> dict[str, str]:
+    """Each input's prerequisite in words (docs/contracts.md §4.3, §4.5): what
+    :func:`inert_inputs` refuses it without. Declared once: the schema's ``needs``, the key
+    table and the refusals' messages come from here."""
+    kinds = presets_where
+    out = {f"params.{k}": f"a controller that reads it ({kinds(lambda c, k=k: k in type(c).case_params)})"
+           for k in CONTROLLER_PARAMS}
+    for name, row in EFFECT_PARAMS.items():
+        out[f"params.{name}"] = SWITCH_TEXT.get(row[5], f"effects.{row[5]} = true")
+    out["params.fault_step"] += ", and a law whose whole support is <= steps - 1"
+    out["sweep"] = ("a controller that reads the swept params (lam, R_theta, R_1, R_2: "
+                    f"{kinds(lambda c: 'lam' in type(c).case_params)}; sigma_v: any)")
+    for key in CONTROLLER_OPTIONS:
+        out[f"controller_options.{key}"] = (
+            "a controller whose config has it ("
+            + kinds(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)}) + ")")
+    moving = 'effects.trajectory = "ramp" or "table"'
+    out.update({
+        "effects.actuator_delay_steps": "effects.actuator = true",
+        "effects.sensor_delay_steps": "effects.sensors = true",
+        "effects.knots": moving,
+        "effects.bounds": f"{moving}, and a controller whose normalization follows the "
+                          f"envelope ({kinds(lambda c: c.follows_bounds())})",
+        "effects.bounds_model": "a controller that normalizes by the bounds "
+                                f"({kinds(lambda c: c.uses_bounds)})",
+        "effects.faults": '"effectiveness" and "stuck": effects.actuator = true',
+        "effects.trajectory_table": 'effects.trajectory = "table"',
+        "table": 'equilibrium = "table"',
+    })
+    return out
+
+
+NEEDS = _needs_table()
+
+
+def support_max(dist: dict) -> float:
+    """The largest value a resolved parameter law can take (inf for a normal law)."""
+    if dist["dist"] == "fixed":
+        return dist["value"]
+    return dist.get("hi", math.inf)
+
+
+def sweep_points(spec: dict) -> list[tuple[str, float]]:
+    """The sweep's points in order: ``[(param, value), ...]`` (empty without a sweep)."""
+    return [(k, v) for k, vals in (spec.get("sweep") or {}).items() for v in vals]
+
+
+def canonical_json(spec: dict) -> str:
+    """The spec as canonical JSON (sorted keys, no spaces): what :func:`spec_hash` hashes."""
+    return json.dumps(spec, sort_keys=True, separators=(",", ":"))
+
+
+def spec_hash(spec: dict) -> str:
+    """sha256 (hex) of the canonical JSON of a resolved spec."""
+    return hashlib.sha256(canonical_json(spec).encode()).hexdigest()
+
+
+#: spec fields a grid axis may vary (docs/studies.md §1): top-level keys, and prefixes of dotted
+#: ones. The others (cases, seed, steps, chunk, histories, convergence, ...) are the campaign's.
+GRID_KEYS = ("controller", "mach", "dt_s", "equilibrium")
+
+
+GRID_PREFIXES = ("params.", "effects.", "controller_options.", "commands.")
+
+
+def random_params(spec: dict) -> list[str]:
+    """The parameters a resolved spec draws at random, in sampling order (:data:`PARAMS`, then
+    the active effect magnitudes): every law that :func:`frozen` does not reduce to a constant,
+    except ``same_as`` (a copy of another draw). These are the columns of a space-filling
+    design and the default inputs of a sensitivity analysis (docs/studies.md §2, §4)."""
+    names = [*PARAMS, *active_effect_params(spec)]
+    out = []
+    for name in names:
+        dist = spec["params"].get(name)
+        if dist is None or dist["dist"] in ("fixed", "same_as"):
+            continue
+        if (dist["dist"] in ("normal", "truncnorm") and dist["std"] == 0) or (
+                dist["dist"] == "uniform" and dist["hi"] == dist["lo"]):
+            continue
+        out.append(name)
+    return out
+
+
+def saltelli_problem(spec: dict) -> dict:
+    """The SALib problem of a resolved spec: ``{"num_vars": D, "names": random_params(spec),
+    "bounds": [[0, 1]] * D}`` (the unit cube; each column is mapped by its law's ``ppf``).
+
+    One definition for the design (``sampling = "saltelli"``: :func:`campaigns.sampling.designs.unit_design`,
+    docs/studies.md §2) and the analysis (docs/studies.md §4: ``SALib.analyze.sobol.analyze(
+    problem, Y, calc_second_order=False)`` on the case table sorted by ``case_id``)."""
+    names = random_params(spec)
+    return {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
+
