@@ -471,6 +471,33 @@ def check_options(method: str, n: int, p0: float, max_levels: int, seed: int) ->
     _chain_shape(n, p0, prefix="--")
 
 
+#: the spec keys every batch's campaign sets itself (EngineLimitState.__call__), and what sets
+#: them instead: a ``--set`` (an API override) of one is refused whatever its value, a spec's own
+#: value other than its default too (``cases``: a spec's campaign size, replaced by the run's)
+BATCH_KEYS = {"seed": "--seed (every batch's seed derives from it and the batch number)",
+              "chunk": "--n and --p0 (every batch is one chunk of n p0 cases)",
+              "cases": "--n, --p0 and --max-levels (n points per level, n p0 per batch)",
+              "histories": "nothing: the batches keep no per-step histories"}
+
+
+def check_batch_keys(spec: dict, overrides: dict | None) -> None:
+    """Inert (exit 2) for a spec key that :class:`EngineLimitState` overwrites in every batch:
+    given as an override (``--set``), or a spec's own ``seed`` or ``chunk`` other than its
+    default (a spec's ``cases`` and ``histories`` are its campaign's: documented as unused,
+    docs/contracts.md §8)."""
+    from .errors import Inert
+    from .spec import DEFAULTS as SPEC_DEFAULTS
+
+    for key in overrides or {}:
+        if key in BATCH_KEYS:
+            raise Inert(f"--set {key}", overrides[key], "absent: sfrj reliability sets it in "
+                        f"every batch; set {BATCH_KEYS[key]}")
+    for key in ("seed", "chunk"):
+        if spec[key] != SPEC_DEFAULTS[key]:
+            raise Inert(key, spec[key], f"{SPEC_DEFAULTS[key]!r} (the default) or absent: sfrj "
+                        f"reliability sets it in every batch; set {BATCH_KEYS[key]}")
+
+
 def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAULTS["n"],
                     p0: float = DEFAULTS["p0"], max_levels: int = DEFAULTS["max_levels"],
                     seed: int = DEFAULTS["seed"], feasible_only: bool = True,
@@ -485,6 +512,7 @@ def run_reliability(name_or_spec, out, *, method: str = "subset", n: int = DEFAU
 
     check_options(method, n, p0, max_levels, seed)
     spec = resolve(name_or_spec, overrides)
+    check_batch_keys(spec, overrides)
     space = standard_space(spec)
     out = Path(out)
     options = {"method": method, "n": n, "p0": p0, "max_levels": max_levels, "seed": seed,

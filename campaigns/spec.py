@@ -771,13 +771,19 @@ def _needs_table() -> dict[str, str]:
     for name, row in EFFECT_PARAMS.items():
         out[f"params.{name}"] = SWITCH_TEXT.get(row[5], f"effects.{row[5]} = true")
     out["params.fault_step"] += ", and a law whose whole support is <= steps - 1"
+    out["params.fault_ke"] += " and a law whose support is not just {1}"
+    out["params.fault_throat"] += " and a law whose support is not just {0}"
+    out["params.altitude_m"] = ('effects.trajectory other than "table", or commands.rule = '
+                                '"reachable-uniform" (a trajectory table sets the altitude)')
     out["sweep"] = ("a controller that reads the swept params (lam, R_theta, R_1, R_2: "
                     f"{kinds(lambda c: 'lam' in type(c).case_params)}; sigma_v: any)")
     for key in CONTROLLER_OPTIONS:
         out[f"controller_options.{key}"] = (
             "a controller whose config has it ("
             + kinds(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)}) + ")")
-    moving = 'effects.trajectory = "ramp" or "table"'
+    out["controller_options.noise_variance"] += ", and params.sigma_v > 0 (the excitation)"
+    moving = ('effects.trajectory = "ramp" (whose end differs from its start: '
+              'params.altitude_end_m or params.mach_end) or "table"')
     out.update({
         "effects.actuator_delay_steps": "effects.actuator = true",
         "effects.sensor_delay_steps": "effects.sensors = true",
@@ -788,6 +794,8 @@ def _needs_table() -> dict[str, str]:
                                 f"({kinds(lambda c: c.uses_bounds)})",
         "effects.faults": '"effectiveness" and "stuck": effects.actuator = true',
         "effects.trajectory_table": 'effects.trajectory = "table"',
+        "effects.trajectory": '"ramp": params.altitude_end_m or params.mach_end other than its '
+                              'start (a ramp that ends where it starts is the constant flight)',
         "table": 'equilibrium = "table"',
     })
     return out
@@ -801,6 +809,37 @@ def support_max(dist: dict) -> float:
     if dist["dist"] == "fixed":
         return dist["value"]
     return dist.get("hi", math.inf)
+
+
+def support_is(dist: dict, x: float) -> bool:
+    """Whether a resolved parameter law takes the value ``x`` alone (its whole support is
+    {x}): fixed at x, or a normal / truncnorm / uniform law collapsed onto x."""
+    kind = dist["dist"]
+    if kind == "fixed":
+        return dist["value"] == x
+    if kind == "normal":
+        return dist["std"] == 0 and dist["mean"] == x
+    if kind in ("truncnorm", "uniform"):
+        return dist["lo"] == dist["hi"] == x
+    return False
+
+
+def _from_design(spec: dict, name: str) -> bool:
+    """Whether an explicit design's column gives parameter ``name`` (its law is then unused)."""
+    return name in ((spec.get("design") or {}).get("columns") or ())
+
+
+def _flat_ramp(spec: dict) -> bool:
+    """Whether a resolved ``trajectory = "ramp"`` ends where it starts in every case: the end
+    altitude the start's own draw (``same_as``) or the same fixed value, and the end Mach the
+    spec's ``mach`` (a ramp with both ends equal is the constant flight)."""
+    p = spec["params"]
+    if any(_from_design(spec, k) for k in ("altitude_m", "altitude_end_m", "mach_end")):
+        return False
+    h0, h1 = p["altitude_m"], p["altitude_end_m"]
+    same_h = h1.get("dist") == "same_as" or (h0["dist"] == "fixed"
+                                              and support_is(h1, h0["value"]))
+    return same_h and support_is(p["mach_end"], float(spec["mach"]))
 
 
 def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
@@ -836,10 +875,34 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             out.append((f"controller_options.{key}", value,
                         f"{NEEDS[f'controller_options.{key}']}; controller = {name!r} has no "
                         f"{key}"))
+    if "noise_variance" in (spec.get("controller_options") or {}) and support_is(
+            spec["params"]["sigma_v"], 0.0) and not _from_design(spec, "sigma_v") and not any(
+            (spec.get("sweep") or {}).get("sigma_v") or ()):
+        # u + 0 either way: the reading of sigma_v matters only where there is excitation
+        out.append(("controller_options.noise_variance",
+                    spec["controller_options"]["noise_variance"],
+                    "params.sigma_v > 0 (or a sweep over it): with sigma_v = 0 there is no "
+                    "excitation to read as a variance or a standard deviation"))
     e = spec.get("effects")
     if not e:
         return out
-    moving = e["trajectory"] != "constant"
+    flat = e["trajectory"] == "ramp" and _flat_ramp(spec)
+    if flat:
+        out.append(("effects.trajectory", "ramp",
+                    "params.altitude_end_m or params.mach_end other than the ramp's start "
+                    "(params.altitude_m, mach): a ramp that ends where it starts is the "
+                    "constant flight"))
+    if e["trajectory"] == "table" and spec["commands"]["rule"] != "reachable-uniform":
+        # the table sets the altitude and Mach of every step (campaigns.engine.profiles)
+        for field, value, default in (
+                ("params.altitude_m", spec["params"]["altitude_m"],
+                 _resolve_param("altitude_m", PARAMS["altitude_m"][0])),
+                ("mach", spec["mach"], DEFAULTS["mach"])):
+            if changed(field, value, default):
+                out.append((field, value, 'effects.trajectory = "constant" or "ramp", or '
+                            'commands.rule = "reachable-uniform" (the trajectory table sets '
+                            "the altitude and Mach of every step)"))
+    moving = e["trajectory"] != "constant" and not flat
     for key, switch, needs in (
             ("actuator_delay_steps", e["actuator"], NEEDS["effects.actuator_delay_steps"]),
             ("sensor_delay_steps", e["sensors"], NEEDS["effects.sensor_delay_steps"]),
@@ -864,6 +927,21 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             # fault would never reach the cowl
             out.append((f"effects.faults[{i}]", fault, "effects.actuator = true (the fault acts "
                         "on the actuator's cowl)"))
+    if e.get("bounds_model") == "model" and ccfg.uses_bounds and all(
+            support_is(spec["params"][k], EFFECT_PARAMS[k][0]) and not _from_design(spec, k)
+            for k in ("model_alpha", "model_eta_c")):
+        out.append(("effects.bounds_model", "model",
+                    "params.model_alpha or params.model_eta_c other than the nominal values "
+                    "(the model at its defaults is the nominal model: bounds_model = "
+                    '"nominal")'))
+    for i, fault in enumerate(e["faults"]):
+        param, identity = {"effectiveness": ("fault_ke", 1.0),
+                           "throat": ("fault_throat", 0.0)}.get(fault, (None, None))
+        if param and support_is(spec["params"][param], identity) and \
+                not _from_design(spec, param):
+            out.append((f"effects.faults[{i}]", fault,
+                        f"params.{param} other than {identity:g} (a law whose support is not "
+                        f"just {{{identity:g}}}: at {identity:g} the fault changes nothing)"))
     if e["faults"]:
         last = int(spec["steps"]) - 1
         hi = support_max(spec["params"]["fault_step"])

@@ -731,6 +731,7 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     if held["seed"] == spec["seed"]:
         raise BadInput("--holdout-seed", held["seed"], f"a seed other than the training "
                        f"seed {spec['seed']}")
+    _check_holdout_draws(spec)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     if len(plist) > FORWARD_MAX and clip and "gradient" in methods:
@@ -798,6 +799,28 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     if out is not None:
         _write(Path(out), summary, rows, spec, controller, plist)
     return summary
+
+
+def _check_holdout_draws(spec: dict) -> None:
+    """Inert (exit 2) where the held-out draws (the spec with another seed) would equal the
+    training draws: no parameter drawn from the seed (every law fixed, or given by an explicit
+    design's column) and commands not drawn (``reachable-uniform``), so that another seed moves
+    only the excitation (and sensor) noise, and the held-out truth would be measured on the very
+    cases the optimiser saw."""
+    from .errors import Inert
+    from .sampling import random_params
+
+    columns = set((spec.get("design") or {}).get("columns") or ())
+    if spec["commands"]["rule"] == "reachable-uniform" or set(random_params(spec)) - columns:
+        return
+    field = "design" if spec.get("design") else "params"
+    why = ("its design gives every random parameter" if spec.get("design")
+           else "every law is fixed")
+    raise Inert(field, "<no input drawn from the seed>",
+                "a random law that the seed draws (normal, truncnorm or uniform, not a design "
+                'column) or commands.rule = "reachable-uniform": sfrj tune\'s held-out draws are '
+                f"the spec's with another seed (--holdout-seed), and here {why}, so they would "
+                "be the training draws (only the excitation noise differs)")
 
 
 def _truth(spec, controller, values, plist) -> dict:

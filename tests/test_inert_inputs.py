@@ -3,9 +3,20 @@
 1. **Generated from the spec's declared tables** (``campaigns.spec``: ``PARAMS``,
    ``EFFECT_PARAMS``, the ``[effects]`` keys, ``CONTROLLER_OPTIONS``, ``SWEEPABLE``): each leaf
    set to a non-default value, in each context (every controller preset x effect switches), is
-   either refused with exit-2 input error naming its field, or changes what the engine
-   receives: the loop's static configuration (``campaigns.engine.loop_config``) or the case
-   inputs (``campaigns.engine.case_inputs`` of the sampled case table). No third outcome.
+   either refused with exit-2 input error naming its field, or **changes the run**. No third
+   outcome. The criterion is the run itself (issue 33, item 5: a leaf that changed what the
+   engine receives, the loop config or the case inputs, and yet not the run, passed the old
+   criterion: a fault at its identity magnitude, a ramp ending where it starts, a trajectory
+   table's overridden altitude and Mach, noise_variance without excitation). Per controller, the
+   contexts with effects (actuator, ramp, faults) share the effects program
+   (``campaigns.engine.program``: every effect magnitude, fault, bounds mode and batched
+   option is per-case data), so their bases and every accepted leaf that keeps that program go
+   into ONE batch of the engine (40 steps, the faults at step 20), whose histories (thrust and
+   u) must differ bitwise from their context base's case: one compiled program per controller.
+   A leaf that changes the static program (a switch of the lean no-effects context, the
+   sensors, the knots, a non-batched controller option) and the contexts of their own programs
+   (no effects, sensors) are held to the engine view: the loop config or case inputs must differ
+   (a program of their own per leaf would cost ~10 s of compilation each).
 2. **The declarations against the loop** (the slow twin of 1, whose "changes what the engine
    receives" could still be ignored by a controller): in one batch of the effects program, a
    case with a controller parameter changed, the bounds not following, or the bounds' model
@@ -13,7 +24,7 @@
    ``uses_bounds`` and ``follows_bounds()`` say the controller does not read it, and differs
    where they say it does. The effectiveness fault with the actuator on changes the run from the
    fault step on (the study row that measured nothing: issue 21, finding 1).
-3. The findings of the issue, one by one, through the CLI (exit 2, one line, nothing written).
+3. The findings of the issues, one by one, through the CLI (exit 2, one line, nothing written).
 """
 
 from __future__ import annotations
@@ -33,13 +44,20 @@ from campaigns.errors import BadInput, Inert
 from campaigns.sampling import sample_cases
 from sfrj.control import PRESETS
 
-BASE = {"name": "inert", "cases": 2, "steps": 1000, "histories": "none",
+BASE = {"name": "inert", "cases": 2, "steps": 40, "histories": "none",
+        "convergence": {"window": 10},
         "params": {"alpha": {"dist": "normal", "mean": 4.44e-7, "std": 4.44e-8}},
         "commands": {"rule": "fixed", "values_N": [100.0]}}
 
-#: the effect contexts every leaf is tried in (with each controller preset)
+#: the effect contexts every leaf is tried in (with each controller preset): effects switches
+#: and the magnitudes they need (a ramp that ends elsewhere, faults at step 20 of 40)
 CONTEXTS = {"no effects": None, "actuator": {"actuator": True}, "sensors": {"sensors": True},
-            "ramp + actuator": {"trajectory": "ramp", "actuator": True}}
+            "ramp + actuator": ({"trajectory": "ramp", "actuator": True},
+                                {"altitude_end_m": 32000.0}),
+            "faults + actuator": ({"actuator": True, "faults": ["effectiveness", "throat"]},
+                                  {"fault_step": 20.0, "fault_ke": 0.3, "fault_throat": -0.05})}
+#: leaf values other than the generic ones (inside a 40-step run, and where they bind)
+_LEAF_VALUES = {"fault_step": 30.0, "rate_mm_s": 1.0}
 
 
 def _non_default_options(controller: str) -> dict:
@@ -68,7 +86,8 @@ def _leaves(controller: str) -> list[tuple[str, object]]:
     for name, row in S.EFFECT_PARAMS.items():
         default, lo = row[0], row[1]
         # inside the range, away from the default: halfway to the lower end, or 0.1 from 0
-        leaves.append((f"params.{name}", 0.5 * (lo + default) if default else 0.1))
+        value = _LEAF_VALUES.get(name, 0.5 * (lo + default) if default else 0.1)
+        leaves.append((f"params.{name}", value))
     leaves += [("effects.trajectory", "ramp"), ("effects.bounds", "frozen"), ("effects.knots", 5),
                ("effects.actuator", True), ("effects.actuator_delay_steps", 2),
                ("effects.fuel_lag", True), ("effects.sensors", True),
@@ -84,8 +103,10 @@ def _leaves(controller: str) -> list[tuple[str, object]]:
 def _raw(controller: str, effects) -> dict:
     raw = copy.deepcopy(BASE)
     raw["controller"] = controller
+    effects, params = effects if isinstance(effects, tuple) else (effects, {})
     if effects is not None:
         raw["effects"] = dict(effects)
+    raw["params"].update(params)
     return raw
 
 
@@ -97,6 +118,13 @@ def _with(raw: dict, key: str, value) -> dict:
         return raw
     if key.startswith("effects.") and "effects" not in raw:
         raw["effects"] = {}
+    if key == "effects.faults":  # with the magnitudes a fault needs (bare: refused, see below)
+        for name, x in (("fault_step", 20.0), ("fault_ke", 0.3), ("fault_throat", -0.05)):
+            need = S.EFFECT_PARAMS[name][5]
+            if need == "faults" or need in value:
+                raw["params"].setdefault(name, x)
+        # the context's magnitudes of a fault the leaf drops go with it (as a grid's cells)
+        return S._drop_inactive_effect_params(S.apply_overrides(raw, {key: value}))
     return S.apply_overrides(raw, {key: value})
 
 
@@ -115,16 +143,42 @@ def _same(a, b) -> bool:
             and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(la, lb, strict=True)))
 
 
+def _batch(specs_rows, controller):
+    """One engine call: the rows of several specs of one effects program, concatenated."""
+    progs = [engine.program(sp, controller, rows) for sp, rows in specs_rows]
+    cfg = progs[0][0]
+    assert all(c == cfg for c, _ in progs)
+    ci = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
+                                *[c for _, c in progs])
+    return cfg, ci
+
+
 @pytest.mark.parametrize("controller", list(PRESETS))
-def test_every_leaf_takes_effect_or_is_refused(controller):
+def test_every_leaf_takes_effect_or_is_refused(controller, table):
     """Each declared leaf x each effect context of this controller: refused naming the leaf,
-    or the engine's inputs change. Counted, so that a table that stops being read fails too."""
-    refused = changed = 0
+    or the run changes (module docstring: one batch per controller for the effects program's
+    leaves, the engine view for the others). Counted, so that a table that stops being read
+    fails too."""
+    from sfrj import loop
+
+    refused = viewed = 0
+    batch = []  # (where, spec, rows, index of the leaf's compared row, index of its base's)
     for context, effects in CONTEXTS.items():
         raw = _raw(controller, effects)
-        base = _engine_view(S.resolve(copy.deepcopy(raw)))
+        base_spec = S.resolve(copy.deepcopy(raw))
+        base_rows = sample_cases(base_spec, np.arange(2))
+        base_cfg = engine.program(base_spec, controller, base_rows)[0]
+        base = _engine_view(base_spec)
+        # the effects program without sensors (the sensors' is a program of its own)
+        effects_program = (base_cfg.effects != engine.loop_config(base_spec, controller).effects
+                           and not base_cfg.effects.sensors)
+        if effects_program:
+            batch.append((context, base_spec, base_rows, None, None))
+        base_at = len(batch) - 1
         for key, value in _leaves(controller):
             probe = _with(raw, key, value)
+            if probe == raw:  # the context's own value: not a change
+                continue
             where = f"{key} = {value!r} with controller {controller!r}, {context}"
             try:
                 spec = S.resolve(probe)
@@ -133,15 +187,32 @@ def test_every_leaf_takes_effect_or_is_refused(controller):
                 assert head in exc.field or key in exc.field, (where, str(exc))
                 refused += 1
                 continue
-            if key.startswith("sweep."):  # a sweep is per case: its points' inputs differ
-                ci = engine.case_inputs(spec, sample_cases(spec, np.arange(2)))
+            # a sweep is per case: its point 1 (half the default) against the base's case 1
+            row = 1 if key.startswith("sweep.") else 0
+            rows = sample_cases(spec, np.arange(2))
+            if effects_program and engine.program(spec, controller, rows)[0] == base_cfg:
+                batch.append((where, spec, rows, row, base_at))
+                continue
+            if key.startswith("sweep."):
+                ci = engine.case_inputs(spec, rows)
                 col = np.asarray(getattr(ci, key[len("sweep."):]))
                 assert col[0] != col[1], where
-                changed += 1
-                continue
-            assert not _same(_engine_view(spec), base), f"inert and accepted: {where}"
-            changed += 1
-    assert refused > 0 and changed > 0
+            else:
+                assert not _same(_engine_view(spec), base), f"inert and accepted: {where}"
+            viewed += 1
+    ran = sum(1 for b in batch if b[3] is not None)
+    assert refused > 0 and viewed > 0 and ran > 0
+    cfg, ci = _batch([(sp, r) for _, sp, r, _, _ in batch], controller)
+    hist, _ = loop.simulate(ci, cfg, table)
+    thrust, u = np.asarray(hist.thrust), np.asarray(hist.u)
+    starts = np.cumsum([0] + [len(r) for _, _, r, _, _ in batch])
+    for j, (where, _, _, row, base_at) in enumerate(batch):
+        if row is None:
+            continue
+        i, b = starts[j] + row, starts[base_at] + row
+        same = np.array_equal(thrust[i], thrust[b], equal_nan=True) and \
+            np.array_equal(u[i], u[b])
+        assert not same, f"accepted, and the run is bitwise the base's: {where}"
 
 
 def test_declared_reads_against_the_loop(table):
@@ -293,3 +364,117 @@ def test_plot_case_needs_a_history_figure(tmp_path, capsys):
     assert rc == 2 and "--case" in err and len(err.strip().splitlines()) == 1
     assert not (c.root / "figures" / "ecdf.png").exists()
     assert json.loads((c.root / "manifest.json").read_text())["spec"]["steps"] == 60
+
+
+# ----------------------------------------------------------------------------- issue 33, item 5
+
+_TABLE = [[0.0, 30000.0, 3.25], [1.0, 31000.0, 3.3]]
+
+
+@pytest.mark.parametrize("over, field", [
+    # a fault at its identity magnitude (fault_ke 1, fault_throat 0: the defaults)
+    ({"effects.actuator": True, "effects.faults": ["effectiveness"], "params.fault_step": 20.0},
+     "effects.faults[0]"),
+    ({"effects.faults": ["throat"], "params.fault_step": 20.0}, "effects.faults[0]"),
+    ({"effects.faults": ["throat"], "params.fault_step": 20.0,
+      "params.fault_throat": {"dist": "uniform", "lo": 0.0, "hi": 0.0}}, "effects.faults[0]"),
+    # a ramp that ends where it starts, and the knots and bounds given with it
+    ({"effects.trajectory": "ramp"}, "effects.trajectory"),
+    ({"effects.trajectory": "ramp", "params.altitude_m": 25000.0,
+      "params.altitude_end_m": 25000.0, "params.mach_end": 3.25}, "effects.trajectory"),
+    # the altitude and Mach a trajectory table overrides
+    ({"effects.trajectory": "table", "effects.trajectory_table": _TABLE,
+      "params.altitude_m": 25000.0}, "params.altitude_m"),
+    ({"effects.trajectory": "table", "effects.trajectory_table": _TABLE, "mach": 3.0}, "mach"),
+    # noise_variance without excitation
+    ({"params.sigma_v": 0.0, "controller_options.noise_variance": False},
+     "controller_options.noise_variance"),
+    # the bounds' own model at the nominal values (found by the run-based criterion above)
+    ({"effects.bounds_model": "model"}, "effects.bounds_model"),
+])
+def test_issue_33_inert_inputs_are_refused(over, field):
+    raw = _raw("dmac", None)
+    with pytest.raises(Inert) as exc:
+        S.resolve(raw, over)
+    assert exc.value.field == field, str(exc.value)
+
+
+def test_issue_33_what_takes_effect_stays_accepted():
+    raw = _raw("dmac", None)
+    for over in ({"effects.actuator": True, "effects.faults": ["effectiveness"],
+                  "params.fault_step": 20.0, "params.fault_ke": 0.5},
+                 {"effects.faults": ["throat"], "params.fault_step": 20.0,
+                  "params.fault_throat": {"dist": "uniform", "lo": -0.1, "hi": 0.0}},
+                 {"effects.trajectory": "ramp", "params.mach_end": 3.0, "effects.knots": 5},
+                 {"effects.trajectory": "ramp", "params.altitude_m": {"dist": "uniform",
+                  "lo": 25000.0, "hi": 26000.0}, "params.altitude_end_m": 25000.0},
+                 {"effects.trajectory": "table", "effects.trajectory_table": _TABLE},
+                 # reachable-uniform draws its commands at altitude_m and mach
+                 {"effects.trajectory": "table", "effects.trajectory_table": _TABLE,
+                  "params.altitude_m": 25000.0, "mach": 3.0, "commands": {
+                      "rule": "reachable-uniform", "n_commands": 1}},
+                 {"params.sigma_v": 0.0, "controller_options.noise_variance": False,
+                  "sweep.sigma_v": [0.0, 1e-3]},
+                 {"effects.bounds_model": "model", "params.model_alpha": 5e-7}):
+        S.resolve(raw, over)
+    # the knots of a flat ramp are inert too (listed after the ramp itself)
+    spec = S.resolve(raw, {"effects.trajectory": "ramp", "effects.knots": 5},
+                     check_inert=False)
+    assert [f for f, _, _ in S.inert_inputs(spec)] == ["effects.trajectory", "effects.knots"]
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["campaign", "run", "step", "--set", 'effects.faults=["throat"]', "--set",
+      "params.fault_step=100"], "effects.faults[0]"),
+    (["campaign", "run", "step", "--set", 'effects.trajectory="ramp"'], "effects.trajectory"),
+    (["campaign", "run", "climb-23-36", "--set", "params.sigma_v=0", "--set",
+      "controller_options.noise_variance=false"], "controller_options.noise_variance"),
+])
+def test_issue_33_through_the_cli(argv, field, tmp_path, capsys):
+    rc = main_rc([*argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and field in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("argv, field, flag", [
+    (["--set", "seed=3"], "--set seed", "--seed"),
+    (["--set", "cases=50"], "--set cases", "--n"),
+    (["--set", "chunk=10"], "--set chunk", "--n"),
+    (["--set", "histories=all"], "--set histories", "histories"),
+])
+def test_issue_33_reliability_refuses_what_its_batches_overwrite(argv, field, flag, tmp_path,
+                                                                 capsys):
+    rc = main_rc(["reliability", "mc-alpha-eta", "--out", str(tmp_path / "o"), "--n", "100",
+                  *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and field in err and flag in err, err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
+
+
+def test_issue_33_reliability_refuses_a_specs_own_seed_and_chunk(tmp_path):
+    from campaigns.reliability import run_reliability
+
+    raw = S.load_raw("mc-alpha-eta")
+    for key, value, flag in (("seed", 7, "--seed"), ("chunk", 20, "--p0")):
+        with pytest.raises(Inert, match=flag) as exc:
+            run_reliability(dict(raw, **{key: value}), tmp_path / key, n=100)
+        assert exc.value.field == key
+        assert not (tmp_path / key).exists()
+
+
+def test_issue_33_tune_refuses_held_out_draws_equal_to_training(tmp_path, capsys):
+    from campaigns import tuning
+
+    rc = main_rc(["tune", "step", "--controller", "pi-raw", "--out", str(tmp_path / "t"),
+                  "--set", "steps=40", "--set", "convergence.window=10"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "params" in err and "held-out" in err, err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "t").exists()
+    design = tmp_path / "d.csv"
+    design.write_text("alpha\n4e-7\n5e-7\n")
+    spec = S.resolve(dict(_raw("pi-raw", None), design=str(design), cases=2))
+    with pytest.raises(Inert, match="held-out") as exc:
+        tuning._check_holdout_draws(spec)
+    assert exc.value.field == "design"
+    tuning._check_holdout_draws(S.resolve(_raw("pi-raw", None)))  # alpha drawn: accepted
