@@ -220,7 +220,7 @@ def test_declared_reads_against_the_loop(table):
     actuator, 40 steps) against the declarations, per controller kind (one program each)."""
     raw = _raw("pi", {"trajectory": "ramp", "actuator": True, "faults": ["effectiveness"]})
     raw.update(steps=40, cases=1, convergence={"window": 10})
-    raw["params"] = {"altitude_end_m": 32000.0, "fault_step": 20.0}
+    raw["params"] = {"altitude_end_m": 32000.0, "fault_step": 20.0, "fault_ke": 0.2}
     base_spec = S.resolve(raw)
     cases = sample_cases(base_spec, np.arange(1))
     rows = cases.iloc[[0] * 8].reset_index(drop=True)
