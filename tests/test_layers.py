@@ -119,7 +119,7 @@ def analyse(pkg: Path):
         return node_of(src)
 
     edges: dict[str, set[str]] = {n: set() for n in mods}
-    private, lazy = [], []
+    private, lazy, broken = [], [], []
     for name, path in mods.items():
         tree = ast.parse(path.read_text())
         package = name.rsplit(".", 1)[0] if not name.endswith(".__init__") else name[:-9]
@@ -165,7 +165,10 @@ def analyse(pkg: Path):
                     dst = resolve_name(mod, nm) or inits[mod]
                 else:
                     dst = node_of(mod)
-                if dst is None or dst == name:
+                if dst is None:
+                    broken.append((name, node.lineno, mod if nm is None else f"{mod}.{nm}"))
+                    continue
+                if dst == name:
                     continue
                 if dst.endswith(".__init__") and nm is None and mod in inits:
                     # `from ..execution import engine` / `import campaigns.run`: the package itself
@@ -173,6 +176,7 @@ def analyse(pkg: Path):
                 edges[name].add(dst)
                 if id(node) not in top_level:
                     lazy.append((name, node.lineno, dst))
+    analyse.broken = broken  # imports of campaigns modules that do not exist
     return edges, private, lazy
 
 
@@ -223,6 +227,13 @@ def layer_violations(edges: dict[str, set[str]], top: str = "campaigns") -> list
             if a != b and b not in LAYERS[a]:
                 out.append(f"{src} ({a}) imports {dst} ({b})")
     return sorted(out)
+
+
+def test_every_own_import_resolves():
+    """Every import of a ``campaigns`` module names one that exists (a stale relative import
+    inside a function would otherwise pass every other check here)."""
+    analyse(PKG)
+    assert analyse.broken == []
 
 
 def test_no_import_circle():
@@ -281,12 +292,13 @@ def test_checker_finds_each_violation(tmp_path):
         "execution/__init__.py": "",
         "execution/runner.py": "from ..specs import resolve\nfrom ..core.errors import _hidden\n\n"
                          "def go():\n    return resolve\n",
-        "core/memory.py": "from ..specs import resolve\n",
+        "core/memory.py": "from ..specs import resolve\n\ndef f():\n    from .gone import x\n",
     })
     edges, private, lazy = analyse(pkg)
     assert edges["campaigns.execution.runner"] >= {"campaigns.specs.spec", "campaigns.core.errors"}
     assert cycles(edges) == [["campaigns.execution.runner", "campaigns.specs.spec"]]
     assert [p[2] for p in private] == ["from campaigns.core.errors import _hidden"]
+    assert [b[2] for b in analyse.broken] == ["campaigns.core.gone.x"]
     assert [(m, d) for m, _, d in lazy] == [("campaigns.specs.spec", "campaigns.execution.runner")]
     assert layer_violations(edges) == [
         "campaigns.core.memory (core) imports campaigns.specs.spec (specs)",

@@ -297,13 +297,19 @@ def _needs_table() -> dict[str, str]:
     for name, row in EFFECT_PARAMS.items():
         out[f"params.{name}"] = SWITCH_TEXT.get(row[5], f"effects.{row[5]} = true")
     out["params.fault_step"] += ", and a law whose whole support is <= steps - 1"
+    out["params.fault_ke"] += " and a law whose support is not just {1}"
+    out["params.fault_throat"] += " and a law whose support is not just {0}"
+    out["params.altitude_m"] = ('effects.trajectory other than "table", or commands.rule = '
+                                '"reachable-uniform" (a trajectory table sets the altitude)')
     out["sweep"] = ("a controller that reads the swept params (lam, R_theta, R_1, R_2: "
                     f"{kinds(lambda c: 'lam' in type(c).case_params)}; sigma_v: any)")
     for key in CONTROLLER_OPTIONS:
         out[f"controller_options.{key}"] = (
             "a controller whose config has it ("
             + kinds(lambda c, k=key: k in {f.name for f in dataclasses.fields(c)}) + ")")
-    moving = 'effects.trajectory = "ramp" or "table"'
+    out["controller_options.noise_variance"] += ", and params.sigma_v > 0 (the excitation)"
+    moving = ('effects.trajectory = "ramp" (whose end differs from its start: '
+              'params.altitude_end_m or params.mach_end) or "table"')
     out.update({
         "effects.actuator_delay_steps": "effects.actuator = true",
         "effects.sensor_delay_steps": "effects.sensors = true",
@@ -314,12 +320,27 @@ def _needs_table() -> dict[str, str]:
                                 f"({kinds(lambda c: c.uses_bounds)})",
         "effects.faults": '"effectiveness" and "stuck": effects.actuator = true',
         "effects.trajectory_table": 'effects.trajectory = "table"',
+        "effects.trajectory": '"ramp": params.altitude_end_m or params.mach_end other than its '
+                              'start (a ramp that ends where it starts is the constant flight)',
         "table": 'equilibrium = "table"',
     })
     return out
 
 
 NEEDS = _needs_table()
+
+
+def support_is(dist: dict, x: float) -> bool:
+    """Whether a resolved parameter law takes the value ``x`` alone (its whole support is
+    {x}): fixed at x, or a normal / truncnorm / uniform law collapsed onto x."""
+    kind = dist["dist"]
+    if kind == "fixed":
+        return dist["value"] == x
+    if kind == "normal":
+        return dist["std"] == 0 and dist["mean"] == x
+    if kind in ("truncnorm", "uniform"):
+        return dist["lo"] == dist["hi"] == x
+    return False
 
 
 def support_max(dist: dict) -> float:

@@ -166,6 +166,7 @@ from .fields import (
     effect_needs,
     int_at_least,
     presets_where,
+    support_is,
     support_max,
     sweep_points,
 )
@@ -558,6 +559,24 @@ def _resolve_trajectory_table(rows) -> list[list[float]]:
     return out
 
 
+def _from_design(spec: dict, name: str) -> bool:
+    """Whether an explicit design's column gives parameter ``name`` (its law is then unused)."""
+    return name in ((spec.get("design") or {}).get("columns") or ())
+
+
+def _flat_ramp(spec: dict) -> bool:
+    """Whether a resolved ``trajectory = "ramp"`` ends where it starts in every case: the end
+    altitude the start's own draw (``same_as``) or the same fixed value, and the end Mach the
+    spec's ``mach`` (a ramp with both ends equal is the constant flight)."""
+    p = spec["params"]
+    if any(_from_design(spec, k) for k in ("altitude_m", "altitude_end_m", "mach_end")):
+        return False
+    h0, h1 = p["altitude_m"], p["altitude_end_m"]
+    same_h = h1.get("dist") == "same_as" or (h0["dist"] == "fixed"
+                                              and support_is(h1, h0["value"]))
+    return same_h and support_is(p["mach_end"], float(spec["mach"]))
+
+
 def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
     """The inputs of a resolved campaign spec (not a grid: one of its cells) that would take
     no effect in its context (docs/contracts.md §4.3), as ``(field, value, what it needs)``;
@@ -591,10 +610,34 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             out.append((f"controller_options.{key}", value,
                         f"{NEEDS[f'controller_options.{key}']}; controller = {name!r} has no "
                         f"{key}"))
+    if "noise_variance" in (spec.get("controller_options") or {}) and support_is(
+            spec["params"]["sigma_v"], 0.0) and not _from_design(spec, "sigma_v") and not any(
+            (spec.get("sweep") or {}).get("sigma_v") or ()):
+        # u + 0 either way: the reading of sigma_v matters only where there is excitation
+        out.append(("controller_options.noise_variance",
+                    spec["controller_options"]["noise_variance"],
+                    "params.sigma_v > 0 (or a sweep over it): with sigma_v = 0 there is no "
+                    "excitation to read as a variance or a standard deviation"))
     e = spec.get("effects")
     if not e:
         return out
-    moving = e["trajectory"] != "constant"
+    flat = e["trajectory"] == "ramp" and _flat_ramp(spec)
+    if flat:
+        out.append(("effects.trajectory", "ramp",
+                    "params.altitude_end_m or params.mach_end other than the ramp's start "
+                    "(params.altitude_m, mach): a ramp that ends where it starts is the "
+                    "constant flight"))
+    if e["trajectory"] == "table" and spec["commands"]["rule"] != "reachable-uniform":
+        # the table sets the altitude and Mach of every step (campaigns.engine.profiles)
+        for field, value, default in (
+                ("params.altitude_m", spec["params"]["altitude_m"],
+                 _resolve_param("altitude_m", PARAMS["altitude_m"][0])),
+                ("mach", spec["mach"], DEFAULTS["mach"])):
+            if changed(field, value, default):
+                out.append((field, value, 'effects.trajectory = "constant" or "ramp", or '
+                            'commands.rule = "reachable-uniform" (the trajectory table sets '
+                            "the altitude and Mach of every step)"))
+    moving = e["trajectory"] != "constant" and not flat
     for key, switch, needs in (
             ("actuator_delay_steps", e["actuator"], NEEDS["effects.actuator_delay_steps"]),
             ("sensor_delay_steps", e["sensors"], NEEDS["effects.sensor_delay_steps"]),
@@ -619,6 +662,21 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             # fault would never reach the cowl
             out.append((f"effects.faults[{i}]", fault, "effects.actuator = true (the fault acts "
                         "on the actuator's cowl)"))
+    if e.get("bounds_model") == "model" and ccfg.uses_bounds and all(
+            support_is(spec["params"][k], EFFECT_PARAMS[k][0]) and not _from_design(spec, k)
+            for k in ("model_alpha", "model_eta_c")):
+        out.append(("effects.bounds_model", "model",
+                    "params.model_alpha or params.model_eta_c other than the nominal values "
+                    "(the model at its defaults is the nominal model: bounds_model = "
+                    '"nominal")'))
+    for i, fault in enumerate(e["faults"]):
+        param, identity = {"effectiveness": ("fault_ke", 1.0),
+                           "throat": ("fault_throat", 0.0)}.get(fault, (None, None))
+        if param and support_is(spec["params"][param], identity) and \
+                not _from_design(spec, param):
+            out.append((f"effects.faults[{i}]", fault,
+                        f"params.{param} other than {identity:g} (a law whose support is not "
+                        f"just {{{identity:g}}}: at {identity:g} the fault changes nothing)"))
     if e["faults"]:
         last = int(spec["steps"]) - 1
         hi = support_max(spec["params"]["fault_step"])

@@ -54,14 +54,14 @@ import numpy as np
 
 from ..api import resolve
 from ..core.atomic import atomic_write_bytes, atomic_write_json, atomic_write_parquet
-from ..core.errors import BadInput
+from ..core.errors import BadInput, Inert
 from ..execution import engine
 from ..execution.pipeline import case_table, run_table
 from ..model.controllers import CASE_TUNABLE, controller_file_text
 from ..results.analysis import summarize
 from ..results.figures import tune_figure
 from ..sampling.laws import engine_columns
-from ..specs.fields import spec_hash
+from ..specs.fields import random_params, spec_hash
 
 #: objective terms and their default weights (module docstring)
 TERMS = ("iae", "band", "limit", "tail")
@@ -632,6 +632,7 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     if held["seed"] == spec["seed"]:
         raise BadInput("--holdout-seed", held["seed"], f"a seed other than the training "
                        f"seed {spec['seed']}")
+    _check_holdout_draws(spec)
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     if len(plist) > FORWARD_MAX and clip and "gradient" in methods:
@@ -699,6 +700,25 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
     if out is not None:
         _write(Path(out), summary, rows, spec, controller, plist)
     return summary
+
+
+def _check_holdout_draws(spec: dict) -> None:
+    """Inert (exit 2) where the held-out draws (the spec with another seed) would equal the
+    training draws: no parameter drawn from the seed (every law fixed, or given by an explicit
+    design's column) and commands not drawn (``reachable-uniform``), so that another seed moves
+    only the excitation (and sensor) noise, and the held-out truth would be measured on the very
+    cases the optimiser saw."""
+    columns = set((spec.get("design") or {}).get("columns") or ())
+    if spec["commands"]["rule"] == "reachable-uniform" or set(random_params(spec)) - columns:
+        return
+    field = "design" if spec.get("design") else "params"
+    why = ("its design gives every random parameter" if spec.get("design")
+           else "every law is fixed")
+    raise Inert(field, "<no input drawn from the seed>",
+                "a random law that the seed draws (normal, truncnorm or uniform, not a design "
+                'column) or commands.rule = "reachable-uniform": sfrj tune\'s held-out draws are '
+                f"the spec's with another seed (--holdout-seed), and here {why}, so they would "
+                "be the training draws (only the excitation noise differs)")
 
 
 def _truth(spec, controller, values, plist) -> dict:
