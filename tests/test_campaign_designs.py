@@ -88,7 +88,13 @@ def test_qmc_marginals_ks(mode):
     assert u.shape == (1024, 3) and np.all((u > 0) & (u < 1))
     assert s["qmc_replicates"] == 10 and random_params(s) == NAMES and S.resolve(s) == s
     for j, (name, law) in enumerate(_laws(s).items()):
-        np.testing.assert_array_equal(df[name].to_numpy(), law.ppf(u[:, j]))
+        # the one quantile map (campaigns.sampling.standard): ppf(u) below 1/2, isf(1 - u) above
+        # (1 - u is exact there), the tail rule reliability's standard space uses too
+        got = df[name].to_numpy()
+        np.testing.assert_array_equal(got, np.where(u[:, j] > 0.5, law.isf(1.0 - u[:, j]),
+                                                    law.ppf(u[:, j])))
+        # and the law's own ppf to the last bits (the two differ by rounding only)
+        np.testing.assert_allclose(got, law.ppf(u[:, j]), rtol=4e-16, atol=0)
     assert df["qmc_replicate"].tolist() == np.repeat(np.arange(10), specs_designs.replicate_sizes(1024, 10)
                                                      ).tolist()
     assert specs_designs.replicate_sizes(1024, 10) == [103] * 4 + [102] * 6
@@ -200,7 +206,10 @@ def test_saltelli_rows_are_salibs_sample_through_ppf():
     x = salib_sobol.sample(problem, n_base, calc_second_order=False, scramble=True, seed=rng)
     df = sample_cases(s, range(s["cases"]))
     for j, (name, law) in enumerate(_laws(s).items()):
-        np.testing.assert_array_equal(df[name].to_numpy(), law.ppf(x[:, j]))
+        got = df[name].to_numpy()
+        np.testing.assert_array_equal(got, np.where(x[:, j] > 0.5, law.isf(1.0 - x[:, j]),
+                                                    law.ppf(x[:, j])))
+        np.testing.assert_allclose(got, law.ppf(x[:, j]), rtol=4e-16, atol=0)
     assert "qmc_replicate" not in df
 
 
