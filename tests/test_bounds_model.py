@@ -33,12 +33,25 @@ def _direct_bounds(alpha, eta_c, table):
 
 
 def test_nominal_model_given_is_todays_run_bitwise(tmp_path):
-    base = campaigns.run("mc-alpha-eta", out=tmp_path / "a", **SMALL)
-    given = campaigns.run("mc-alpha-eta", out=tmp_path / "b", effects={"bounds_model": "model"},
-                          params={"model_alpha": P.ALPHA_NOMINAL, "model_eta_c": P.ETA_C_NOMINAL},
-                          **SMALL)
-    cols = [c for c in base.cases.columns]
-    pd.testing.assert_frame_equal(given.cases[cols], base.cases[cols], check_exact=True)
+    """The nominal model given explicitly runs bitwise like today's: which is why such a spec
+    is refused as inert (docs/contracts.md §4.3; the rule's evidence, run past the check)."""
+    from campaigns.core.errors import Inert
+    from campaigns.execution.pipeline import run_cases
+
+    raw = {"effects": {"bounds_model": "model"},
+           "params": {"model_alpha": P.ALPHA_NOMINAL, "model_eta_c": P.ETA_C_NOMINAL}}
+    with pytest.raises(Inert) as e:
+        campaigns.run("mc-alpha-eta", out=tmp_path / "b", **raw, **SMALL)
+    assert e.value.field == "effects.bounds_model"
+    small = {"cases": 6, "steps": 80, "histories": "none", "convergence.window": 20}
+    base = specmod.load("mc-alpha-eta", small)
+    given = specmod.resolve(specmod.apply_overrides(specmod.load_raw("mc-alpha-eta"), {
+        **small, "effects.bounds_model": "model", "params.model_alpha": P.ALPHA_NOMINAL,
+        "params.model_eta_c": P.ETA_C_NOMINAL}), check_inert=False)
+    a, _ = run_cases(base, range(6))
+    b, _ = run_cases(given, range(6))
+    cols = [c for c in a.columns]
+    pd.testing.assert_frame_equal(b[cols], a[cols], check_exact=True)
 
 
 @pytest.mark.parametrize("reading", ["true", "model"])
