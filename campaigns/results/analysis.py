@@ -26,8 +26,9 @@ import math
 
 import numpy as np
 import pandas as pd
-from ..sampling.designs import replicate_interval
+
 from ..core.errors import BadInput
+from ..sampling.designs import replicate_interval
 from .labelled import scalar_columns
 
 #: two-sided 95 % normal quantile, Phi^-1(0.975)

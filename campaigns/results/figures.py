@@ -24,11 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.atomic import atomic_write_figure
 from ..core.errors import BadInput
 from .analysis import wilson
-from .labelled import grid_axes
-from .labelled import cases_dataset
-from .labelled import scalar_columns
+from .labelled import cases_dataset, grid_axes, scalar_columns
 
 KINDS = ("history", "sensitivity", "scatter", "histories", "convergence")
 

@@ -37,10 +37,10 @@ import warnings
 import numpy as np
 import pandas as pd
 
+from ..core.atomic import atomic_write_figure
 from ..core.errors import BadInput
-from ..specs.fields import saltelli_problem
+from ..specs.fields import random_params, saltelli_problem
 from .figures import pyplot
-from ..specs.fields import random_params
 
 METHODS = ("pawn", "delta", "rbd_fast", "sobol", "mcf")
 
