@@ -4,8 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TSTAMP := $(VENV)/.installed-test
+NSTAMP := $(VENV)/.installed-notebooks
 
-.PHONY: demo test install install-test lint bench clean
+.PHONY: demo test install install-test notebooks lint bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -19,8 +20,16 @@ $(TSTAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e ".[test]"
 	touch $@ $(STAMP)
 
+$(NSTAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install -q -e ".[notebooks]"
+	touch $@ $(STAMP)
+
 install: $(STAMP)
 install-test: $(TSTAMP)
+
+# the notebooks extra (JupyterLab, ipykernel, nbclient): .venv/bin/jupyter; starts no server
+notebooks: $(NSTAMP)
+	@echo "open them with: $(BIN)/jupyter lab notebooks/   (or run one: $(BIN)/jupyter execute --inplace notebooks/01_operating_envelope.ipynb)"
 
 demo: $(STAMP)
 	$(BIN)/python -m campaigns.demo

@@ -14,6 +14,7 @@ from pathlib import Path
 from . import specs as specmod
 from .core import BadInput
 from .execution import run_spec
+from .model.controllers import unloaded_module
 from .results import Campaign, Store, StoreError, load
 
 
@@ -79,6 +80,12 @@ def resume(out, *, backend: str = "local", jobs: int | None = None,
     stored = manifest.get("spec")
     if not isinstance(stored, dict):
         raise StoreError(store.manifest_path, "holds no spec")
+    ref = unloaded_module(stored.get("controller"))
+    if ref is not None:  # a controller of the user's own: resume imports only what it is given
+        raise StoreError(store.root, f"its controller needs {ref}, a module:NAME of your own "
+                         "that resume never imports unasked", f"pass --controller {ref} to "
+                         f"sfrj campaign resume (Python: campaigns.model.controllers.load("
+                         f"{ref!r}) first)")
     try:
         spec = specmod.resolve(stored)
     except BadInput as exc:

@@ -4,7 +4,9 @@
 Contract (docs/contracts.md §2): ``--json`` prints one JSON object as the last line of stdout; exit 0 on
 success, 1 when a check fails, 2 on bad input with one line naming the field and its allowed
 range (no traceback). A damaged table file is bad input (2); a failed write (disk full, unwritable
-file) or a run whose workers kept dying is one line and exit 1.
+file) or a run whose workers kept dying is one line and exit 1. An interrupt (Ctrl-C, SIGINT:
+130; SIGTERM: 143) is one line saying what was done and how to go on (each command's
+``interrupted(args)``); what was written stays (every file is written atomically).
 
 Start-up is lazy: :func:`main` imports only the module of the command group named on the command
 line (the others appear in ``sfrj --help`` as stubs with their one-line help, :data:`HELP`), and
@@ -16,7 +18,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from ._output import emit_json, exit_code
 
@@ -40,11 +44,52 @@ HELP = {
 }
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread by :func:`main`'s handler: the way a KeyboardInterrupt
+    goes (no ``except Exception`` catches it), so a terminated run ends as an interrupted one."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+class _Version(argparse.Action):
+    """``--version``: ``sfrj X.Y.Z``, the installed distribution's version (importlib.metadata:
+    no heavy import), read only when asked for."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="print the version and exit"):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            v = version("sfrj-mc")
+        except PackageNotFoundError:  # a source tree run without installing it
+            v = "unknown (not installed)"
+        sys.stdout.write(f"sfrj {v}\n")
+        parser.exit(0)
+
+
+def interrupted_message(args) -> str:
+    """The one line of an interrupted command: its ``interrupted(args)`` (what was done, how to
+    go on), or a plain "interrupted" where it has none or it fails."""
+    hint = getattr(args, "interrupted", None)
+    try:
+        text = hint(args) if callable(hint) else None
+    except Exception:  # the message must not fail the exit: fall back to the plain one
+        text = None
+    return " ".join((text or "interrupted").split())
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse, but usage errors are one line and exit 2 (argparse's own code too)."""
 
     def error(self, message):  # noqa: D401
-        sys.stderr.write(f"sfrj: error: {message}\n")
+        # "argument --jobs: 0 is outside ..." -> "--jobs: 0 is outside ...": the flag first
+        message = message.removeprefix("argument ")
+        sys.stderr.write(f"sfrj: error: {' '.join(message.split())}\n")
         raise SystemExit(2)
 
 
@@ -60,6 +105,7 @@ def build_parser(argv=None) -> argparse.ArgumentParser:
     """The ``sfrj`` parser. With ``argv``, only the group ``argv`` names is imported and
     registered in full (the others are stubs: their name and help); without, every group."""
     parser = _Parser(prog="sfrj", description="sfrj-mc: SFRJ thrust regulation engine")
+    parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     wanted = GROUPS if argv is None else (_group_of(argv),)
     for name in GROUPS:
@@ -75,14 +121,25 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
+    # SIGTERM as an interrupt (Python's default dies without cleanup): only in the main thread,
+    # the previous handler restored afterwards (main may run inside another program)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if main_thread else None
     try:
         return int(args.func(args) or 0)
+    except (KeyboardInterrupt, Terminated) as exc:
+        sys.stdout.flush()
+        sys.stderr.write(f"sfrj: {interrupted_message(args)}\n")
+        return 143 if isinstance(exc, Terminated) else 130
     except Exception as exc:
         rc = exit_code(exc)
         if rc is None:
             raise
         sys.stderr.write(f"sfrj: error: {' '.join(str(exc).split())}\n")
         return rc
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
-__all__ = ["build_parser", "emit_json", "main"]
+__all__ = ["Terminated", "build_parser", "emit_json", "interrupted_message", "main"]

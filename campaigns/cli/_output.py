@@ -6,10 +6,12 @@ and not each other.
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import sys
 
-from ..core.errors import BadInput
+from ..core.errors import BadInput, in_range, interval
 
 
 def emit_json(obj) -> None:
@@ -25,6 +27,26 @@ def _default(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
     raise TypeError(type(x))
+
+
+def number_in(lo: float | None, hi: float | None, integer: bool = False):
+    """An argparse ``type``: the number (an int with ``integer``) in [lo, hi], else an
+    ``ArgumentTypeError`` saying the value and the allowed range, which argparse prefixes with
+    the flag: ``--min-rate: 2 is outside the allowed range [0, 1]`` (exit 2)."""
+    kind = "an integer" if integer else "a number"
+    rng = interval(lo, hi)
+
+    def convert(text: str):
+        try:
+            x = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind} in {rng}") from None
+        if not (integer or math.isfinite(x)) or not in_range(x, lo, hi):
+            raise argparse.ArgumentTypeError(f"{text} is outside the allowed range {rng}")
+        return x
+
+    convert.__name__ = kind.split()[-1]  # argparse names it in no message we let through
+    return convert
 
 
 def exit_code(exc: BaseException) -> int | None:

@@ -185,9 +185,32 @@ def _run(args) -> int:
         flag = f"--{key}" if key in _FLAGS else f"--set {key}"
         raise BadInput(flag, overrides[key], f"absent: the spec's grid sets {key} in every cell")
     out = Path(args.out) if args.out else Path("results") / spec["name"]
+    args.out_dir = out  # for the message of an interrupt (_interrupted)
     run_spec(spec, out, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
              progress=not args.no_progress)
     return _finish(args, load(out), out)
+
+
+def _interrupted(args) -> str:
+    """What an interrupted ``campaign run`` or ``resume`` did and how to go on: the chunks now
+    in the results directory, read back from it (every chunk is written atomically)."""
+    out = getattr(args, "out_dir", None)
+    if out is None:
+        return "interrupted before the campaign started: nothing written"
+    from ..core.errors import counted
+    from ..results.store import Store
+    from ..specs.spec import n_chunks
+
+    store = Store(out)
+    if not store.exists():
+        return f"interrupted before the campaign started: nothing written to {out}"
+    spec = store.read_manifest()["spec"]
+    done, _ = store.scan(spec)
+    total = n_chunks(spec)
+    if len(done) == total:
+        return f"interrupted after all {counted(total, 'chunk')} were written: {out} is complete"
+    return (f"interrupted after {len(done)} of {total} chunks; resume with sfrj campaign "
+            f"resume {out}")
 
 
 def _resume(args) -> int:
@@ -197,6 +220,7 @@ def _resume(args) -> int:
 
     for ref in args.controller or []:  # the user controllers the campaign names, loaded here
         load_controller_flag(ref)
+    args.out_dir = args.dir
     c = resume(args.dir, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
                progress=not args.no_progress)
     if c.manifest.get("runs") and c.manifest["runs"][-1].get("chunks_missing") == 0:
@@ -210,6 +234,7 @@ def _status(args) -> int:
     """``campaign status DIR``: chunks and cases present, complete or not, and why it stopped
     (adaptive stopping); reads the directory, writes nothing."""
     from ..api import load
+    from ..core.errors import counted
     from ..specs.spec import chunk_case_ids, n_chunks
     from ._output import emit_json
 
@@ -222,7 +247,7 @@ def _status(args) -> int:
         emit_json(s)
         return 0
     print(f"campaign {s['campaign']}: {'complete' if s['complete'] else 'INCOMPLETE'}, "
-          f"{s['chunks_done']}/{s['n_chunks']} chunks, {n} of {s['cases_planned']} cases")
+          f"{s['chunks_done']}/{s['n_chunks']} chunks, {n} of {counted(s['cases_planned'], 'case')}")
     if s["stopped"]:
         from ..results.stopping import describe
 
@@ -232,34 +257,18 @@ def _status(args) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    from ..core.errors import BadInput
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise BadInput("--jobs", text, "an integer >= 1") from None
-    if v < 1:
-        raise BadInput("--jobs", text, "an integer >= 1")
-    return v
-
-
-def _min_rate(text: str) -> float:
-    from ..core.errors import check_range
-
-    return check_range("--min-rate", text, 0.0, 1.0)
-
-
 def _exec_options(p) -> None:
+    from ._output import number_in
+
     p.add_argument("--backend", choices=_Choices("campaigns.execution.runner", "BACKENDS"), default=None,
                    metavar="{local,joblib,dask}",
                    help="local (in-process; default), joblib (processes) or dask")
     p.add_argument("--scheduler", default=None, metavar="ADDR",
                    help="dask scheduler address (default: a LocalCluster on 127.0.0.1)")
-    p.add_argument("--jobs", type=_positive_int, default=None,
+    p.add_argument("--jobs", type=number_in(1, None, integer=True), default=None,
                    help="worker processes for joblib / the dask LocalCluster")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.add_argument("--min-rate", type=_min_rate, default=None,
+    p.add_argument("--min-rate", type=number_in(0.0, 1.0), default=None,
                    help="exit 1 when the convergence rate is below this (0..1)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
@@ -302,7 +311,7 @@ def register(sub) -> None:
                         "(e.g. --set steps=60 --set params.altitude_m=25000 "
                         "--set convergence.window=20)")
     _exec_options(r)
-    r.set_defaults(func=_run)
+    r.set_defaults(func=_run, interrupted=_interrupted)
 
     st = cs.add_parser("status", help="chunks and cases present, complete or not, why stopped")
     st.add_argument("dir", metavar="DIR")
@@ -315,4 +324,4 @@ def register(sub) -> None:
                     help="a user controller the campaign names (repeatable): resume imports "
                          "only code named here, never code a manifest names")
     _exec_options(rs)
-    rs.set_defaults(func=_resume)
+    rs.set_defaults(func=_resume, interrupted=_interrupted)

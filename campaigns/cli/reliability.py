@@ -4,10 +4,12 @@ engine (campaigns/studies/reliability.py, docs/contracts.md §8)."""
 
 from __future__ import annotations
 
+import json
 import sys
 
 
 def _reliability(args) -> int:
+    from ..core.errors import counted
     from ..specs.spec import parse_set
     from ..studies.reliability import check_options, run_reliability
     from ._output import emit_json
@@ -29,7 +31,8 @@ def _reliability(args) -> int:
     cov = "" if s["cov"] is None else f", CoV {s['cov']:.2f}"
     print(f"{s['spec_name']} / {s['controller']}: P_f {rel} {s['pf']:.4g}{cov} "
           f"({'95 % upper bound, no failure found' if s['bound'] else s['options']['method']}); "
-          f"{s['n_cases']} cases in {s['batches']} batches, {s['n_levels']} levels, "
+          f"{counted(s['n_cases'], 'case')} in {counted(s['batches'], 'batch', 'batches')}, "
+          f"{counted(s['n_levels'], 'level')}, "
           f"{s['wall_s']:.0f} s")
     point = ", ".join(f"{k} = {v:.6g}" for k, v in s["design_point"].items())
     kind = "most probable failure point" if s["design_point_margin"] is not None and \
@@ -38,6 +41,22 @@ def _reliability(args) -> int:
     print(f"results in {args.out}")
     sys.stdout.flush()
     return 0
+
+
+def _interrupted(args) -> str:
+    """An interrupted ``sfrj reliability``: the batch campaigns finished in OUT/calls stay, and
+    the same command on the same --out recomputes the same batches and resumes there."""
+    from pathlib import Path
+
+    calls = Path(args.out) / "calls"
+    done = 0
+    for d in sorted(calls.glob("[0-9]*")) if calls.is_dir() else []:
+        try:
+            done += bool(json.loads((d / "manifest.json").read_text()).get("complete"))
+        except (OSError, ValueError):
+            pass
+    return (f"interrupted after {done} finished batch campaign{'' if done == 1 else 's'} in "
+            f"{calls}; run the same command with --out {args.out} again to resume")
 
 
 def register(sub) -> None:
@@ -66,4 +85,4 @@ def register(sub) -> None:
                         "failure of a reachable command only)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=_reliability)
+    p.set_defaults(func=_reliability, interrupted=_interrupted)

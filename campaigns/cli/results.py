@@ -11,6 +11,8 @@ def _fmt(x, spec=".3f"):
 
 def print_summary(s: dict, out=None) -> None:
     """Human-readable summary lines (stdout)."""
+    from ..core.errors import counted
+
     out = out or sys.stdout
     ci = s["ci95"]
     cif = s.get("ci95_feasible", [None, None])
@@ -37,7 +39,7 @@ def print_summary(s: dict, out=None) -> None:
 
         print(f"  {describe(s['stopped'])}", file=out)
     if not s.get("complete", True):
-        print(f"  INCOMPLETE: {s['cases']} of {s.get('cases_planned')} cases present "
+        print(f"  INCOMPLETE: {s['cases']} of {counted(s.get('cases_planned'), 'case')} present "
               "(sfrj campaign resume DIR)", file=out)
 
 
@@ -50,12 +52,6 @@ def check_min_rate(s: dict, min_rate) -> int:
                          f"{min_rate:g}\n")
         return 1
     return 0
-
-
-def _min_rate(text: str) -> float:
-    from ..core.errors import check_range
-
-    return check_range("--min-rate", text, 0.0, 1.0)
 
 
 def print_grouped(groups: list[dict], by: list[str], out=None) -> None:
@@ -81,6 +77,7 @@ def print_grouped(groups: list[dict], by: list[str], out=None) -> None:
 
 
 def _summary_by(args, c) -> int:
+    from ..core.errors import counted
     from ..results.analysis import summarize_by
     from ._output import emit_json
 
@@ -91,7 +88,7 @@ def _summary_by(args, c) -> int:
     else:
         print_grouped(groups, by)
         if not c.complete:
-            print(f"  INCOMPLETE: {len(c.cases)} of {c.spec['cases']} cases present "
+            print(f"  INCOMPLETE: {len(c.cases)} of {counted(c.spec['cases'], 'case')} present "
                   "(sfrj campaign resume DIR)")
     rc = 0
     if args.min_rate is not None:
@@ -223,6 +220,11 @@ def _sql(args) -> int:
         df = c.sql(args.query)  # SELECT only, no file access (docs/studies.md §7)
     except duckdb.Error as exc:
         msg = str(exc).splitlines()[0]
+        if (c.spec.get("histories") == "none" and isinstance(exc, duckdb.CatalogException)
+                and "histories" in msg):
+            raise BadInput("query", args.query, "a SELECT over table cases only: this campaign "
+                           "kept no histories (histories = \"none\"); run it with --histories "
+                           "all to query them") from None
         raise BadInput("query", args.query,
                        f"DuckDB SELECT over tables cases and histories ({msg})") from None
     _emit_frame(df, args.format, args.json)
@@ -258,12 +260,14 @@ def _sensitivity(args) -> int:
 
 
 def register(sub) -> None:
+    from ._output import number_in
+
     p = sub.add_parser("results", help="read a campaign's results")
     rs = p.add_subparsers(dest="results_cmd", required=True)
 
     s = rs.add_parser("summary", help="convergence rates with 95 %% Wilson intervals")
     s.add_argument("dir", help="campaign results directory")
-    s.add_argument("--min-rate", type=_min_rate, default=None,
+    s.add_argument("--min-rate", type=number_in(0.0, 1.0), default=None,
                    help="exit 1 when the convergence rate is below this (0..1)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--by", default=None, metavar="COL[,COL...]",

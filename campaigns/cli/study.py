@@ -90,6 +90,13 @@ def _mechanisms(args) -> int:
     return 0
 
 
+def _interrupted(args) -> str:
+    """An interrupted study: each effect's campaign in OUT is a campaign (its chunks written
+    stay), and the same command on the same --out continues them."""
+    return (f"interrupted: the campaigns' chunks written in {args.out} stay; run the same "
+            f"command with --out {args.out} again to continue")
+
+
 def register(sub) -> None:
     p = sub.add_parser("study", help="multi-campaign studies (the adaptation study)")
     st = p.add_subparsers(dest="study_cmd", required=True)
@@ -108,7 +115,7 @@ def register(sub) -> None:
                    help="skip the PI family (pi-raw x gain_scale) and the trade-off plane")
     a.add_argument("--no-progress", action="store_true")
     a.add_argument("--json", action="store_true")
-    a.set_defaults(func=_adaptation)
+    a.set_defaults(func=_adaptation, interrupted=_interrupted)
     m = st.add_parser("mechanisms", help="history plots of the study's mechanisms, one per effect")
     m.add_argument("--out", required=True, metavar="DIR", help="results directory")
     m.add_argument("--draws", type=int, default=8,
@@ -119,4 +126,4 @@ def register(sub) -> None:
                    help="comma-separated effects (default all: campaigns.studies.mechanisms.MECHANISMS)")
     m.add_argument("--no-progress", action="store_true")
     m.add_argument("--json", action="store_true")
-    m.set_defaults(func=_mechanisms)
+    m.set_defaults(func=_mechanisms, interrupted=_interrupted)

@@ -27,7 +27,7 @@ def _bounds(items) -> dict:
 
 
 def _tune(args) -> int:
-    from ..core.errors import BadInput
+    from ..core.errors import BadInput, counted
     from ..specs.spec import load as load_spec
     from ..specs.spec import parse_set
     from ..studies.tuner import tune
@@ -62,7 +62,7 @@ def _tune(args) -> int:
         emit_json({**s, "out": str(args.out)})
         return 0
     h = s["holdout"]
-    print(f"held-out draws (seed {h['seed']}, {h['cases']} cases): rate over feasible, "
+    print(f"held-out draws (seed {h['seed']}, {counted(h['cases'], 'case')}): rate over feasible, "
           "median settle step, median relative IAE [s], objective")
     rows = [("initial", s["initial"], h["initial"])]
     rows += [(m, r["values"], r["holdout"]) for m, r in s["methods"].items()]
@@ -77,6 +77,17 @@ def _tune(args) -> int:
     return 0
 
 
+def _interrupted(args) -> str:
+    """An interrupted ``sfrj tune``: it writes its files at the end, so nothing new is in OUT."""
+    return (f"interrupted: nothing written to {args.out} (sfrj tune writes its files when every "
+            "method has finished); run the command again")
+
+
+#: the objective's terms, for the help (campaigns.studies.tuner.TERMS, which imports JAX;
+#: tests/test_newcomer.py checks they agree)
+TERMS = ("iae", "band", "limit", "tail")
+
+
 def register(sub) -> None:
     from .campaign import ControllerChoices
 
@@ -85,7 +96,7 @@ def register(sub) -> None:
     p.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file: its "
                    "cases and seed are the training draws")
     p.add_argument("--controller", choices=ControllerChoices(), required=True, metavar="NAME",
-                   help="controller preset (%%(choices)s), an entry point, module:NAME or a "
+                   help="controller preset (%(choices)s), an entry point, module:NAME or a "
                         "controller file FILE.toml")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="results folder: METHOD.toml, history.parquet, summary.json, tune.png")
@@ -95,7 +106,8 @@ def register(sub) -> None:
     p.add_argument("--bounds", action="append", default=None, metavar="NAME=LO:HI",
                    help="a parameter's box instead of its declared one")
     p.add_argument("--objective", default=None, metavar="TERM=W,...",
-                   help="weights of iae, band, limit (default iae=1; docs/tuning.md §3)")
+                   help="weights of the terms " + ", ".join(TERMS) + " (default iae=1; "
+                        "docs/tuning.md §3)")
     p.add_argument("--method", default="gradient", metavar="M,...",
                    help="gradient (optax Adam), cmaes, tpe (Optuna); several: compared")
     p.add_argument("--iterations", type=int, default=50,
@@ -118,4 +130,4 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field (as in campaign run)")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=_tune)
+    p.set_defaults(func=_tune, interrupted=_interrupted)

@@ -18,6 +18,7 @@ from .errors import (
     BadInput,
     Inert,
     check_range,
+    counted,
     in_range,
     interval,
 )
@@ -57,6 +58,7 @@ __all__ = [
     "bytes_per_case",
     "check_range",
     "chunk_for",
+    "counted",
     "default_chunk_size",
     "errors",
     "free_bytes",

@@ -31,6 +31,12 @@ def interval(lo: float | None, hi: float | None, lo_open: bool = False, unit: st
     return f"{'(' if lo_open else '['}{lo_s}, {hi_s}]" + (f" {unit}" if unit else "")
 
 
+def counted(n, noun: str, plural: str | None = None) -> str:
+    """``n`` and its noun as users read it: "1 case", "0 cases", "3 cases" (``plural``: the
+    noun's plural where it is not noun + "s")."""
+    return f"{n} {noun if n == 1 else (plural or noun + 's')}"
+
+
 def in_range(x, lo: float | None, hi: float | None, lo_open: bool = False):
     """Whether ``x`` (a number or a NumPy array, elementwise) lies in :func:`interval`'s range."""
     ok = x == x  # True, or an all-True array of x's shape (NaN is never in range)

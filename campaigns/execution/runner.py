@@ -41,7 +41,7 @@ import numpy as np
 
 from .. import specs as specmod
 from ..core import memory
-from ..core.errors import BadInput
+from ..core.errors import BadInput, counted
 from ..core.memory import chunk_for
 from ..model.controllers import file_hash, require
 from ..model.plant_inputs import user_table
@@ -285,7 +285,7 @@ def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None
     need = memory.output_bytes(n_cases, spec["steps"], spec["histories"])
     free = memory.free_bytes(out)
     if progress:
-        sys.stderr.write(f"sfrj: {spec['name']}: {n_cases} cases in chunks of {spec['chunk']}, "
+        sys.stderr.write(f"sfrj: {spec['name']}: {counted(n_cases, 'case')} in chunks of {spec['chunk']}, "
                          f"about {_size(need)} of Parquet into {out} ({_size(free)} free)\n")
     if need <= free:
         return
@@ -293,10 +293,10 @@ def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None
     lean = memory.output_bytes(n_cases, spec["steps"], "none")
     if spec["histories"] == "all" and lean <= free:
         raise BadInput("histories", "all", f"'none' (--histories none: about {_size(lean)}), "
-                       f"or an --out with more room: {n_cases} cases with histories {where}")
+                       f"or an --out with more room: {counted(n_cases, 'case')} with histories {where}")
     most = max(free // max(memory.output_bytes(1, spec["steps"], spec["histories"]), 1), 0)
     raise BadInput("cases", spec["cases"], f"at most about {most} more cases here, or an "
-                   f"--out with more room: {n_cases} cases {where}")
+                   f"--out with more room: {counted(n_cases, 'case')} {where}")
 
 
 def _workers(spec: dict, backend: str, jobs: int | None) -> int:

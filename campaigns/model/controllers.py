@@ -138,6 +138,20 @@ def known(name: str) -> bool:
     return False
 
 
+def unloaded_module(name) -> str | None:
+    """The ``module:NAME`` that controller ``name`` needs and this process has not loaded: the
+    name itself, or the ``base`` of a controller file (read as text, nothing imported); None
+    where there is none. What ``sfrj campaign resume`` names in its hint."""
+    if is_file(name):
+        try:
+            name = tomllib.loads(Path(name).read_text()).get("base")
+        except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+            return None
+    if not isinstance(name, str) or ":" not in name or name.endswith(".toml"):
+        return None
+    return None if known(name) else name
+
+
 def require(name: str, field: str = "controller") -> None:
     """Refuse (BadInput) a controller name that may not run here, saying what may."""
     if not isinstance(name, str) or not known(name):
@@ -243,6 +257,10 @@ def read_controller_file(path, field: str = "--controller") -> dict:
     base = raw.get("base")
     if not isinstance(base, str) or base.endswith(".toml"):
         raise BadInput(f"{path}: base", base, "the name of a registered controller")
+    if ":" in base and not known(base):  # a controller of the user's own: named by the user
+        raise BadInput(f"{path}: base", base, f"a module:NAME loaded on this command line: "
+                       f"give --controller {base} before --controller {path} "
+                       "(docs/own-controller.md §2; a controller file never imports code)")
     require(base, field=f"{path}: base")
     cfg = PRESETS[base]
     declared = dict(type(cfg).tunable)

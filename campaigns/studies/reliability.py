@@ -72,7 +72,7 @@ import numpy as np
 from .. import api
 from ..api import resolve
 from ..core.atomic import atomic_write_figure, atomic_write_json, atomic_write_parquet
-from ..core.errors import BadInput, Inert
+from ..core.errors import BadInput, Inert, counted
 from ..sampling.standard import StandardSpace, standard_space
 from ..specs.fields import DEFAULTS as SPEC_DEFAULTS
 from ..specs.fields import spec_hash
@@ -385,7 +385,7 @@ class EngineLimitState:
         t["margin"] = cases["margin"].to_numpy(float)
         self.tables.append(t)
         if self.progress:
-            print(f"  batch {i}: {len(m)} cases, {int((m > 0).sum())} failing", flush=True)
+            print(f"  batch {i}: {counted(len(m), 'case')}, {int((m > 0).sum())} failing", flush=True)
         return m
 
 
