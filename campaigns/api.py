@@ -68,6 +68,17 @@ def run(name_or_spec, out=None, *, backend: str = "local", jobs: int | None = No
     return load(out)
 
 
+def results_dir(out) -> Path:
+    """``out`` as a results directory to read: refused (StoreError, exit 2) where it is a file,
+    naming the path and what is expected (the OS would say only "Not a directory")."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StoreError(out, "is a file, not a directory: expected a campaign results "
+                         "directory (with manifest.json), as `sfrj campaign run --out DIR` "
+                         "makes")
+    return out
+
+
 def resume(out, *, backend: str = "local", jobs: int | None = None,
            scheduler: str | None = None, progress: bool = True) -> Campaign:
     """Finish an interrupted campaign: run only its missing chunks.
@@ -75,7 +86,7 @@ def resume(out, *, backend: str = "local", jobs: int | None = None,
     Refuses (StoreError) when the stored spec no longer resolves to the same spec (its hash) or
     the equilibrium table changed.
     """
-    store = Store(out)
+    store = Store(results_dir(out))
     manifest = store.read_manifest()
     stored = manifest.get("spec")
     if not isinstance(stored, dict):
@@ -99,4 +110,4 @@ def resume(out, *, backend: str = "local", jobs: int | None = None,
     return load(out)
 
 
-__all__ = ["Campaign", "load", "resolve", "resume", "run"]
+__all__ = ["Campaign", "load", "resolve", "results_dir", "resume", "run"]

@@ -55,9 +55,25 @@ def load_controller_flag(value, overrides: dict | None = None):
     here (campaigns.model.controllers.load); a controller file (``FILE.toml``, docs/tuning.md §4) is
     read and registered under its absolute path, its ``[params]`` set as the spec's
     ``params.NAME`` in ``overrides`` (a ``--set`` of the same parameter is refused); a preset
-    or entry point is looked up. Returns the name to run (None passes)."""
+    or entry point is looked up. Returns the name to run (None passes).
+
+    A list (the flag given several times, ``action="append"``): every entry before the last is
+    a ``module:NAME``, loaded first, so that a controller file whose base is one of the user's
+    own controllers runs (``--controller myint:INT --controller res/t/cmaes.toml``; the user
+    named the module, the file still imports nothing: docs/own-controller.md §2); the last is
+    the controller to run."""
     if value is None:
         return None
+    if isinstance(value, list):
+        from ..core.errors import BadInput
+
+        *first, value = value
+        for ref in first:
+            if ":" not in ref or ref.endswith(".toml"):
+                raise BadInput("--controller", ref, "module:NAME where --controller is given "
+                               "more than once (every one but the last is a controller of your "
+                               "own to load, e.g. the base of the controller file given last)")
+            load_controller_flag(ref)
     from ..model.controllers import load, require
 
     if value.endswith(".toml"):
@@ -233,12 +249,12 @@ def _resume(args) -> int:
 def _status(args) -> int:
     """``campaign status DIR``: chunks and cases present, complete or not, and why it stopped
     (adaptive stopping); reads the directory, writes nothing."""
-    from ..api import load
+    from ..api import load, results_dir
     from ..core.errors import counted
     from ..specs.spec import chunk_case_ids, n_chunks
     from ._output import emit_json
 
-    c = load(args.dir)
+    c = load(results_dir(args.dir))
     n = sum(len(chunk_case_ids(c.spec, i)) for i in c.chunks)
     s = {"campaign": c.name, "complete": c.complete, "chunks_done": len(c.chunks),
          "n_chunks": n_chunks(c.spec), "cases": n, "cases_planned": c.spec["cases"],
@@ -295,9 +311,11 @@ def register(sub) -> None:
                    help="results directory (default results/NAME); continued if it exists")
     r.add_argument("--cases", type=int, default=None, help="number of cases")
     r.add_argument("--seed", type=int, default=None, help="campaign seed")
-    r.add_argument("--controller", choices=ControllerChoices(), default=None,
+    r.add_argument("--controller", choices=ControllerChoices(), default=None, action="append",
                    metavar="NAME", help="controller preset (%(choices)s), an installed entry "
-                   "point, or module:NAME, a controller of your own (docs/own-controller.md)")
+                   "point, module:NAME, a controller of your own (docs/own-controller.md), or a "
+                   "controller file FILE.toml (sfrj tune); repeatable: --controller module:NAME "
+                   "--controller FILE.toml loads the file's own base first")
     r.add_argument("--chunk", type=_chunk, default=None,
                    help="cases per chunk, or 'auto' (from available memory; the default)")
     r.add_argument("--equilibrium", choices=("table", "cantera"), default=None)

@@ -77,7 +77,10 @@ def register(sub) -> None:
                    help="levels at most (default 8: down to ~1e-8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--controller", choices=ControllerChoices(), default=None, metavar="NAME",
-                   help="controller preset (%(choices)s), an entry point or module:NAME")
+                   action="append",
+                   help="controller preset (%(choices)s), an entry point, module:NAME or a "
+                        "controller file FILE.toml; repeatable: --controller module:NAME "
+                        "--controller FILE.toml loads the file's own base first")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field (as in campaign run)")
     p.add_argument("--count-infeasible", action="store_true",

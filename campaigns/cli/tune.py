@@ -27,12 +27,15 @@ def _bounds(items) -> dict:
 
 
 def _tune(args) -> int:
+    from pathlib import Path
+
     from ..core.errors import BadInput, counted
     from ..specs.spec import load as load_spec
     from ..specs.spec import parse_set
-    from ..studies.tuner import tune
+    from ..studies.tuner import check_out, tune
     from ._output import emit_json
 
+    check_out(Path(args.out), args.overwrite)  # before the controller's check and any work
     overrides = dict(parse_set(item) for item in args.set or [])
     from .campaign import load_controller_flag
 
@@ -56,7 +59,7 @@ def _tune(args) -> int:
              methods=tuple(_list(args.method) or ()), iterations=args.iterations,
              holdout_seed=args.holdout_seed, holdout_cases=args.holdout_cases,
              lr=0.05 if args.lr is None else args.lr,
-             clip=args.clip, out=args.out, budget_s=args.budget_s,
+             clip=args.clip, out=args.out, budget_s=args.budget_s, overwrite=args.overwrite,
              progress=None if args.json else (lambda m: print(m, flush=True)))
     if args.json:
         emit_json({**s, "out": str(args.out)})
@@ -96,10 +99,16 @@ def register(sub) -> None:
     p.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file: its "
                    "cases and seed are the training draws")
     p.add_argument("--controller", choices=ControllerChoices(), required=True, metavar="NAME",
+                   action="append",
                    help="controller preset (%(choices)s), an entry point, module:NAME or a "
-                        "controller file FILE.toml")
+                        "controller file FILE.toml; repeatable: --controller module:NAME "
+                        "--controller FILE.toml loads the file's own base first")
     p.add_argument("--out", required=True, metavar="DIR",
-                   help="results folder: METHOD.toml, history.parquet, summary.json, tune.png")
+                   help="results folder: METHOD.toml, history.parquet, summary.json, tune.png; "
+                        "a new or empty one, unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="tune into an --out that holds files: sfrj tune's files of an earlier "
+                        "run there are replaced (removed first, so none stays stale)")
     p.add_argument("--params", default=None, metavar="A,B",
                    help="the parameters to tune (default: the controller's tunable config "
                         "fields; docs/tuning.md §2)")

@@ -69,6 +69,9 @@ TERMS = ("iae", "band", "limit", "tail")
 TAIL_SHARE = 0.1
 DEFAULT_OBJECTIVE = {"iae": 1.0}
 METHODS = ("gradient", "cmaes", "tpe")
+#: the files :func:`tune` writes into ``out`` (and, with ``overwrite``, replaces: all of them, so
+#: that no file of an earlier run, e.g. another method's controller file, stays beside them)
+OUTPUTS = (*(f"{m}.toml" for m in METHODS), "history.parquet", "summary.json", "tune.png")
 #: the gradient method's per-case clipping: each case's gradient at most this many times the
 #: median case's (forward mode; docs/tuning.md §5)
 CLIP = 10.0
@@ -585,7 +588,7 @@ def run_tpe(prob: Problem, iterations: int, seed: int = 0, budget_s: float | Non
 def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=None,
          methods=("gradient",), iterations: int = 50, holdout_seed: int | None = None,
          holdout_cases: int | None = None, lr: float = 0.05, clip: float | None = None, out=None,
-         progress=None, budget_s: float | None = None) -> dict:
+         progress=None, budget_s: float | None = None, overwrite: bool = True) -> dict:
     """Tune ``controller`` over the draws of the resolved ``spec`` (module docstring).
 
     Parameters
@@ -609,6 +612,10 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
         ``summary.json``, ``tune.png`` (written atomically)
     budget_s : each method's wall-time budget [s] (None: ``iterations`` alone); a method
         stops at whichever comes first, so methods compare at equal wall time
+    overwrite : with False, refuse (BadInput ``--out``, before any work) an ``out`` that exists
+        and is not empty (``sfrj tune`` without ``--overwrite``); either way :data:`OUTPUTS`
+        already there are removed when the new files are written, so none of an earlier run
+        stays beside them
 
     Returns
     -------
@@ -627,6 +634,8 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
         raise BadInput("--iterations", iterations, "an integer >= 1")
     if budget_s is not None and not (math.isfinite(budget_s) and budget_s > 0):
         raise BadInput("--budget-s", budget_s, "a number of seconds > 0")
+    if out is not None:
+        check_out(Path(out), overwrite)
     held = dict(spec, seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
                 cases=int(holdout_cases or spec["cases"]))
     if held["seed"] == spec["seed"]:
@@ -727,10 +736,26 @@ def _truth(spec, controller, values, plist) -> dict:
     return r
 
 
+def check_out(out: Path, overwrite: bool) -> None:
+    """Refuse (BadInput ``--out``) an ``out`` that is a file, or, without ``overwrite``, a
+    folder that holds anything (an earlier run's files, or others)."""
+    if out.exists() and not out.is_dir():
+        raise BadInput("--out", str(out), "a folder (this is a file)")
+    if overwrite or not out.exists():
+        return
+    held = sorted(p.name for p in out.iterdir())
+    if held:
+        shown = ", ".join(held[:4]) + (", ..." if len(held) > 4 else "")
+        raise BadInput("--out", str(out), f"a new or empty folder, or --overwrite to replace "
+                       f"sfrj tune's files there (it holds {shown})")
+
+
 def _write(out: Path, summary: dict, rows: list, spec: dict, controller: str, plist) -> None:
     import pandas as pd
 
     out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUTS:  # an earlier run's files (another method's controller file, say)
+        (out / name).unlink(missing_ok=True)
     for method, res in summary["methods"].items():
         prov = {"spec": spec["name"], "spec_hash": summary["spec_hash"],
                 "training_seed": summary["training"]["seed"],
