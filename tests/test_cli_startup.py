@@ -34,7 +34,8 @@ def _modules_after(argv: list[str]) -> tuple[set[str], str]:
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["campaign", "list"],
-                                  ["campaign", "list", "--json"], ["campaign", "--help"]])
+                                  ["campaign", "list", "--json"], ["campaign", "--help"],
+                                  ["--version"]])
 def test_start_up_imports_nothing_heavy(argv):
     mods, out = _modules_after(argv)
     assert not mods & HEAVY, f"sfrj {' '.join(argv)} imported {sorted(mods & HEAVY)}"

@@ -180,22 +180,47 @@ def test_the_file_runs_as_a_controller_with_the_held_out_numbers(env, tuned, tmp
 
 
 def test_a_user_controller_tunes_without_touching_the_package(env, tmp_path):
+    """MRAC tuned by CMA-ES; its tuned file runs through ``campaign run`` with the module named
+    first (issue 36 item 5: the file's base is the user's own controller, which the file itself
+    never imports); an --out holding an earlier run's files is refused without --overwrite,
+    and with it none of them stays (issue 36 item 6)."""
     out = tmp_path / "mrac"
+    out.mkdir()
+    (out / "gradient.toml").write_text("# an earlier run's file\n")
     import os
 
+    e = {k: v for k, v in env.items() if k != "SFRJ_CONTROLLERS"}
+    small = ["--cases", "4", "--set", "steps=60", "--set", "convergence.window=10"]
+    tune_args = ["tune", "mc-alpha-eta", "--controller", "examples.mrac:MRAC", "--params",
+                 "gamma", "--method", "cmaes", "--iterations", "3", *small, "--out", str(out),
+                 "--json"]
     old = os.getcwd()
     os.chdir(ROOT)  # examples.mrac is importable from the repository root
     try:
-        p = sfrj({k: v for k, v in env.items() if k != "SFRJ_CONTROLLERS"}, "tune",
-                 "mc-alpha-eta", "--controller", "examples.mrac:MRAC", "--params", "gamma",
-                 "--method", "cmaes", "--iterations", "3", "--cases", "4", "--set", "steps=60",
-                 "--set", "convergence.window=10", "--out", str(out), "--json")
+        p = sfrj(e, *tune_args, rc=2)
+        line = p.stderr.strip()
+        assert "\n" not in line and "--out" in line and "--overwrite" in line, p.stderr
+        p = sfrj(e, *tune_args, "--overwrite")
+        tuned = out / "cmaes.toml"
+        assert sorted(f.name for f in out.iterdir()) == ["cmaes.toml", "history.parquet",
+                                                        "summary.json", "tune.png"]
+        run = ["campaign", "run", "mc-alpha-eta", *small, "--no-progress", "--json"]
+        q = sfrj(e, *run, "--controller", str(tuned), "--out", str(tmp_path / "r0"), rc=2)
+        assert f"--controller examples.mrac:MRAC before --controller {tuned}" in q.stderr
+        s = last_json(p.stdout)
+        q = sfrj(e, *run, "--controller", "examples.mrac:MRAC", "--controller", str(tuned),
+                 "--seed", str(s["holdout"]["seed"]), "--out", str(tmp_path / "r1"))
     finally:
         os.chdir(old)
-    s = last_json(p.stdout)
     assert s["controller"] == "examples.mrac:MRAC"
     assert set(s["methods"]["cmaes"]["values"]) == {"gamma"}
     assert 1.0 <= s["methods"]["cmaes"]["values"]["gamma"] <= 200.0
+    # the tuned file's campaign on the held-out draws: the tune's held-out truth
+    got = last_json(q.stdout)
+    assert json.loads((tmp_path / "r1" / "manifest.json").read_text())["spec"]["controller"] \
+        == str(tuned)
+    held = s["methods"]["cmaes"]["holdout"]
+    assert (got["cases"], got["converged"]) == (held["cases"], held["converged"])
 
 
 def _file(tmp_path, text) -> Path:

@@ -112,7 +112,7 @@ def test_a_spec_never_imports_code(env, mrac_run, tmp_path):
     # resuming a campaign that names one: only with the user naming it again
     out, _ = mrac_run
     p = run(env, tmp_path, "campaign", "resume", str(out), "--no-progress", rc=2)
-    assert "examples.mrac:MRAC" in one_line(p)
+    assert "pass --controller examples.mrac:MRAC" in one_line(p)  # the flag that loads it
     run(env, ROOT, "campaign", "resume", str(out), "--controller", "examples.mrac:MRAC",
         "--no-progress")
     # named on the command line, the user's choice: imported
