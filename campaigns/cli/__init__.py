@@ -138,8 +138,8 @@ def main(argv=None) -> int:
         sys.stderr.write(f"sfrj: error: {' '.join(str(exc).split())}\n")
         return rc
     finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
+        if main_thread:  # None: a handler not set from Python (the default, then)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
 
 
 __all__ = ["Terminated", "build_parser", "emit_json", "interrupted_message", "main"]
