@@ -14,6 +14,7 @@ from pathlib import Path
 from . import specs as specmod
 from .core import BadInput
 from .execution import run_spec
+from .model.controllers import unloaded_module
 from .results import Campaign, Store, StoreError, load
 
 
@@ -67,6 +68,17 @@ def run(name_or_spec, out=None, *, backend: str = "local", jobs: int | None = No
     return load(out)
 
 
+def results_dir(out) -> Path:
+    """``out`` as a results directory to read: refused (StoreError, exit 2) where it is a file,
+    naming the path and what is expected (the OS would say only "Not a directory")."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StoreError(out, "is a file, not a directory: expected a campaign results "
+                         "directory (with manifest.json), as `sfrj campaign run --out DIR` "
+                         "makes")
+    return out
+
+
 def resume(out, *, backend: str = "local", jobs: int | None = None,
            scheduler: str | None = None, progress: bool = True) -> Campaign:
     """Finish an interrupted campaign: run only its missing chunks.
@@ -74,11 +86,17 @@ def resume(out, *, backend: str = "local", jobs: int | None = None,
     Refuses (StoreError) when the stored spec no longer resolves to the same spec (its hash) or
     the equilibrium table changed.
     """
-    store = Store(out)
+    store = Store(results_dir(out))
     manifest = store.read_manifest()
     stored = manifest.get("spec")
     if not isinstance(stored, dict):
         raise StoreError(store.manifest_path, "holds no spec")
+    ref = unloaded_module(stored.get("controller"))
+    if ref is not None:  # a controller of the user's own: resume imports only what it is given
+        raise StoreError(store.root, f"its controller needs {ref}, a module:NAME of your own "
+                         "that resume never imports unasked", f"pass --controller {ref} to "
+                         f"sfrj campaign resume (Python: campaigns.model.controllers.load("
+                         f"{ref!r}) first)")
     try:
         spec = specmod.resolve(stored)
     except BadInput as exc:
@@ -92,4 +110,4 @@ def resume(out, *, backend: str = "local", jobs: int | None = None,
     return load(out)
 
 
-__all__ = ["Campaign", "load", "resolve", "resume", "run"]
+__all__ = ["Campaign", "load", "resolve", "results_dir", "resume", "run"]

@@ -55,9 +55,25 @@ def load_controller_flag(value, overrides: dict | None = None):
     here (campaigns.model.controllers.load); a controller file (``FILE.toml``, docs/tuning.md §4) is
     read and registered under its absolute path, its ``[params]`` set as the spec's
     ``params.NAME`` in ``overrides`` (a ``--set`` of the same parameter is refused); a preset
-    or entry point is looked up. Returns the name to run (None passes)."""
+    or entry point is looked up. Returns the name to run (None passes).
+
+    A list (the flag given several times, ``action="append"``): every entry before the last is
+    a ``module:NAME``, loaded first, so that a controller file whose base is one of the user's
+    own controllers runs (``--controller myint:INT --controller res/t/cmaes.toml``; the user
+    named the module, the file still imports nothing: docs/own-controller.md §2); the last is
+    the controller to run."""
     if value is None:
         return None
+    if isinstance(value, list):
+        from ..core.errors import BadInput
+
+        *first, value = value
+        for ref in first:
+            if ":" not in ref or ref.endswith(".toml"):
+                raise BadInput("--controller", ref, "module:NAME where --controller is given "
+                               "more than once (every one but the last is a controller of your "
+                               "own to load, e.g. the base of the controller file given last)")
+            load_controller_flag(ref)
     from ..model.controllers import load, require
 
     if value.endswith(".toml"):
@@ -185,9 +201,32 @@ def _run(args) -> int:
         flag = f"--{key}" if key in _FLAGS else f"--set {key}"
         raise BadInput(flag, overrides[key], f"absent: the spec's grid sets {key} in every cell")
     out = Path(args.out) if args.out else Path("results") / spec["name"]
+    args.out_dir = out  # for the message of an interrupt (_interrupted)
     run_spec(spec, out, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
              progress=not args.no_progress)
     return _finish(args, load(out), out)
+
+
+def _interrupted(args) -> str:
+    """What an interrupted ``campaign run`` or ``resume`` did and how to go on: the chunks now
+    in the results directory, read back from it (every chunk is written atomically)."""
+    out = getattr(args, "out_dir", None)
+    if out is None:
+        return "interrupted before the campaign started: nothing written"
+    from ..core.errors import counted
+    from ..results.store import Store
+    from ..specs.spec import n_chunks
+
+    store = Store(out)
+    if not store.exists():
+        return f"interrupted before the campaign started: nothing written to {out}"
+    spec = store.read_manifest()["spec"]
+    done, _ = store.scan(spec)
+    total = n_chunks(spec)
+    if len(done) == total:
+        return f"interrupted after all {counted(total, 'chunk')} were written: {out} is complete"
+    return (f"interrupted after {len(done)} of {total} chunks; resume with sfrj campaign "
+            f"resume {out}")
 
 
 def _resume(args) -> int:
@@ -197,6 +236,7 @@ def _resume(args) -> int:
 
     for ref in args.controller or []:  # the user controllers the campaign names, loaded here
         load_controller_flag(ref)
+    args.out_dir = args.dir
     c = resume(args.dir, backend=_backend(args), jobs=args.jobs, scheduler=args.scheduler,
                progress=not args.no_progress)
     if c.manifest.get("runs") and c.manifest["runs"][-1].get("chunks_missing") == 0:
@@ -209,11 +249,12 @@ def _resume(args) -> int:
 def _status(args) -> int:
     """``campaign status DIR``: chunks and cases present, complete or not, and why it stopped
     (adaptive stopping); reads the directory, writes nothing."""
-    from ..api import load
+    from ..api import load, results_dir
+    from ..core.errors import counted
     from ..specs.spec import chunk_case_ids, n_chunks
     from ._output import emit_json
 
-    c = load(args.dir)
+    c = load(results_dir(args.dir))
     n = sum(len(chunk_case_ids(c.spec, i)) for i in c.chunks)
     s = {"campaign": c.name, "complete": c.complete, "chunks_done": len(c.chunks),
          "n_chunks": n_chunks(c.spec), "cases": n, "cases_planned": c.spec["cases"],
@@ -222,7 +263,7 @@ def _status(args) -> int:
         emit_json(s)
         return 0
     print(f"campaign {s['campaign']}: {'complete' if s['complete'] else 'INCOMPLETE'}, "
-          f"{s['chunks_done']}/{s['n_chunks']} chunks, {n} of {s['cases_planned']} cases")
+          f"{s['chunks_done']}/{s['n_chunks']} chunks, {n} of {counted(s['cases_planned'], 'case')}")
     if s["stopped"]:
         from ..results.stopping import describe
 
@@ -232,34 +273,18 @@ def _status(args) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    from ..core.errors import BadInput
-
-    try:
-        v = int(text)
-    except ValueError:
-        raise BadInput("--jobs", text, "an integer >= 1") from None
-    if v < 1:
-        raise BadInput("--jobs", text, "an integer >= 1")
-    return v
-
-
-def _min_rate(text: str) -> float:
-    from ..core.errors import check_range
-
-    return check_range("--min-rate", text, 0.0, 1.0)
-
-
 def _exec_options(p) -> None:
+    from ._output import number_in
+
     p.add_argument("--backend", choices=_Choices("campaigns.execution.runner", "BACKENDS"), default=None,
                    metavar="{local,joblib,dask}",
                    help="local (in-process; default), joblib (processes) or dask")
     p.add_argument("--scheduler", default=None, metavar="ADDR",
                    help="dask scheduler address (default: a LocalCluster on 127.0.0.1)")
-    p.add_argument("--jobs", type=_positive_int, default=None,
+    p.add_argument("--jobs", type=number_in(1, None, integer=True), default=None,
                    help="worker processes for joblib / the dask LocalCluster")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
-    p.add_argument("--min-rate", type=_min_rate, default=None,
+    p.add_argument("--min-rate", type=number_in(0.0, 1.0), default=None,
                    help="exit 1 when the convergence rate is below this (0..1)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
@@ -286,9 +311,11 @@ def register(sub) -> None:
                    help="results directory (default results/NAME); continued if it exists")
     r.add_argument("--cases", type=int, default=None, help="number of cases")
     r.add_argument("--seed", type=int, default=None, help="campaign seed")
-    r.add_argument("--controller", choices=ControllerChoices(), default=None,
+    r.add_argument("--controller", choices=ControllerChoices(), default=None, action="append",
                    metavar="NAME", help="controller preset (%(choices)s), an installed entry "
-                   "point, or module:NAME, a controller of your own (docs/own-controller.md)")
+                   "point, module:NAME, a controller of your own (docs/own-controller.md), or a "
+                   "controller file FILE.toml (sfrj tune); repeatable: --controller module:NAME "
+                   "--controller FILE.toml loads the file's own base first")
     r.add_argument("--chunk", type=_chunk, default=None,
                    help="cases per chunk, or 'auto' (from available memory; the default)")
     r.add_argument("--equilibrium", choices=("table", "cantera"), default=None)
@@ -302,7 +329,7 @@ def register(sub) -> None:
                         "(e.g. --set steps=60 --set params.altitude_m=25000 "
                         "--set convergence.window=20)")
     _exec_options(r)
-    r.set_defaults(func=_run)
+    r.set_defaults(func=_run, interrupted=_interrupted)
 
     st = cs.add_parser("status", help="chunks and cases present, complete or not, why stopped")
     st.add_argument("dir", metavar="DIR")
@@ -315,4 +342,4 @@ def register(sub) -> None:
                     help="a user controller the campaign names (repeatable): resume imports "
                          "only code named here, never code a manifest names")
     _exec_options(rs)
-    rs.set_defaults(func=_resume)
+    rs.set_defaults(func=_resume, interrupted=_interrupted)
