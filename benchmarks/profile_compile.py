@@ -269,7 +269,7 @@ def _kernel(args) -> None:
     from campaigns.execution import engine
     from campaigns.model.plant_inputs import equilibrium_model
     from campaigns.sampling.cases import sample_cases
-    from campaigns.sampling.laws import engine_columns
+    from campaigns.specs import engine_columns
     from sfrj import loop
 
     eq = equilibrium_model("table")

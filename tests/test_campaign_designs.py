@@ -16,8 +16,8 @@ from campaigns.core.errors import BadInput
 from campaigns.results.analysis import summarize
 from campaigns.sampling import designs as D
 from campaigns.sampling.cases import check_draws, draw_param, sample_cases
-from campaigns.sampling.laws import frozen
 from campaigns.specs import designs as specs_designs
+from campaigns.specs import frozen
 from campaigns.specs.fields import random_params, saltelli_problem
 
 #: three laws, one of each kind with a non-trivial ppf (all inside their physical ranges)

@@ -44,7 +44,7 @@ def test_effect_builtins_resolve_with_their_magnitudes():
         assert S.resolve(spec) == spec
         active = S.active_effect_params(spec)
         assert active and set(active) <= set(spec["params"]), name
-        json.dumps(spec)
+        json.dumps(spec.as_dict())
     assert S.load("actuator-lag")["params"]["k_e"] == {"dist": "uniform", "lo": 0.5, "hi": 1.5}
     assert S.active_effect_params(S.load("climb-23-36")) == ["altitude_end_m", "mach_end"]
     assert S.active_effect_params(S.load("faults"))[-3:] == ["fault_step", "fault_ke",
@@ -97,10 +97,10 @@ def test_effect_magnitudes_are_drawn_per_case_and_recorded():
         assert 0.5 <= a["k_e"].min() and a["k_e"].max() <= 1.5
         np.testing.assert_array_equal(a[col].to_numpy()[4:], b[col].to_numpy())  # (seed, id)
     assert a["k_e"].nunique() == 6
-    assert tuple(sampling.engine_columns(spec))[-3:] == ("tau_a_s", "rate_mm_s", "k_e")
+    assert tuple(spec.engine_columns)[-3:] == ("tau_a_s", "rate_mm_s", "k_e")
     # a spec without effects samples exactly the old columns
     plain = sampling.sample_cases(S.load("mc-alpha-eta", {"cases": 3}), range(3))
-    assert tuple(plain.columns) == sampling.ENGINE_COLUMNS
+    assert tuple(plain.columns) == S.ENGINE_COLUMNS
 
 
 def test_ramp_profiles_and_fraction_commands(table):

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from campaigns import specs as S
 from campaigns.core.errors import BadInput
 from campaigns.sampling.cases import check_draws, draw_param, sample_cases
-from campaigns.sampling.laws import ENGINE_COLUMNS
+from campaigns.specs import ENGINE_COLUMNS
 
 
 def _fake_reachable(alt, *, mach, equilibrium):
@@ -156,8 +156,9 @@ def test_margin_modes():
 def test_direct_draws_are_scipys(dist):
     """The direct normal/uniform draw (campaigns.sampling.laws.direct_draw) is bit for bit scipy's frozen
     ``rvs`` on the same generator."""
-    from campaigns.sampling.laws import case_rng, frozen
+    from campaigns.sampling.laws import case_rng
     from campaigns.sampling.laws import direct_draw as _direct
+    from campaigns.specs import frozen
 
     law, direct = frozen(dist), _direct(dist)
     for c in range(0, 3000, 7):

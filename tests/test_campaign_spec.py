@@ -18,7 +18,7 @@ def test_builtins_resolve_and_are_idempotent():
         s = S.load(name)
         assert s["name"] == name
         assert S.resolve(s) == s                      # a stored spec re-resolves to itself
-        json.dumps(s)                                 # JSON-serializable
+        json.dumps(s.as_dict())                       # JSON-serializable (the plain dict)
         assert sum(s["commands"]["segment_steps"]) == s["steps"]
 
 

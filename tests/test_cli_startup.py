@@ -77,7 +77,7 @@ def test_list_rows_are_the_resolved_specs():
         s = S.load(r["name"])
         assert r == {"name": r["name"], "cases": s["cases"], "steps": s["steps"],
                      "description": s["description"]}
-    assert all(S.DEFAULTS[k] == v for k, v in _LIST_DEFAULTS.items())
+    assert all(S.ResolvedSpec.model_fields[k].default == v for k, v in _LIST_DEFAULTS.items())
 
 
 def test_lazy_choices_are_the_modules_names():

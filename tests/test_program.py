@@ -24,7 +24,7 @@ from campaigns.execution import engine, grid
 from campaigns.model import jaxcache
 from campaigns.model.plant_inputs import equilibrium_model
 from campaigns.sampling.cases import sample_cases
-from campaigns.sampling.laws import engine_columns
+from campaigns.specs import engine_columns
 from sfrj import loop
 from sfrj.control import PRESETS
 

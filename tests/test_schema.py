@@ -50,9 +50,8 @@ def test_both_accept_every_builtin_and_study_spec():
     for name, raw in _raws():
         errors = [e.message for e in VALIDATOR.iter_errors(raw)]
         assert not errors, (name, errors[:3])
-        schema.validate_raw(raw)
         if not (name.endswith("family") and "wrong-model" in name):  # not run (§4.3)
-            S.resolve(copy.deepcopy(raw))
+            S.resolve(copy.deepcopy(raw))  # the models' validation (campaigns.specs.model)
 
 
 def _base() -> dict:

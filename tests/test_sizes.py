@@ -84,7 +84,7 @@ def test_draw_check_streams_the_case_ids(monkeypatch):
     spec = S.load("mc-alpha-eta", {"cases": 40, "params.eta_c.std": 0.2})
     with pytest.raises(BadInput) as whole:
         sampling.draw_param(spec, "eta_c", range(40))
-    monkeypatch.setattr(sampling, "CHECK_BLOCK", 7)
+    monkeypatch.setattr(sampling.cases, "CHECK_BLOCK", 7)
     seen = []
     real = sampling.draw_param
 
@@ -93,7 +93,7 @@ def test_draw_check_streams_the_case_ids(monkeypatch):
         seen.append(len(ids))
         return real(spec_, name, ids)
 
-    monkeypatch.setattr(sampling, "draw_param", spy)
+    monkeypatch.setattr(sampling.cases, "draw_param", spy)  # where check_draws looks
     with pytest.raises(BadInput) as blocks:
         sampling.check_draws(spec)
     assert str(blocks.value) == str(whole.value)

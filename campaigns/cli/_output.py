@@ -24,6 +24,8 @@ def _default(x):
         return x.item()
     if isinstance(x, np.ndarray):
         return x.tolist()
+    if hasattr(x, "as_dict"):  # a resolved spec or one of its tables (campaigns.specs.model)
+        return x.as_dict()
     raise TypeError(type(x))
 
 

@@ -6,7 +6,7 @@ import math
 import tomllib
 from importlib import resources
 
-#: what ``campaign list`` reports of a spec, and its defaults (campaigns.specs.fields.DEFAULTS; the test
+#: what ``campaign list`` reports of a spec, and its defaults (campaigns.specs.ResolvedSpec's; the test
 #: tests/test_cli_startup.py checks the rows against the resolved specs)
 _LIST_DEFAULTS = {"cases": 1, "steps": 1000, "description": ""}
 
@@ -102,7 +102,7 @@ def _builtin_rows() -> list[dict]:
     for name in sorted(files):                      # campaigns.specs.spec.builtin_names()
         raw = tomllib.loads(files[name].read_text())
         if "sweep" in raw and "cases" not in raw:
-            from ..specs.spec import load
+            from ..specs import load
 
             s = load(name)
         elif "grid" in raw:  # cells x draws, counted from the file (no import of the model)
@@ -165,8 +165,8 @@ def _run(args) -> int:
 
     from ..api import load
     from ..execution.runner import run_spec
-    from ..specs.spec import load as load_spec
-    from ..specs.spec import parse_set
+    from ..specs import load as load_spec
+    from ..specs import parse_set
 
     overrides = dict(parse_set(item) for item in args.set or [])
     controller = load_controller_flag(args.controller, overrides)
@@ -178,7 +178,7 @@ def _run(args) -> int:
         overrides["table"] = str(Path(args.table).expanduser().resolve())
     spec = load_spec(args.spec, overrides)
     from ..core.errors import BadInput
-    from ..specs.spec import overridden_by_grid
+    from ..specs import overridden_by_grid
 
     key = overridden_by_grid(spec, overrides)
     if key is not None:  # an axis sets it in every cell: the override would do nothing
@@ -210,7 +210,7 @@ def _status(args) -> int:
     """``campaign status DIR``: chunks and cases present, complete or not, and why it stopped
     (adaptive stopping); reads the directory, writes nothing."""
     from ..api import load
-    from ..specs.spec import chunk_case_ids, n_chunks
+    from ..specs import chunk_case_ids, n_chunks
     from ._output import emit_json
 
     c = load(args.dir)

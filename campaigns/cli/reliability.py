@@ -8,7 +8,7 @@ import sys
 
 
 def _reliability(args) -> int:
-    from ..specs.spec import parse_set
+    from ..specs import parse_set
     from ..studies.reliability import check_options, run_reliability
     from ._output import emit_json
 

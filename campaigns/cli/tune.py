@@ -28,8 +28,8 @@ def _bounds(items) -> dict:
 
 def _tune(args) -> int:
     from ..core.errors import BadInput
-    from ..specs.spec import load as load_spec
-    from ..specs.spec import parse_set
+    from ..specs import load as load_spec
+    from ..specs import parse_set
     from ..studies.tuner import tune
     from ._output import emit_json
 

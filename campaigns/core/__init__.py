@@ -13,6 +13,7 @@ from .atomic import (
     atomic_write_json,
     atomic_write_parquet,
     atomic_write_text,
+    json_default,
 )
 from .errors import (
     BadInput,
@@ -62,6 +63,7 @@ __all__ = [
     "free_bytes",
     "in_range",
     "interval",
+    "json_default",
     "memory",
     "output_bytes",
 ]

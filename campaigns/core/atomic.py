@@ -82,9 +82,18 @@ def atomic_write_text(path, text: str, *, parents: bool = False) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+def json_default(obj):
+    """``json.dumps``'s ``default`` for the package's typed values: anything with ``as_dict``
+    (a resolved spec and its tables, campaigns.specs.model) as that plain dict."""
+    if hasattr(obj, "as_dict"):
+        return obj.as_dict()
+    raise TypeError(f"Object of type {type(obj).__name__} is not JSON serializable")
+
+
 def atomic_write_json(path, obj) -> None:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False, default=json_default)
+                              + "\n").encode())
 
 
 def atomic_write_parquet(path, df) -> None:

@@ -27,8 +27,8 @@ from .. import specs as specmod
 from ..model import jaxcache
 from ..model.plant_inputs import equilibrium_model
 from ..sampling.cases import sample_cases
-from ..sampling.laws import ENGINE_COLUMNS
-from ..specs.spec import preset_config
+from ..specs import ENGINE_COLUMNS
+from ..specs.model import preset_config
 
 jaxcache.enable()  # the persistent compilation cache, before the loop first compiles
 

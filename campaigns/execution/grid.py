@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from .. import specs as specmod
-from ..sampling.laws import engine_columns
+from ..specs import engine_columns
 from .pipeline import case_table, run_table
 
 #: resolved-spec keys that do not change the compiled batch (they are per-case columns, or

@@ -23,7 +23,7 @@ import pandas as pd
 
 from ..results.analysis import analyze_chunk
 from ..sampling.cases import sample_cases
-from ..sampling.laws import engine_columns
+from ..specs import engine_columns
 from . import engine
 
 

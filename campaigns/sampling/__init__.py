@@ -26,13 +26,10 @@ from .designs import (
     unit_design,
 )
 from .laws import (
-    ENGINE_COLUMNS,
     STREAMS,
     case_rng,
     constant_value,
     direct_draw,
-    engine_columns,
-    frozen,
 )
 from .standard import (
     StandardSpace,
@@ -47,7 +44,6 @@ from .standard import (
 __all__ = [
     "CHECK_BLOCK",
     "DESIGN_STREAM",
-    "ENGINE_COLUMNS",
     "REPLICATE_COLUMN",
     "SALTELLI_STREAM",
     "STREAMS",
@@ -64,11 +60,9 @@ __all__ = [
     "designs",
     "direct_draw",
     "draw_param",
-    "engine_columns",
     "explicit_table",
     "from_normal",
     "from_unit",
-    "frozen",
     "laws",
     "quantile",
     "reachable_commands",

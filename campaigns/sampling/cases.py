@@ -24,10 +24,17 @@ import numpy as np
 import pandas as pd
 
 from ..core import BadInput, in_range, interval
-from ..specs import EFFECT_PARAMS, PARAMS, active_effect_params, sweep_points
+from ..specs import (
+    EFFECT_PARAMS,
+    ENGINE_COLUMNS,
+    PARAMS,
+    active_effect_params,
+    frozen,
+    sweep_points,
+)
 from ..specs.designs import SPEC_KEYS
 from .designs import REPLICATE_COLUMN, design_values, replicate_of
-from .laws import ENGINE_COLUMNS, STREAMS, case_rng, constant_value, direct_draw, frozen
+from .laws import STREAMS, case_rng, constant_value, direct_draw
 
 
 def _stream_draws(spec: dict, name: str, dist: dict, case_ids: np.ndarray) -> np.ndarray | None:

@@ -46,9 +46,9 @@ import math
 import numpy as np
 
 from ..core import BadInput
-from ..specs import canonical_json, random_params, saltelli_problem
+from ..specs import canonical_json, frozen, random_params, saltelli_problem
 from ..specs.designs import QMC, read_design, replicate_sizes, sampling_of
-from .laws import STREAMS, case_rng, frozen
+from .laws import STREAMS, case_rng
 from .standard import cholesky, correlate, from_normal, from_unit
 
 #: SeedSequence stream of the QMC scramblings: replicate r from ``[seed, r, DESIGN_STREAM]``

@@ -1,14 +1,12 @@
 """A campaign's random laws and streams: every sampled quantity of case ``i`` draws from its own
 generator ``default_rng(SeedSequence([seed, i, stream]))``, with a fixed stream number per
-quantity (:data:`STREAMS`); each resolved law as a frozen ``scipy.stats`` distribution
-(:func:`frozen`).
+quantity (:data:`STREAMS`) (each resolved law as a frozen ``scipy.stats`` distribution is
+:func:`campaigns.specs.frozen`).
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from ..specs import active_effect_params
 
 #: fixed stream number of every random quantity (never renumber: it would change old campaigns)
 STREAMS = {"alpha": 1, "eta_c": 2, "altitude_m": 3, "lam": 4, "R_theta": 5, "R_1": 6, "R_2": 7,
@@ -20,46 +18,9 @@ STREAMS = {"alpha": 1, "eta_c": 2, "altitude_m": 3, "lam": 4, "R_theta": 5, "R_1
            "fault_ke": 23, "fault_throat": 24, "model_alpha": 25, "model_eta_c": 26}
 
 
-#: the columns the engine's ``run_chunk`` reads, in order
-ENGINE_COLUMNS = ("case_id", "seed", "alpha", "eta_c", "altitude_m", "commands_N",
-                  "segment_steps", "controller", "lam", "R_theta", "R_1", "R_2", "sigma_v")
-
-
-def engine_columns(spec: dict) -> tuple[str, ...]:
-    """The columns ``run_chunk`` reads for ``spec``: :data:`ENGINE_COLUMNS` and the active
-    effect magnitudes (and the command fractions of the ``reachable-fraction`` rule)."""
-    extra = tuple(active_effect_params(spec))
-    if spec["commands"]["rule"] == "reachable-fraction":
-        extra += ("command_fractions",)
-    return ENGINE_COLUMNS + extra
-
-
 def case_rng(seed: int, case_id: int, stream: int) -> np.random.Generator:
     """The generator of one random quantity of one case (depends on its arguments only)."""
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(case_id), int(stream)]))
-
-
-def frozen(dist: dict):
-    """The resolved distribution ``dist`` as a frozen ``scipy.stats`` law, or None if constant."""
-    kind = dist["dist"]
-    if kind == "fixed":
-        return None
-    if kind in ("normal", "truncnorm") and dist["std"] == 0:
-        return None
-    if kind == "uniform" and dist["hi"] == dist["lo"]:
-        return None
-    from scipy import stats  # imported when used: ~0.5-1 s, and the common laws draw without it
-
-    if kind == "normal":
-        return stats.norm(loc=dist["mean"], scale=dist["std"])
-    if kind == "truncnorm":
-        m, s = dist["mean"], dist["std"]
-        return stats.truncnorm((dist["lo"] - m) / s, (dist["hi"] - m) / s, loc=m, scale=s)
-    if kind == "uniform":
-        if dist["hi"] == dist["lo"]:
-            return None
-        return stats.uniform(loc=dist["lo"], scale=dist["hi"] - dist["lo"])
-    raise ValueError(kind)
 
 
 def direct_draw(dist: dict):

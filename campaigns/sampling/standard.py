@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core import BadInput
-from ..specs import EFFECT_PARAMS, PARAMS, random_params
-from .laws import frozen
+from ..specs import EFFECT_PARAMS, PARAMS, frozen, random_params
 
 
 def cholesky(matrix) -> np.ndarray:

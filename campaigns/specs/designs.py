@@ -12,15 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import BadInput, in_range, interval
-from .fields import (
-    EFFECT_PARAMS,
-    PARAMS,
-    active_effect_params,
-    check_type,
-    check_unknown,
-    int_at_least,
-    random_params,
-)
+from .fields import EFFECT_PARAMS, PARAMS, active_effect_params, random_params
 
 SAMPLINGS = ("random", "sobol", "lhs", "saltelli")
 #: the randomized QMC designs (replicated scramblings)
@@ -113,9 +105,7 @@ def resolve_sampling(raw: dict, spec: dict) -> None:
                 raise BadInput(key, raw[key], 'only with sampling = "sobol" or "lhs"'
                                if key == "qmc_replicates" else 'only with sampling = "saltelli"')
         return
-    mode = check_type("sampling", raw["sampling"], str)
-    if mode not in SAMPLINGS:
-        raise BadInput("sampling", mode, "one of " + ", ".join(SAMPLINGS))
+    mode = raw["sampling"]  # a SAMPLINGS name (campaigns.specs.model checked it)
     spec["sampling"] = mode
     if mode == "random":
         for key in ("qmc_replicates", "saltelli"):
@@ -130,7 +120,7 @@ def resolve_sampling(raw: dict, spec: dict) -> None:
     if mode in QMC:
         if "saltelli" in raw:
             raise BadInput("saltelli", raw["saltelli"], 'only with sampling = "saltelli"')
-        r = int_at_least("qmc_replicates", raw.get("qmc_replicates", QMC_REPLICATES), 2)
+        r = int(raw.get("qmc_replicates", QMC_REPLICATES))
         if r > spec["cases"]:
             raise BadInput("qmc_replicates", r, f"an integer in [2, cases = {spec['cases']}]"
                            " (each replicate holds at least one case)")
@@ -164,8 +154,7 @@ def resolve_correlation(raw: dict, spec: dict) -> None:
     """``[correlation]`` (``params``, ``matrix``) into ``spec`` where given."""
     if "correlation" not in raw:
         return
-    corr = check_type("correlation", raw["correlation"], dict)
-    check_unknown("correlation.", corr, ("params", "matrix"))
+    corr = dict(raw["correlation"])  # its keys and types: campaigns.specs.model.Correlation
     if sampling_of(spec) == "saltelli":
         raise BadInput("correlation", "<table>", 'absent under sampling = "saltelli" (Sobol\' '
                        "indices of independent inputs)")
@@ -173,7 +162,7 @@ def resolve_correlation(raw: dict, spec: dict) -> None:
     allowed = "the random parameters: " + (", ".join(names) if names else "(none in this spec)")
     if "params" not in corr:
         raise BadInput("correlation.params", None, f"a list of at least 2 of {allowed}")
-    params = check_type("correlation.params", corr["params"], list)
+    params = list(corr["params"])
     if len(params) < 2:
         raise BadInput("correlation.params", params, f"a list of at least 2 of {allowed}")
     for i, p in enumerate(params):
@@ -187,11 +176,10 @@ def resolve_correlation(raw: dict, spec: dict) -> None:
     shape = f"a symmetric {k} x {k} correlation matrix (unit diagonal, positive definite)"
     if "matrix" not in corr:
         raise BadInput(field, None, shape)
-    rows = check_type(field, corr["matrix"], list)
+    rows = [list(r) for r in corr["matrix"]]
     if len(rows) != k or any(not isinstance(r, list) or len(r) != k for r in rows):
         raise BadInput(field, rows, shape + f" ({k} rows of {k} numbers)")
-    m = [[check_type(f"{field}[{i}][{j}]", x, float) for j, x in enumerate(r)]
-         for i, r in enumerate(rows)]
+    m = [[float(x) for x in r] for r in rows]
     for i in range(k):
         if m[i][i] != 1.0:
             raise BadInput(f"{field}[{i}][{i}]", m[i][i], "1 (a unit diagonal)")
@@ -216,7 +204,10 @@ def resolve_design(raw: dict, spec: dict) -> None:
     value = raw["design"]
     keys = ("path", "sha256", "columns")
     if isinstance(value, dict):
-        check_unknown("design.", value, keys)
+        extra = sorted(set(value) - set(keys))
+        if extra:
+            raise BadInput(f"design.{extra[0]}", value[extra[0]], "one of the keys "
+                           + ", ".join(keys))
         path = value.get("path")
     else:
         path = value

@@ -17,7 +17,6 @@ import math
 from sfrj.control import PRESETS
 from sfrj.physics.params import ALPHA_NOMINAL, ALTITUDE_NOMINAL_M, ETA_C_NOMINAL, MACH_0
 
-from ..core import BadInput, in_range, interval
 from ..model import plant_inputs
 
 #: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
@@ -97,11 +96,6 @@ SWITCH_TEXT = {"ramp": 'effects.trajectory = "ramp"',
 TRAJECTORIES = ("constant", "ramp", "table")
 
 
-EFFECT_KEYS = {"trajectory": str, "trajectory_table": list, "bounds": str, "knots": int,
-                "actuator": bool, "actuator_delay_steps": int, "fuel_lag": bool, "sensors": bool,
-                "sensor_delay_steps": list, "faults": list, "bounds_model": str}
-
-
 #: parameters the one-at-a-time sweep may vary (the DMAC hyperparameters)
 SWEEPABLE = ("lam", "R_theta", "R_1", "R_2", "sigma_v")
 
@@ -123,19 +117,6 @@ DISTS = ("normal", "truncnorm", "uniform", "fixed")
 RULES = ("fixed", "reachable-uniform", "reachable-fraction")
 
 
-TOP_KEYS = {
-    "format": int, "name": str, "description": str, "cases": int, "seed": int, "steps": int, "dt_s": float,
-    "mach": float, "controller": str, "equilibrium": str, "histories": str, "chunk": int,
-    "stop_at_burnout": bool, "convergence": dict, "params": dict, "commands": dict, "sweep": dict,
-    "effects": dict, "controller_options": dict, "grid": dict, "stopping": dict,
-    # study designs (campaigns.specs.designs, docs/studies.md §2-§3); `design` is a path or a table
-    "sampling": str, "qmc_replicates": int, "saltelli": dict, "correlation": dict,
-    "design": object,
-    # a user's equilibrium table (docs/contracts.md §4.4)
-    "table": str,
-}
-
-
 #: controller_options: the ControllerConfig fields a spec may override, and their allowed values
 #: (noise_variance, gain: DMAC; gain_scale: the PI kinds, a number > 0, docs/controller.md §12;
 #: input_lags, output_lags: dmac-incr, integers in [1, 4], docs/controller.md §13.4)
@@ -147,37 +128,6 @@ CONTROLLER_OPTIONS = {"noise_variance": (bool, None), "gain": (str, ("hewer", "s
 MARGIN_MODES = ("width", "relative")
 
 
-DIST_KEYS = {
-    "normal": ("mean", "std"),
-    "truncnorm": ("mean", "std", "lo", "hi"),
-    "uniform": ("lo", "hi"),
-    "fixed": ("value",),
-}
-
-
-COMMAND_KEYS = {
-    "fixed": {"rule": str, "values_N": list, "segment_steps": list},
-    "reachable-uniform": {"rule": str, "n_commands": int, "margin": float, "margin_mode": str,
-                          "segment_steps": list},
-    "reachable-fraction": {"rule": str, "fractions": list, "segment_steps": list},
-}
-
-
-DEFAULTS = {
-    "description": "",
-    "cases": 1,
-    "seed": 0,
-    "steps": 1000,
-    "dt_s": 0.05,
-    "mach": MACH_0,
-    "controller": "dmac",
-    "equilibrium": "table",
-    "histories": "all",
-    "chunk": "auto",
-    "stop_at_burnout": False,
-}
-
-
 SPEC_FORMAT = 1
 
 
@@ -186,56 +136,9 @@ def type_name(t) -> str:
             dict: "a table", list: "a list"}[t]
 
 
-def check_type(field: str, value, t):
-    """Return ``value`` coerced to type ``t`` (ints accepted for floats), else raise BadInput."""
-    if t is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise BadInput(field, value, type_name(t))
-        value = float(value)
-        if not math.isfinite(value):
-            raise BadInput(field, value, "a finite number")
-        return value
-    if t is int and (isinstance(value, bool) or not isinstance(value, int)):
-        raise BadInput(field, value, type_name(t))
-    if not isinstance(value, t):
-        raise BadInput(field, value, type_name(t))
-    return value
-
-
-def check_unknown(field_prefix: str, table: dict, allowed) -> None:
-    for key in table:
-        if key not in allowed:
-            name = f"{field_prefix}{key}"
-            raise BadInput(name, table[key], "one of the keys " + ", ".join(sorted(allowed)))
-
-
-def check_value(field: str, x: float, name: str) -> float:
-    _, lo, hi, lo_open, unit = PARAMS[name] if name in PARAMS else EFFECT_PARAMS[name][:5]
-    if not in_range(x, lo, hi, lo_open):
-        raise BadInput(field, x, interval(lo, hi, lo_open, unit))
-    return x
-
-
-def int_at_least(field: str, value, lo: int) -> int:
-    value = check_type(field, value, int)
-    if value < lo:
-        raise BadInput(field, value, f"an integer >= {lo}")
-    return value
-
-
 #: ``{"dist": "same_as", "param": P}``: the parameter takes P's value in every case (the default
 #: end of an altitude ramp is its start)
 SAME_AS = {"altitude_end_m": "altitude_m"}
-
-
-#: [stopping]: key -> (type, whether x is allowed, allowed range in words, default); a default
-#: None: absent unless given
-STOPPING_KEYS = {
-    "half_width": (float, lambda x: 0.0 < x <= 0.5, "(0, 0.5]", None),
-    "max_fail_rate": (float, lambda x: 0.0 < x < 1.0, "(0, 1)", None),
-    "min_cases": (int, lambda x: x >= 1, "an integer >= 1", 100),
-    "every": (int, lambda x: x >= 1, "an integer >= 1", 50),
-}
 
 
 def effect_needs(effects: dict | None) -> set[str]:
@@ -355,9 +258,16 @@ def sweep_points(spec: dict) -> list[tuple[str, float]]:
     return [(k, v) for k, vals in (spec.get("sweep") or {}).items() for v in vals]
 
 
-def canonical_json(spec: dict) -> str:
-    """The spec as canonical JSON (sorted keys, no spaces): what :func:`spec_hash` hashes."""
-    return json.dumps(spec, sort_keys=True, separators=(",", ":"))
+def canonical_json(spec) -> str:
+    """The spec as canonical JSON (sorted keys, no spaces): what :func:`spec_hash` hashes (a
+    resolved spec's nodes as their plain dicts)."""
+    return json.dumps(spec, sort_keys=True, separators=(",", ":"), default=_plain_node)
+
+
+def _plain_node(obj):
+    if hasattr(obj, "as_dict"):
+        return obj.as_dict()
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
 
 
 def spec_hash(spec: dict) -> str:
@@ -401,3 +311,63 @@ def saltelli_problem(spec: dict) -> dict:
     names = random_params(spec)
     return {"num_vars": len(names), "names": names, "bounds": [[0.0, 1.0]] * len(names)}
 
+
+#: the columns the engine's ``run_chunk`` reads, in order
+ENGINE_COLUMNS = ("case_id", "seed", "alpha", "eta_c", "altitude_m", "commands_N",
+                  "segment_steps", "controller", "lam", "R_theta", "R_1", "R_2", "sigma_v")
+
+
+def engine_columns(spec) -> tuple[str, ...]:
+    """The columns ``run_chunk`` reads for ``spec``: :data:`ENGINE_COLUMNS` and the active
+    effect magnitudes (and the command fractions of the ``reachable-fraction`` rule)."""
+    extra = tuple(active_effect_params(spec))
+    if spec["commands"]["rule"] == "reachable-fraction":
+        extra += ("command_fractions",)
+    return ENGINE_COLUMNS + extra
+
+
+def frozen(dist: dict):
+    """The resolved distribution ``dist`` as a frozen ``scipy.stats`` law, or None if constant."""
+    kind = dist["dist"]
+    if kind == "fixed":
+        return None
+    if kind in ("normal", "truncnorm") and dist["std"] == 0:
+        return None
+    if kind == "uniform" and dist["hi"] == dist["lo"]:
+        return None
+    from scipy import stats  # imported when used: ~0.5-1 s, and the common laws draw without it
+
+    if kind == "normal":
+        return stats.norm(loc=dist["mean"], scale=dist["std"])
+    if kind == "truncnorm":
+        m, s = dist["mean"], dist["std"]
+        return stats.truncnorm((dist["lo"] - m) / s, (dist["hi"] - m) / s, loc=m, scale=s)
+    if kind == "uniform":
+        if dist["hi"] == dist["lo"]:
+            return None
+        return stats.uniform(loc=dist["lo"], scale=dist["hi"] - dist["lo"])
+    raise ValueError(kind)
+
+
+
+def n_chunks(spec) -> int:
+    """Number of chunks of ``spec["chunk"]`` cases (a resolved spec, or a stored one's dict;
+    ``chunk`` must be fixed: campaigns.execution.runner.resolve_chunk)."""
+    if not isinstance(spec["chunk"], int):
+        raise ValueError("chunk = 'auto' must be fixed before chunks exist "
+                         "(campaigns.execution.runner.resolve_chunk)")
+    return -(-spec["cases"] // spec["chunk"])
+
+
+def chunk_case_ids(spec, index: int) -> range:
+    """Case ids of chunk ``index``."""
+    lo = index * spec["chunk"]
+    return range(lo, min(lo + spec["chunk"], spec["cases"]))
+
+
+def convergence_text(spec) -> str:
+    """The convergence definition in words (recorded with every result)."""
+    c = spec["convergence"]
+    return (f"converged iff thrust is finite throughout and, for every command segment, "
+            f"|thrust - command| <= {c['tol']:g} * command over the last {c['window']} steps of "
+            f"the segment" + ("; the run ends at burnout" if spec["stop_at_burnout"] else ""))

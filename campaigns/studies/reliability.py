@@ -74,7 +74,7 @@ from ..api import resolve
 from ..core.atomic import atomic_write_figure, atomic_write_json, atomic_write_parquet
 from ..core.errors import BadInput, Inert
 from ..sampling.standard import StandardSpace, standard_space
-from ..specs.fields import DEFAULTS as SPEC_DEFAULTS
+from ..specs import ResolvedSpec
 from ..specs.fields import spec_hash
 
 #: the options this module's methods take, with their defaults
@@ -423,8 +423,9 @@ def check_batch_keys(spec: dict, overrides: dict | None) -> None:
             raise Inert(f"--set {key}", overrides[key], "absent: sfrj reliability sets it in "
                         f"every batch; set {BATCH_KEYS[key]}")
     for key in ("seed", "chunk"):
-        if spec[key] != SPEC_DEFAULTS[key]:
-            raise Inert(key, spec[key], f"{SPEC_DEFAULTS[key]!r} (the default) or absent: sfrj "
+        default = ResolvedSpec.model_fields[key].default
+        if spec[key] != default:
+            raise Inert(key, spec[key], f"{default!r} (the default) or absent: sfrj "
                         f"reliability sets it in every batch; set {BATCH_KEYS[key]}")
 
 

@@ -60,7 +60,7 @@ from ..execution.pipeline import case_table, run_table
 from ..model.controllers import CASE_TUNABLE, controller_file_text
 from ..results.analysis import summarize
 from ..results.figures import tune_figure
-from ..sampling.laws import engine_columns
+from ..specs import engine_columns
 from ..specs.fields import random_params, spec_hash
 
 #: objective terms and their default weights (module docstring)
