@@ -79,7 +79,7 @@ def loop_config(spec: dict, controller: str) -> loop.LoopConfig:
     ``noise_variance``: every kind, all of them add the excitation); a resolved spec has no
     other (campaigns.specs.spec.inert_inputs refuses them). Before, ``noise_variance`` reached the
     ``dmac`` kind only."""
-    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec.get("dt_s", 0.05)),
+    return loop.LoopConfig(n_steps=int(spec["steps"]), dt=float(spec["dt_s"]),
                            effects=effects_config(spec)).with_controller(
         preset_config(controller, spec.get("controller_options")))
 
@@ -290,7 +290,7 @@ def builtin_inputs(n_cases: int, n_steps: int, name: str = "mc-alpha-eta"):
     """The loop inputs of the first ``n_cases`` cases of a built-in campaign (its sampling)."""
     spec = specmod.load(name, {"cases": n_cases})
     table = sample_cases(spec, np.arange(n_cases))[list(ENGINE_COLUMNS)].reset_index(drop=True)
-    spec = dict(spec, steps=int(n_steps))  # the command profile cut (or held) to n_steps
+    spec = spec.replace(steps=int(n_steps))  # the command profile cut (or held) to n_steps
     return spec, table, case_inputs(spec, table)
 
 
@@ -476,7 +476,7 @@ def run_chunk(spec: dict, cases: pd.DataFrame, *, keep_histories: bool) -> Chunk
 def _histories(case_ids: np.ndarray, h: loop.StepOut, spec: dict) -> pd.DataFrame:
     """Long format: one row per case and step (docs/contracts.md §5 columns)."""
     n, k = h.thrust.shape
-    dt = float(spec.get("dt_s", 0.05))
+    dt = float(spec["dt_s"])
     cols = {
         "case_id": np.repeat(case_ids, k),
         "k": np.tile(np.arange(k, dtype=np.int64), n),

@@ -67,7 +67,7 @@ def batch_size(spec: dict) -> int:
 def compute_grid_chunk(spec: dict, index: int, pad: bool = True):
     """Sample, simulate and analyze chunk ``index`` of a grid campaign: ``(index, cases,
     histories | None)``, as :func:`campaigns.execution.runner.compute_chunk`."""
-    ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
+    ids = np.asarray(spec.chunk_case_ids(index), dtype=np.int64)
     full = min(spec["chunk"], spec["cases"])
     coords = coordinates(spec, ids)
     groups: dict[str, list[tuple[dict, pd.DataFrame]]] = {}

@@ -101,7 +101,7 @@ def compute_chunk(spec: dict, index: int, pad: bool = True):
     require(spec["controller"])  # a worker: the user controller its parent process loaded
     if spec.get("grid"):  # a grid's chunk: cells grouped by their static configuration
         return compute_grid_chunk(spec, index, pad=pad)
-    ids = np.asarray(specmod.chunk_case_ids(spec, index), dtype=np.int64)
+    ids = np.asarray(spec.chunk_case_ids(index), dtype=np.int64)
     # one batch shape per campaign: every chunk padded to the full chunk size (or to the whole
     # campaign when it is smaller than one chunk)
     size = min(spec["chunk"], spec["cases"]) if pad else None
@@ -235,7 +235,7 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
         raise StoreError(store.root, "not a campaign results directory (no manifest.json)",
                          "run `sfrj campaign run NAME --out DIR` first")
     else:
-        manifest = store.create(spec, th, specmod.convergence_text(spec))
+        manifest = store.create(spec, th, spec.convergence_text)
         if ch is not None:  # recorded only for a controller file (older manifests unchanged)
             manifest["controller_hash"] = ch
             store.write_manifest(manifest)
@@ -244,7 +244,7 @@ def prepare(spec: dict, out, *, resume_only: bool = False) -> tuple[Store, dict,
     for i, problem in bad.items():
         sys.stderr.write(f"sfrj: chunk {i:05d} {problem}: rerunning it\n")
         store.remove_chunk(i)
-    missing = [i for i in range(specmod.n_chunks(spec)) if i not in set(done)]
+    missing = [i for i in range(spec.n_chunks) if i not in set(done)]
     manifest["chunks_done"] = sorted(done)
     manifest["complete"] = not missing
     return store, manifest, missing
@@ -257,7 +257,6 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
     when the campaign fits, else equal chunks of up to 2000 cases)."""
     if spec.get("chunk") != "auto":
         return spec
-    spec = dict(spec)
     # adaptive stopping: the rule acts after every chunk, so auto chunks are stopping.every
     # cases (docs/studies.md §5), or fewer where the memory says so
     every = spec["stopping"]["every"] if "stopping" in spec else None
@@ -268,14 +267,13 @@ def resolve_chunk(spec: dict, out, *, backend: str = "local", jobs: int | None =
         except StoreError:
             stored = None
         if isinstance(stored, int):
-            spec["chunk"] = stored
-            return spec
+            return spec.replace(chunk=stored)
 
     workers = 1 if backend == "local" else (jobs or os.cpu_count() or 1)
-    spec["chunk"] = chunk_for(spec["cases"], spec["steps"], spec["histories"], jobs=workers)
+    chunk = chunk_for(spec["cases"], spec["steps"], spec["histories"], jobs=workers)
     if every is not None:
-        spec["chunk"] = min(spec["chunk"], every)
-    return spec
+        chunk = min(chunk, every)
+    return spec.replace(chunk=chunk)
 
 
 def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None:
@@ -303,7 +301,7 @@ def _workers(spec: dict, backend: str, jobs: int | None) -> int:
     """Worker processes that hold a chunk at the same time (the memory check's multiplier)."""
     if backend == "local":
         return 1
-    return max(1, min(jobs or os.cpu_count() or 1, specmod.n_chunks(spec)))
+    return max(1, min(jobs or os.cpu_count() or 1, spec.n_chunks))
 
 
 def check_memory(spec: dict, *, workers: int = 1, available: int | None = None) -> None:
@@ -402,7 +400,7 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
     if stopper is not None:
         missing = [i for i in missing if stopper.wanted(i)]
     if not checked and missing:             # a continued campaign: what is still to write
-        check_disk(spec, out, sum(len(specmod.chunk_case_ids(spec, i)) for i in missing),
+        check_disk(spec, out, sum(len(spec.chunk_case_ids(i)) for i in missing),
                    progress=progress)
     done = set(manifest["chunks_done"])
     manifest.setdefault("runs", []).append({"started": now(), "backend": backend,
@@ -412,7 +410,7 @@ def _run_locked(spec, out, *, backend, jobs, scheduler, progress, resume_only,
         return store
     from tqdm import tqdm
 
-    n_done_cases = sum(len(specmod.chunk_case_ids(spec, i)) for i in done)
+    n_done_cases = sum(len(spec.chunk_case_ids(i)) for i in done)
     bar = tqdm(total=spec["cases"], initial=n_done_cases, unit="case", file=sys.stderr,
                disable=not progress, desc=spec["name"], dynamic_ncols=True)
     lost = _worker_lost(backend)

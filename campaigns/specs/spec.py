@@ -34,7 +34,11 @@ def resolve(raw, overrides: dict | None = None, *, check_inert: bool = True) -> 
     BadInput
         naming the offending field by its dotted path and the allowed values.
     """
-    raw = apply_overrides(raw.as_dict() if isinstance(raw, ResolvedSpec) else raw, overrides)
+    if isinstance(raw, ResolvedSpec):
+        if not overrides:
+            return raw  # frozen and valid: it resolves to itself
+        raw = raw.as_dict()
+    raw = apply_overrides(raw, overrides)
     if isinstance(raw, dict) and "grid" in raw:
         return resolve_grid(raw, resolve)
     return validate(raw, check_inert=check_inert)

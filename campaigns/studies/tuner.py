@@ -198,7 +198,7 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
     the IAE's over the feasible ones whose IAE is finite: summarize's rule) and the
     per-case table under ``"table"``."""
     values = values or {}
-    spec = dict(spec)
+    spec = resolve(spec)
     table = _case_table(spec)
     name = controller
     options = {p.name: values[p.name] for p in params if p.where == "option"}
@@ -208,7 +208,7 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
         if p.where == "case":
             table[p.name] = float(values[p.name])
     table["controller"] = name
-    spec["controller"] = name
+    spec = spec.replace(controller=name)
     cases, _ = run_table(spec, table)
     feas = cases["feasible"].to_numpy(bool)
     # the campaigns' own summary (campaigns.results.analysis.summarize) over the feasible cases
@@ -397,7 +397,7 @@ class Problem:
         from sfrj import loop
 
         self.spec, self.controller, self.params, self.weights = spec, controller, params, weights
-        spec = dict(spec, controller=controller)
+        spec = spec.replace(controller=controller)
         table = _case_table(spec)
         table["controller"] = controller
         n = len(table)
@@ -627,8 +627,8 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
         raise BadInput("--iterations", iterations, "an integer >= 1")
     if budget_s is not None and not (math.isfinite(budget_s) and budget_s > 0):
         raise BadInput("--budget-s", budget_s, "a number of seconds > 0")
-    held = dict(spec, seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
-                cases=int(holdout_cases or spec["cases"]))
+    held = spec.replace(seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
+                        cases=int(holdout_cases or spec["cases"]))
     if held["seed"] == spec["seed"]:
         raise BadInput("--holdout-seed", held["seed"], f"a seed other than the training "
                        f"seed {spec['seed']}")
