@@ -74,7 +74,7 @@ def test_derived_values_in_one_place():
     assert s.laws["alpha"].std() == pytest.approx(4e-8) and s.laws["eta_c"] is None
     assert s.convergence_text == S.convergence_text(s.as_dict())
     with pytest.raises(ValueError, match="auto"):
-        S.load("step").n_chunks                                     # chunk not fixed yet
+        _ = S.load("step").n_chunks                                 # chunk not fixed yet
 
 
 def test_a_resolved_spec_pickles_to_itself():
