@@ -30,8 +30,8 @@ def _tune(args) -> int:
     from pathlib import Path
 
     from ..core.errors import BadInput, counted
-    from ..specs.spec import load as load_spec
-    from ..specs.spec import parse_set
+    from ..specs import load as load_spec
+    from ..specs import parse_set
     from ..studies.tuner import check_out, tune
     from ._output import emit_json
 

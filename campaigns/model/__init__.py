@@ -20,6 +20,7 @@ from .controllers import (
     load_controller_file,
     read_controller_file,
     require,
+    unloaded_module,
 )
 from .jaxcache import (
     MAX_BYTES,
@@ -90,5 +91,6 @@ __all__ = [
     "release",
     "release_if_crowded",
     "require",
+    "unloaded_module",
     "user_table",
 ]

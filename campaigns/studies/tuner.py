@@ -60,7 +60,7 @@ from ..execution.pipeline import case_table, run_table
 from ..model.controllers import CASE_TUNABLE, controller_file_text
 from ..results.analysis import summarize
 from ..results.figures import tune_figure
-from ..sampling.laws import engine_columns
+from ..specs import engine_columns
 from ..specs.fields import random_params, spec_hash
 
 #: objective terms and their default weights (module docstring)
@@ -201,7 +201,7 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
     the IAE's over the feasible ones whose IAE is finite: summarize's rule) and the
     per-case table under ``"table"``."""
     values = values or {}
-    spec = dict(spec)
+    spec = resolve(spec)
     table = _case_table(spec)
     name = controller
     options = {p.name: values[p.name] for p in params if p.where == "option"}
@@ -211,7 +211,7 @@ def evaluate(spec: dict, controller: str, values: dict | None = None, params=())
         if p.where == "case":
             table[p.name] = float(values[p.name])
     table["controller"] = name
-    spec["controller"] = name
+    spec = spec.replace(controller=name)
     cases, _ = run_table(spec, table)
     feas = cases["feasible"].to_numpy(bool)
     # the campaigns' own summary (campaigns.results.analysis.summarize) over the feasible cases
@@ -400,7 +400,7 @@ class Problem:
         from sfrj import loop
 
         self.spec, self.controller, self.params, self.weights = spec, controller, params, weights
-        spec = dict(spec, controller=controller)
+        spec = spec.replace(controller=controller)
         table = _case_table(spec)
         table["controller"] = controller
         n = len(table)
@@ -636,8 +636,8 @@ def tune(spec: dict, controller: str, *, params=None, bounds=None, objective=Non
         raise BadInput("--budget-s", budget_s, "a number of seconds > 0")
     if out is not None:
         check_out(Path(out), overwrite)
-    held = dict(spec, seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
-                cases=int(holdout_cases or spec["cases"]))
+    held = spec.replace(seed=int(spec["seed"]) + 1 if holdout_seed is None else int(holdout_seed),
+                        cases=int(holdout_cases or spec["cases"]))
     if held["seed"] == spec["seed"]:
         raise BadInput("--holdout-seed", held["seed"], f"a seed other than the training "
                        f"seed {spec['seed']}")
