@@ -24,6 +24,7 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
+from ..core.atomic import atomic_write_text
 from .model import ResolvedSpec
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -104,8 +105,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     schema, contracts = json_schema_text(), contracts_with_table(CONTRACTS_PATH.read_text())
     if args.write:
-        SCHEMA_PATH.write_text(schema)
-        CONTRACTS_PATH.write_text(contracts)
+        atomic_write_text(SCHEMA_PATH, schema)
+        atomic_write_text(CONTRACTS_PATH, contracts)
         return 0
     stale = [str(p) for p, t in ((SCHEMA_PATH, schema), (CONTRACTS_PATH, contracts))
              if not p.exists() or p.read_text() != t]

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from ..api import run
-from ..core.atomic import atomic_write_figure
+from ..core.atomic import atomic_write_figure, atomic_write_text
 from ..execution.engine import reachable_range, spec_equilibrium
 from ..results.figures import pyplot
 from ..specs.fields import PARAMS
@@ -439,7 +439,7 @@ def main(argv=None) -> int:
     res = run_all(args.out, args.size)
     text = render(build(res, args.size), args.size)
     if args.markdown:
-        Path(args.markdown).write_text(text)
+        atomic_write_text(Path(args.markdown), text, parents=True)
     else:
         sys.stdout.write(text)
     if args.figure:
