@@ -13,10 +13,13 @@
    option is per-case data), so their bases and every accepted leaf that keeps that program go
    into ONE batch of the engine (40 steps, the faults at step 20), whose histories (thrust and
    u) must differ bitwise from their context base's case: one compiled program per controller.
-   A leaf that changes the static program (a switch of the lean no-effects context, the
-   sensors, the knots, a non-batched controller option) and the contexts of their own programs
-   (no effects, sensors) are held to the engine view: the loop config or case inputs must differ
-   (a program of their own per leaf would cost ~10 s of compilation each).
+   The no-effects context is lifted into the same effects program (every effect off by its
+   data, as ``engine.lift`` lifts any spec), so its leaves, the effect switches among them, are
+   held to the run as well. A leaf that changes the static program even there (the sensors and
+   their delays, the knots, a non-batched controller option such as ``gain`` or the lags) and
+   the sensors' context, a program of its own, are held to the engine view: the loop config or
+   case inputs must differ (a program of their own per leaf would cost ~10 s of compilation
+   each, ~60 programs).
 2. **The declarations against the loop** (the slow twin of 1, whose "changes what the engine
    receives" could still be ignored by a controller): in one batch of the effects program, a
    case with a controller parameter changed, the bounds not following, or the bounds' model
@@ -51,12 +54,15 @@ BASE = {"name": "inert", "cases": 2, "steps": 40, "histories": "none",
         "commands": {"rule": "fixed", "values_N": [100.0]}}
 
 #: the effect contexts every leaf is tried in (with each controller preset): effects switches
-#: and the magnitudes they need (a ramp that ends elsewhere, faults at step 20 of 40)
-CONTEXTS = {"no effects": None, "actuator": {"actuator": True}, "sensors": {"sensors": True},
+#: and the magnitudes they need (a ramp that ends elsewhere, faults at step 20 of 40, an actuator
+#: with a lag and sensors with noise: the ideal ones are refused as inert)
+CONTEXTS = {"no effects": None, "actuator": ({"actuator": True}, {"tau_a_s": 0.05}),
+            "sensors": ({"sensors": True}, {"noise_thrust": 0.01}),
             "ramp + actuator": ({"trajectory": "ramp", "actuator": True},
-                                {"altitude_end_m": 32000.0}),
+                                {"altitude_end_m": 32000.0, "tau_a_s": 0.05}),
             "faults + actuator": ({"actuator": True, "faults": ["effectiveness", "throat"]},
-                                  {"fault_step": 20.0, "fault_ke": 0.3, "fault_throat": -0.05})}
+                                  {"fault_step": 20.0, "fault_ke": 0.3, "fault_throat": -0.05,
+                                   "tau_a_s": 0.05})}
 #: leaf values other than the generic ones (inside a 40-step run, and where they bind)
 _LEAF_VALUES = {"fault_step": 30.0, "rate_mm_s": 1.0}
 
@@ -125,7 +131,7 @@ def _with(raw: dict, key: str, value) -> dict:
             if need == "faults" or need in value:
                 raw["params"].setdefault(name, x)
         # the context's magnitudes of a fault the leaf drops go with it (as a grid's cells)
-        return S.spec._drop_inactive_effect_params(S.apply_overrides(raw, {key: value}))
+        return S.model._drop_inactive_effect_params(S.apply_overrides(raw, {key: value}))
     return S.apply_overrides(raw, {key: value})
 
 
@@ -144,9 +150,30 @@ def _same(a, b) -> bool:
             and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(la, lb, strict=True)))
 
 
+def _effects_program(spec, controller, rows):
+    """``(cfg, inputs)`` of ``spec``'s cases in the effects program
+    (campaigns.execution.engine.program_effects): a spec with effects is there already; a lean
+    one (no effects) is lifted there the way ``engine.lift`` lifts any other, every effect off
+    by its data (``program_effect_params``: the actuator's switch, beta = 1, the faults at
+    infinity, the nominal bounds' model) and its constant flight as a constant profile. So the
+    no-effects context's leaves run in the same program as the other contexts' and are held to
+    the run too."""
+    from sfrj.physics.effects import EffectsConfig
+
+    cfg, ci = engine.program(spec, controller, rows)
+    if cfg.effects != EffectsConfig():
+        return cfg, ci
+    shape = ci.command.shape
+    ci = dataclasses.replace(
+        ci, altitude_profile=jax.numpy.broadcast_to(ci.params.altitude[:, None], shape),
+        mach_profile=jax.numpy.broadcast_to(ci.params.mach[:, None], shape),
+        effects=engine.program_effect_params(spec, rows))
+    return dataclasses.replace(cfg, effects=engine.program_effects(EffectsConfig(actuator=True))), ci
+
+
 def _batch(specs_rows, controller):
     """One engine call: the rows of several specs of one effects program, concatenated."""
-    progs = [engine.program(sp, controller, rows) for sp, rows in specs_rows]
+    progs = [_effects_program(sp, controller, rows) for sp, rows in specs_rows]
     cfg = progs[0][0]
     assert all(c == cfg for c, _ in progs)
     ci = jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]),
@@ -168,11 +195,11 @@ def test_every_leaf_takes_effect_or_is_refused(controller, table):
         raw = _raw(controller, effects)
         base_spec = S.resolve(copy.deepcopy(raw))
         base_rows = sample_cases(base_spec, np.arange(2))
-        base_cfg = engine.program(base_spec, controller, base_rows)[0]
+        base_cfg = _effects_program(base_spec, controller, base_rows)[0]
         base = _engine_view(base_spec)
-        # the effects program without sensors (the sensors' is a program of its own)
-        effects_program = (base_cfg.effects != engine.loop_config(base_spec, controller).effects
-                           and not base_cfg.effects.sensors)
+        # the effects program without sensors (the sensors' is a program of its own); the
+        # no-effects context lifted into it (_effects_program)
+        effects_program = not base_cfg.effects.sensors
         if effects_program:
             batch.append((context, base_spec, base_rows, None, None))
         base_at = len(batch) - 1
@@ -191,7 +218,7 @@ def test_every_leaf_takes_effect_or_is_refused(controller, table):
             # a sweep is per case: its point 1 (half the default) against the base's case 1
             row = 1 if key.startswith("sweep.") else 0
             rows = sample_cases(spec, np.arange(2))
-            if effects_program and engine.program(spec, controller, rows)[0] == base_cfg:
+            if effects_program and _effects_program(spec, controller, rows)[0] == base_cfg:
                 batch.append((where, spec, rows, row, base_at))
                 continue
             if key.startswith("sweep."):

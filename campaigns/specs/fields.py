@@ -223,6 +223,11 @@ def _needs_table() -> dict[str, str]:
                                 f"({kinds(lambda c: c.uses_bounds)})",
         "effects.faults": '"effectiveness" and "stuck": effects.actuator = true',
         "effects.trajectory_table": 'effects.trajectory = "table"',
+        "effects.actuator": "params.tau_a_s > 0, params.rate_mm_s < 1e9, params.k_e other than 1, "
+                            "effects.actuator_delay_steps > 0 or an actuator fault (an ideal "
+                            "actuator passes u through unchanged)",
+        "effects.sensors": "a sensor noise, lag or delay other than 0 (ideal sensors measure the "
+                           "plant's output unchanged)",
         "effects.trajectory": '"ramp": params.altitude_end_m or params.mach_end other than its '
                               'start (a ramp that ends where it starts is the constant flight)',
         "table": 'equilibrium = "table"',

@@ -921,6 +921,20 @@ def inert_inputs(spec: dict, given=()) -> list[tuple[str, object, str]]:
             # fault would never reach the cowl
             out.append((f"effects.faults[{i}]", fault, "effects.actuator = true (the fault acts "
                         "on the actuator's cowl)"))
+    ideal = {"tau_a_s": 0.0, "rate_mm_s": EFFECT_PARAMS["rate_mm_s"][0], "k_e": 1.0}
+    if e["actuator"] and not set(e["faults"]) & {"effectiveness", "stuck"} and \
+            e["actuator_delay_steps"] == 0 and all(
+                support_is(spec["params"][k], x) and not _from_design(spec, k)
+                for k, x in ideal.items()):
+        # the ideal actuator: r_0 = u exactly (sfrj/physics/effects.py actuate), the run is the
+        # one without it, bit for bit (tests/test_inert_inputs.py runs it)
+        out.append(("effects.actuator", True, NEEDS["effects.actuator"]))
+    quiet = ("noise_p_t4", "noise_X_CO", "noise_thrust", "tau_p_t4_s", "tau_X_CO_s",
+             "tau_thrust_s")
+    if e["sensors"] and not any(e["sensor_delay_steps"]) and all(
+            support_is(spec["params"][k], 0.0) and not _from_design(spec, k) for k in quiet):
+        # ideal sensors: the measurement is the plant's output (docs/dynamics.md §3)
+        out.append(("effects.sensors", True, NEEDS["effects.sensors"]))
     if e.get("bounds_model") == "model" and ccfg.uses_bounds and all(
             support_is(spec["params"][k], EFFECT_PARAMS[k][0]) and not _from_design(spec, k)
             for k in ("model_alpha", "model_eta_c")):
