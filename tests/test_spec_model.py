@@ -108,7 +108,7 @@ def test_the_models_are_the_schema():
     ({"params": {"alpha": {"dist": "uniform", "lo": 4e-7, "hi": 1e-7}}}, "params.alpha.lo",
      "<= params.alpha.hi"),
     ({"commands": {"rule": "fixed", "values_N": [100.0, -1.0]}}, "commands.values_N[1]",
-     "(0, inf) N"),
+     "a number > 0 [N]"),
     ({"commands": {"rule": "nope"}}, "commands.rule", "one of fixed, reachable-uniform"),
     ({"commands": {"rule": "fixed", "n_commands": 3}}, "commands.n_commands",
      "one of the keys rule, segment_steps, values_N"),

@@ -1216,6 +1216,8 @@ def _range_text(b: dict, integer: bool, unit: str = "") -> str:
     hi = b.get("lt", b.get("le"))
     if integer and hi is None:
         return f"an integer >= {lo + 1 if 'gt' in b else lo}" if lo is not None else type_name(int)
+    if hi is None and lo is not None:  # a one-sided range reads as a bound
+        return f"a number {'>' if 'gt' in b else '>='} {lo:g}" + (f" [{unit}]" if unit else "")
     left = "(" if "gt" in b or lo is None else "["
     right = ")" if "lt" in b or hi is None else "]"
     text = (f"{left}{'-inf' if lo is None else f'{lo:g}'}, "
