@@ -1,5 +1,6 @@
 """The ``sfrj`` command line: this dispatcher, one module per command group (``plant``,
-``table``, ``campaign``, ``results``, ``plot``, ``bench``, ``study``, ``reliability``, ``tune``), the output contract in ``_output``.
+``table``, ``campaign``, ``results``, ``plot``, ``report``, ``bench``, ``study``,
+``reliability``, ``tune``), the output contract in ``_output``.
 
 Contract (docs/contracts.md §2): ``--json`` prints one JSON object as the last line of stdout; exit 0 on
 success, 1 when a check fails, 2 on bad input with one line naming the field and its allowed
@@ -26,8 +27,8 @@ from ._output import emit_json, exit_code
 
 #: command-group modules of this package; each defines ``register(subparsers)`` adding parsers
 #: whose ``func(args) -> int`` runs the command.
-GROUPS = ("plant", "table", "campaign", "results", "plot", "bench", "study", "reliability",
-          "tune")
+GROUPS = ("plant", "table", "campaign", "results", "plot", "report", "bench", "study",
+          "reliability", "tune")
 #: the top-level parsers each group module adds, with their one-line help: what ``sfrj --help``
 #: lists without importing the modules (tests/test_cli_startup.py checks it against them)
 HELP = {
@@ -37,6 +38,7 @@ HELP = {
     "campaign": {"campaign": "run Monte Carlo campaigns"},
     "results": {"results": "read a campaign's results"},
     "plot": {"plot": "the figures that fit a campaign"},
+    "report": {"report": "one self-contained HTML report of a campaign"},
     "bench": {"bench": "benchmark the batched loop against the reference loop"},
     "study": {"study": "multi-campaign studies (the adaptation study)"},
     "reliability": {"reliability": "failure probability P(margin > 0) by subset simulation"},

@@ -45,7 +45,8 @@ def pyplot():
     return plt
 
 
-def _sampled(spec: dict) -> list[str]:
+def sampled_params(spec: dict) -> list[str]:
+    """The params a campaign draws at random (their dist neither ``fixed`` nor ``same_as``)."""
     return [k for k, d in spec["params"].items() if d["dist"] not in ("fixed", "same_as")]
 
 
@@ -56,7 +57,7 @@ def _paper_kinds_for(c) -> list[str]:
     if spec.get("sweep"):
         return ["sensitivity"]
     conv = ["convergence"] if spec.get("stopping") else []
-    if _sampled(spec) or spec["commands"]["rule"] != "fixed":
+    if sampled_params(spec) or spec["commands"]["rule"] != "fixed":
         return ["scatter"] + (["histories"] if hist else []) + conv
     return (["history"] if hist else ["scatter"]) + conv
 
@@ -172,7 +173,7 @@ def scatter_figure(c):
         ax.set_yscale("log")
         ax.set_title(f"{c.name}: segments, {ok.sum()}/{ok.size} converged")
     else:
-        sampled = _sampled(spec)
+        sampled = sampled_params(spec)
         xs = ("alpha", "eta_c") if {"alpha", "eta_c"} <= set(sampled) else \
             tuple((sampled + ["alpha", "eta_c"])[:2])
         ok = cases["converged"].to_numpy(bool)
