@@ -195,3 +195,20 @@ def test_fewer_than_two_random_inputs_skips_the_map(tmp_path):
     assert set(p.figures) == {"hist-iae_rel_s", "convergence"}
     summary = load(st.root).summary()
     assert json.loads(p.cells["rate"][0][0]) == summary["rate"] == 0.0
+
+
+def test_no_finished_chunk_yet(tmp_path):
+    """A campaign created but with no chunk written: the summary and the manifest, notes for
+    every figure."""
+    spec = resolve_chunk(S.load("mc-alpha-eta", {"steps": 20, "cases": 4,
+                                                 "convergence.window": 4}), tmp_path / "mc")
+    st = Store(tmp_path / "mc")
+    st.create(spec, None, "")
+    info = last_json(cli("report", st.root, "--json").stdout)
+    assert info["figures"] == []
+    assert set(info["skipped"]) == {"histograms", "failure-map", "convergence"}
+    p = _parse(st.root / "report.html")
+    assert p.figures == {}
+    assert p.cells["cases"][0] == ("0", "0") and p.cells["rate"][0] == ("null", "n/a")
+    assert p.cells["complete"][0][0] == "false"
+    assert p.manifest["spec_hash"] == st.read_manifest()["spec_hash"]
