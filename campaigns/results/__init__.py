@@ -1,11 +1,11 @@
 """Results (docs/contracts.md §5, docs/architecture.md §1): the Parquet store and manifest, the
-per-case analysis and summary, labelled (xarray) results, figures, sensitivity indices, the
-stopping rule, and the campaign reader.
+per-case analysis and summary, labelled (xarray) results, figures, the HTML report, sensitivity
+indices, the stopping rule, and the campaign reader.
 """
 
 from __future__ import annotations
 
-from . import analysis, figures, indices, labelled, reader, stopping, store
+from . import analysis, figures, indices, labelled, reader, report, stopping, store
 from .analysis import (
     METRIC_COLUMNS,
     STATUSES,
@@ -32,6 +32,7 @@ from .figures import (
     pyplot,
     rate_map,
     render,
+    sampled_params,
     scatter_figure,
     sensitivity_figure,
     tornado_figure,
@@ -67,6 +68,7 @@ from .reader import (
     load,
     select_only,
 )
+from .report import build_report, write_report
 from .stopping import (
     REASONS,
     Stopper,
@@ -110,6 +112,7 @@ __all__ = [
     "StoreError",
     "Z95",
     "analysis",
+    "build_report",
     "analyze_case",
     "analyze_chunk",
     "campaign_dataset",
@@ -140,7 +143,9 @@ __all__ = [
     "read_parquet_verified",
     "reader",
     "render",
+    "report",
     "rule_at",
+    "sampled_params",
     "scalar_columns",
     "scatter_figure",
     "select_only",
@@ -159,4 +164,5 @@ __all__ = [
     "versions",
     "wilson",
     "write_plot",
+    "write_report",
 ]

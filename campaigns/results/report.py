@@ -221,7 +221,7 @@ def _manifest_section(c) -> str:
             f'<h3>Spec (resolved)</h3><pre data-manifest="spec">{html.escape(spec_json)}</pre>')
 
 
-def build(c) -> tuple[str, dict]:
+def build_report(c) -> tuple[str, dict]:
     """The report of campaign ``c`` as HTML text, and what it holds: ``{figures: [names],
     skipped: {name: why}}``."""
     s = c.summary()
@@ -285,8 +285,8 @@ def build(c) -> tuple[str, dict]:
 
 def write_report(c, path=None) -> tuple[Path, dict]:
     """Write the report of campaign ``c`` to ``path`` (default ``c.root / "report.html"``)
-    atomically; returns the path and :func:`build`'s contents dict."""
+    atomically; returns the path and :func:`build_report`'s contents dict."""
     path = Path(path) if path is not None else c.root / "report.html"
-    doc, info = build(c)
+    doc, info = build_report(c)
     atomic_write_text(path, doc, parents=True)
     return path, info
