@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import signal
 import sys
 import threading
@@ -89,6 +90,12 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):  # noqa: D401
         # "argument --jobs: 0 is outside ..." -> "--jobs: 0 is outside ...": the flag first
         message = message.removeprefix("argument ")
+        # an unknown choice (a command, --controller, --backend): the closest one
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)", message)
+        if m:
+            from ..core.errors import did_you_mean
+
+            message += did_you_mean(m.group(1), re.findall(r"'([^']*)'", m.group(2)))
         sys.stderr.write(f"sfrj: error: {' '.join(message.split())}\n")
         raise SystemExit(2)
 

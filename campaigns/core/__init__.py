@@ -18,8 +18,10 @@ from .atomic import (
 from .errors import (
     BadInput,
     Inert,
+    UnknownKeys,
     check_range,
     counted,
+    did_you_mean,
     in_range,
     interval,
 )
@@ -48,6 +50,7 @@ __all__ = [
     "Inert",
     "LOOP_BYTES_PER_CASE_STEP",
     "TMP_PREFIX",
+    "UnknownKeys",
     "atomic",
     "atomic_write",
     "atomic_write_bytes",
@@ -61,6 +64,7 @@ __all__ = [
     "chunk_for",
     "counted",
     "default_chunk_size",
+    "did_you_mean",
     "errors",
     "free_bytes",
     "in_range",

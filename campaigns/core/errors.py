@@ -6,6 +6,7 @@ it into exit code 2 and one line on stderr, without a traceback.
 
 from __future__ import annotations
 
+import difflib
 import math
 
 
@@ -15,6 +16,47 @@ class BadInput(ValueError):
     def __init__(self, field: str, value, allowed: str):
         self.field, self.value, self.allowed = field, value, allowed
         super().__init__(f"invalid {field}={value!r}: allowed {allowed}")
+
+
+def did_you_mean(word, choices) -> str:
+    """`` (did you mean 'x'?)``: the closest of ``choices`` to ``word``
+    (:func:`difflib.get_close_matches`), or "" where none is close; what the one-line message of
+    an unknown name (a key, a controller, a campaign, a command) ends with."""
+    if not isinstance(word, str):
+        return ""
+    close = difflib.get_close_matches(word, [str(c) for c in choices], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+class UnknownKeys(BadInput):
+    """The unknown keys of a spec, every one at once (docs/contracts.md §4): ``keys`` a list of
+    (dotted key, value, the keys its table allows). One key reads as any BadInput (its field,
+    what the table allows and the closest allowed key); several name them all in ``field``
+    (``stepz, params.alpah``), each with its closest key (or, where none is close, what its
+    table allows)."""
+
+    def __init__(self, keys):
+        self.keys = [(k, v, sorted(map(str, allowed))) for k, v, allowed in keys]
+        if len(self.keys) == 1:
+            k, v, allowed = self.keys[0]
+            super().__init__(k, v, "one of the keys " + ", ".join(allowed)
+                             + _suggest_key(k, allowed))
+            return
+        self.field = ", ".join(k for k, _, _ in self.keys)
+        self.value = {k: v for k, v, _ in self.keys}
+        self.allowed = "; ".join(
+            f"{k}=" + repr(v) + (_suggest_key(k, allowed) or
+                                 " (allowed there: " + ", ".join(allowed) + ")")
+            for k, v, allowed in self.keys)
+        ValueError.__init__(self, f"unknown keys {self.field}: {self.allowed}")
+
+
+def _suggest_key(key: str, allowed) -> str:
+    """`` (did you mean 'params.alpha'?)`` for the dotted ``key``: its last part matched
+    against the keys its table allows, the suggestion dotted as the key is."""
+    head, _, last = key.rpartition(".")
+    close = difflib.get_close_matches(last, allowed, n=1)
+    return f" (did you mean {(head + '.' if head else '') + close[0]!r}?)" if close else ""
 
 
 class Inert(BadInput):

@@ -31,7 +31,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from ..core import BadInput
+from ..core import BadInput, did_you_mean
 from .plant_inputs import equilibrium_model
 
 #: entry-point group of installed controller packages
@@ -160,7 +160,8 @@ def require(name: str, field: str = "controller") -> None:
             n for n in _presets() if ":" not in n)) + ")"
             + (", an installed entry point (" + ", ".join(eps) + ")" if eps else "")
             + ", a module:NAME given with --controller on the command line (a spec never "
-            "imports code), or an existing controller file FILE.toml (sfrj tune)")
+            "imports code), or an existing controller file FILE.toml (sfrj tune)"
+            + did_you_mean(name, [*(n for n in _presets() if ":" not in n), *eps]))
 
 
 def check(name: str) -> None:

@@ -61,7 +61,7 @@ from sfrj.control import HEWER_MAX_NZ, PRESETS, dmac_incr
 from sfrj.physics.effects import BOUNDS_MODELS, FAULTS
 from sfrj.physics.params import MACH_0
 
-from ..core import BadInput, Inert, interval
+from ..core import BadInput, Inert, UnknownKeys, interval
 from ..model import plant_inputs
 from ..model.controllers import read_controller_file, require
 from .designs import SAMPLINGS, resolve_designs
@@ -628,9 +628,9 @@ class ResolvedSpec(Node):
             else:
                 out[name] = fixed_law(name, EFFECT_PARAMS[name][0])
         unknown = [k for k in v if k not in out]
-        if unknown:
-            raise BadInput(f"params.{unknown[0]}", plain(v[unknown[0]]),
-                           "one of the keys " + ", ".join(sorted([*PARAMS, *active])))
+        if unknown:  # every one at once (validate() joins them to the spec's other unknowns)
+            raise UnknownKeys([(f"params.{k}", plain(v[k]), [*PARAMS, *active])
+                               for k in unknown])
         return out
 
     @field_validator("commands")
@@ -1299,11 +1299,17 @@ def _input(err: dict):
 
 def validate(raw: dict, *, check_inert: bool = True) -> ResolvedSpec:
     """The resolved spec of a raw spec (dotted overrides already applied); BadInput naming the
-    first offending field (module docstring)."""
+    first offending field (module docstring), or, where the errors include unknown keys, one
+    :class:`~campaigns.core.errors.UnknownKeys` naming every unknown key at once (each with its
+    closest allowed key)."""
     try:
         return ResolvedSpec.model_validate(raw, context={"check_inert": check_inert})
     except ValidationError as exc:
-        err = exc.errors(include_url=False)[0]
+        errors = exc.errors(include_url=False)
+        unknown = _unknown_keys(errors)
+        if unknown:
+            raise UnknownKeys(unknown) from None
+        err = errors[0]
         inner = (err.get("ctx") or {}).get("error")
         if isinstance(inner, BadInput):
             raise inner from None
@@ -1314,3 +1320,20 @@ def validate(raw: dict, *, check_inert: bool = True) -> ResolvedSpec:
         elif err["type"] == "rule":
             path = ("commands", "rule")
         raise BadInput(_dotted(path), _input(err), _allowed(err, loc)) from None
+
+
+def _unknown_keys(errors: list) -> list[tuple[str, Any, list[str]]]:
+    """The unknown keys among pydantic's ``errors`` (``extra_forbidden``, and the validators'
+    own :class:`~campaigns.core.errors.UnknownKeys`): (dotted key, value, the keys its table
+    allows), in the order of the errors, each key once."""
+    out: dict[str, tuple] = {}
+    for err in errors:
+        inner = (err.get("ctx") or {}).get("error")
+        if isinstance(inner, UnknownKeys):
+            for k, v, allowed in inner.keys:
+                out.setdefault(k, (k, v, allowed))
+        elif err["type"] == "extra_forbidden":
+            loc = tuple(err["loc"])
+            key = _dotted(_walk(loc)[0])
+            out.setdefault(key, (key, _input(err), _keys_at(loc[:-1])))
+    return list(out.values())

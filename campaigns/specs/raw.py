@@ -11,7 +11,7 @@ import tomllib
 from importlib import resources
 from pathlib import Path
 
-from ..core import BadInput
+from ..core import BadInput, did_you_mean
 
 
 def builtin_names() -> list[str]:
@@ -38,16 +38,29 @@ def load_raw(name_or_path: str | Path) -> dict:
     p = Path(s)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
-            raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
-                           + ") or an existing .toml file")
+            raise _no_spec(s)
         raw = _parse_toml(p.read_text(), str(p))
         raw.setdefault("name", p.stem)
         _anchor_design(raw, p.parent)
         _anchor_table(raw, p.parent)
         _anchor_controller(raw, p.parent)
         return raw
-    raise BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
-                   + ") or an existing .toml file")
+    raise _no_spec(s)
+
+
+def _no_spec(s: str) -> BadInput:
+    """A spec that is neither a built-in name nor an existing file, with the closest of the
+    built-in names and the ``.toml`` files beside the path given."""
+    p = Path(s).expanduser()
+    near = []
+    try:
+        if p.parent.is_dir():
+            near = [str(Path(s).parent / f.name) if Path(s).parent != Path(".") else f.name
+                    for f in p.parent.iterdir() if f.suffix == ".toml" and f.is_file()]
+    except OSError:
+        near = []
+    return BadInput("spec", s, "a built-in name (" + ", ".join(builtin_names())
+                    + ") or an existing .toml file" + did_you_mean(s, [*builtin_names(), *near]))
 
 
 def _anchor_design(raw: dict, base: Path) -> None:
