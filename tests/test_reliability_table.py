@@ -196,6 +196,6 @@ def test_plant_and_campaign_refuse_a_damaged_shipped_table(tmp_path, damaged_shi
     assert not out.exists()                  # refused before the store was touched
     # the cantera equilibrium needs no table: not refused for the table's sake
     from campaigns import specs as S
-    from campaigns.execution.runner import _check_table
+    from campaigns.execution.runner import check_table
 
-    _check_table(S.load("step", {"equilibrium": "cantera"}))
+    check_table(S.load("step", {"equilibrium": "cantera"}))

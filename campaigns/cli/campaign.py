@@ -1,4 +1,4 @@
-"""``sfrj campaign list | run | status | resume`` (docs/contracts.md §2)."""
+"""``sfrj campaign list | show | validate | run | status | resume`` (docs/contracts.md §2)."""
 
 from __future__ import annotations
 
@@ -273,6 +273,125 @@ def _status(args) -> int:
     return 0
 
 
+def _spec_and_raw(args, overrides: dict):
+    """The resolved spec of ``args.spec`` with ``overrides``, its raw spec and what that raw
+    spec is (``built-in`` or ``file``): read once, resolved as ``campaign run`` resolves it."""
+    from ..core.errors import BadInput
+    from ..specs import builtin_names, load_raw, overridden_by_grid, resolve
+
+    raw = load_raw(args.spec)
+    spec = resolve(raw, overrides)
+    key = overridden_by_grid(spec, overrides)
+    if key is not None:  # an axis sets it in every cell: the override would do nothing
+        flag = f"--{key}" if key in _FLAGS else f"--set {key}"
+        raise BadInput(flag, overrides[key], f"absent: the spec's grid sets {key} in every cell")
+    return spec, raw, "built-in" if str(args.spec) in builtin_names() else "file"
+
+
+def _toml_key(key: str) -> str:
+    import re
+
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_value(key)
+
+
+def _toml_value(v) -> str:
+    """A value as a TOML literal, every digit kept (a float is its repr)."""
+    import json
+    from collections.abc import Mapping
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return ("inf" if v > 0 else "-inf") if math.isinf(v) else repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{_toml_key(str(k))} = {_toml_value(x)}"
+                               for k, x in v.items() if x is not None) + "}"
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if hasattr(v, "item"):  # a NumPy scalar
+        return _toml_value(v.item())
+    return json.dumps(str(v))
+
+
+def _show(args) -> int:
+    """``campaign show NAME|SPEC``: the resolved spec as TOML, each value with its source
+    (default, built-in, file, --set); runs nothing."""
+    from ..specs import parse_set, value_sources
+    from ._output import emit_json
+
+    overrides = dict(parse_set(item) for item in args.set or [])
+    spec, raw, kind = _spec_and_raw(args, overrides)
+    values = value_sources(spec, raw, overrides, raw_source=kind)
+    if args.json:
+        emit_json({k: {"value": v, "source": src} for k, (v, src) in values.items()})
+        return 0
+    print(f"# {spec['name']}: the resolved spec (sfrj campaign show); after each value, where "
+          "it came from")
+    lines = [(f"{'.'.join(map(_toml_key, k.split('.')))} = {_toml_value(v)}", src)
+             for k, (v, src) in values.items() if v is not None]
+    width = max((len(text) for text, _ in lines), default=0)
+    for text, src in lines:
+        print(f"{text:<{min(width, 60)}}  # {src}")
+    return 0
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if abs(n) < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} TB"
+
+
+def _validate(args) -> int:
+    """``campaign validate SPEC``: resolve, then the checks ``campaign run`` makes before any
+    simulation (memory, disk, the draws' range, the table file); simulates nothing."""
+    from pathlib import Path
+
+    from ..core import memory
+    from ..core.errors import counted
+    from ..execution.runner import check_disk, check_memory, check_table, resolve_chunk
+    from ..results.store import Store
+    from ..sampling.cases import check_draws
+    from ..specs import parse_set
+    from ._output import emit_json
+
+    overrides = dict(parse_set(item) for item in args.set or [])
+    if args.cases is not None:
+        overrides["cases"] = args.cases
+    spec, _, _ = _spec_and_raw(args, overrides)
+    out = Path(args.out) if args.out else Path("results") / spec["name"]
+    spec = resolve_chunk(spec, out)
+    check_memory(spec)
+    fresh = not Store(out).exists()
+    if fresh:
+        check_disk(spec, out, spec["cases"])
+    check_draws(spec)
+    check_table(spec)
+    need_mem = memory.BASE_BYTES + int(spec["chunk"]) * memory.bytes_per_case(
+        spec["steps"], spec["histories"])
+    need_disk = memory.output_bytes(spec["cases"], spec["steps"], spec["histories"])
+    s = {"ok": True, "campaign": spec["name"], "cases": spec["cases"], "steps": spec["steps"],
+         "chunk": spec["chunk"], "n_chunks": spec.n_chunks, "memory_bytes": need_mem,
+         "memory_available_bytes": memory.available_bytes(), "output_bytes": need_disk,
+         "free_bytes": memory.free_bytes(out), "out": str(out), "out_exists": not fresh}
+    if args.json:
+        emit_json(s)
+        return 0
+    print(f"ok: {s['campaign']}, {counted(s['cases'], 'case')} x {counted(s['steps'], 'step')}"
+          f", {counted(s['n_chunks'], 'chunk')} of {spec['chunk']}, about "
+          f"{_bytes(need_mem)} of memory ({_bytes(s['memory_available_bytes'])} available), "
+          f"about {_bytes(need_disk)} into {out} ({_bytes(s['free_bytes'])} free"
+          + (", continued: it exists)" if not fresh else ")"))
+    return 0
+
+
 def _exec_options(p) -> None:
     from ._output import number_in
 
@@ -304,6 +423,23 @@ def register(sub) -> None:
     lst = cs.add_parser("list", help="the built-in campaigns")
     lst.add_argument("--json", action="store_true")
     lst.set_defaults(func=_list)
+
+    sets_help = ("override a spec field: dotted key, TOML value (as campaign run's)")
+    sh = cs.add_parser("show", help="the resolved spec as TOML, each value with its source")
+    sh.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file")
+    sh.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=sets_help)
+    sh.add_argument("--json", action="store_true",
+                    help="one JSON object: {dotted key: {value, source}}")
+    sh.set_defaults(func=_show)
+
+    va = cs.add_parser("validate", help="resolve and check a spec as a run would, run nothing")
+    va.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file")
+    va.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help=sets_help)
+    va.add_argument("--cases", type=int, default=None, help="number of cases")
+    va.add_argument("--out", default=None, metavar="DIR",
+                    help="the results directory the disk check is for (default results/NAME)")
+    va.add_argument("--json", action="store_true", help="print one JSON object")
+    va.set_defaults(func=_validate)
 
     r = cs.add_parser("run", help="run (or continue) a campaign into DIR")
     r.add_argument("spec", metavar="NAME|SPEC.toml", help="built-in name or TOML spec file")

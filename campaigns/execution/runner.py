@@ -372,15 +372,15 @@ def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None
     if fresh:                              # the whole output must fit: before the store exists
         check_disk(spec, out, spec["cases"], progress=progress)
     check_draws(spec)                      # bad draws are bad input: before anything is written
-    _check_table(spec)                     # a damaged table file too
+    check_table(spec)                      # a damaged table file too
     with Store(out).lock():
         return _run_locked(spec, out, backend=backend, jobs=jobs, scheduler=scheduler,
                            progress=progress, resume_only=resume_only, checked=fresh)
 
 
-def _check_table(spec: dict) -> None:
+def check_table(spec: dict) -> None:
     """Refuse (BadInput, exit 2) a shipped table file that fails its checks, before the store
-    is touched."""
+    is touched (also ``sfrj campaign validate``'s)."""
     if spec["equilibrium"] != "table":
         return
     from surrogate.table import TableError, default_table, default_table_path

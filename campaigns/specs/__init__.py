@@ -97,10 +97,12 @@ from .raw import (
 )
 from .spec import (
     cell_spec,
+    leaves,
     load,
     overridden_by_grid,
     resolve,
     spec_diff,
+    value_sources,
 )
 
 __all__ = [
@@ -164,6 +166,7 @@ __all__ = [
     "frozen",
     "grid_axis_name",
     "inert_inputs",
+    "leaves",
     "load",
     "load_raw",
     "model",
@@ -188,6 +191,7 @@ __all__ = [
     "sampling_of",
     "spec",
     "spec_diff",
+    "value_sources",
     "spec_hash",
     "support_is",
     "support_max",

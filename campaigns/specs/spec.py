@@ -63,6 +63,43 @@ def spec_diff(a: dict, b: dict, prefix: str = "") -> list[str]:
     return out
 
 
+def leaves(tree: Mapping, prefix: str = "") -> dict:
+    """The leaves of a nested spec (a resolved spec, its ``as_dict()`` or a raw spec) by dotted
+    key: every value that is not a table (a list is a leaf; an empty table is one too)."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, Mapping) and value:
+            out.update(leaves(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def value_sources(spec: Mapping, raw: Mapping, overrides=(), *, raw_source: str = "file"
+                  ) -> dict[str, tuple[object, str]]:
+    """Each leaf of the resolved ``spec`` (dotted key) with where its value came from:
+    ``"--set"`` (a key of ``overrides``, or a table above or below it, gave it),
+    ``raw_source`` (the raw spec: ``"file"``, ``"built-in"``) or ``"default"`` (the models'
+    defaults, or derived from other values). A key the raw spec gave as a number where the
+    resolved spec has a table (``params.alpha = 4e-7``) gives every leaf of that table; the
+    ``[grid]``'s ``axes`` (resolved from its keys) come from where an axis was given.
+    What ``sfrj campaign show`` prints."""
+    given_raw = list(leaves(raw)) if isinstance(raw, Mapping) else []
+    given_set = list(overrides)
+
+    def gives(keys, key) -> bool:
+        return any(k == key or key.startswith(k + ".") or k.startswith(key + ".")
+                   or (key == "grid.axes" and k.startswith("grid.") and k != "grid.draws")
+                   for k in keys)
+
+    out = {}
+    for key, value in leaves(spec.as_dict() if hasattr(spec, "as_dict") else spec).items():
+        source = ("--set" if gives(given_set, key) else raw_source if gives(given_raw, key)
+                  else "default")
+        out[key] = (value, source)
+    return out
+
+
 # ----------------------------------------------------------------------------- grids
 
 
