@@ -194,6 +194,9 @@ def test_plant_and_campaign_refuse_a_damaged_shipped_table(tmp_path, damaged_shi
     line = _one_line(capsys.readouterr().err)
     assert "invalid table=" in line and "sfrj table build" in line
     assert not out.exists()                  # refused before the store was touched
+    # sfrj campaign validate makes the same check (nothing simulated)
+    assert main(["campaign", "validate", "step", "--out", str(out)]) == 2
+    assert "invalid table=" in _one_line(capsys.readouterr().err)
     # the cantera equilibrium needs no table: not refused for the table's sake
     from campaigns import specs as S
     from campaigns.execution.runner import check_table
