@@ -55,8 +55,9 @@ def _stream_draws(spec: dict, name: str, dist: dict, case_ids: np.ndarray) -> np
 
 
 def draw_param(spec: dict, name: str, case_ids: Iterable[int]) -> np.ndarray:
-    """Draws of parameter ``name`` for ``case_ids`` [its unit]; raises BadInput when a normal draw
-    falls outside the parameter's physical range (use truncnorm then)."""
+    """Draws of parameter ``name`` for ``case_ids`` [its unit]; raises BadInput when a normal
+    or lognormal draw (the unbounded laws) falls outside the parameter's physical range (use
+    truncnorm, beta or triangular then)."""
     case_ids = np.asarray(list(case_ids), dtype=np.int64)
     dist = spec["params"][name]
     if dist["dist"] == "same_as":  # e.g. a ramp's end altitude defaults to its start's draw
@@ -83,10 +84,11 @@ CHECK_BLOCK = 100_000
 
 
 def check_draws(spec: dict) -> None:
-    """Up-front check that every draw of every unbounded (normal) law stays in range, in
-    blocks of :data:`CHECK_BLOCK` case ids (memory bounded for any case count)."""
+    """Up-front check that every draw of every unbounded (normal, lognormal) law stays in
+    range, in blocks of :data:`CHECK_BLOCK` case ids (memory bounded for any case count)."""
     for name, dist in spec["params"].items():
-        if dist["dist"] == "normal" and dist["std"] > 0:
+        if (dist["dist"] == "normal" and dist["std"] > 0) or (
+                dist["dist"] == "lognormal" and dist["sigma"] > 0):
             for start in range(0, spec["cases"], CHECK_BLOCK):
                 draw_param(spec, name, range(start, min(start + CHECK_BLOCK, spec["cases"])))
 

@@ -38,6 +38,8 @@ def direct_draw(dist: dict):
 
 
 def constant_value(dist: dict) -> float:
-    """The one value of a constant law (fixed, zero spread or an empty interval)."""
-    return dist.get("value", dist.get("mean", dist.get("lo")))
+    """The one value of a constant law (fixed, zero spread, an empty interval or one value)."""
+    if dist["dist"] == "choice":
+        return dist["values"][0]
+    return dist.get("value", dist.get("mean", dist.get("median", dist.get("lo"))))
 

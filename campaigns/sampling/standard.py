@@ -98,7 +98,8 @@ def standard_space(spec: dict) -> StandardSpace:
     names = random_params(spec)
     if not names:
         raise BadInput("params", "<no random parameter>",
-                       "at least one random law (normal, truncnorm or uniform)")
+                       "at least one random law (normal, truncnorm, uniform, lognormal, beta, "
+                       "triangular or choice)")
     laws, lo, hi = [], [], []
     for name in names:
         dist = spec["params"][name]

@@ -111,7 +111,7 @@ EQUILIBRIA = ("table", "cantera")
 HISTORIES = ("all", "none")
 
 
-DISTS = ("normal", "truncnorm", "uniform", "fixed")
+DISTS = ("normal", "truncnorm", "uniform", "fixed", "lognormal", "beta", "triangular", "choice")
 
 
 RULES = ("fixed", "reachable-uniform", "reachable-fraction")
@@ -235,21 +235,29 @@ NEEDS = _needs_table()
 
 def support_is(dist: dict, x: float) -> bool:
     """Whether a resolved parameter law takes the value ``x`` alone (its whole support is
-    {x}): fixed at x, or a normal / truncnorm / uniform law collapsed onto x."""
+    {x}): fixed at x, or a law collapsed onto x (zero spread, an empty interval, one value)."""
     kind = dist["dist"]
     if kind == "fixed":
         return dist["value"] == x
     if kind == "normal":
         return dist["std"] == 0 and dist["mean"] == x
-    if kind in ("truncnorm", "uniform"):
+    if kind == "lognormal":
+        return dist["sigma"] == 0 and dist["median"] == x
+    if kind in ("truncnorm", "uniform", "beta", "triangular"):
         return dist["lo"] == dist["hi"] == x
+    if kind == "choice":
+        return all(v == x for v in dist["values"])
     return False
 
 
 def support_max(dist: dict) -> float:
-    """The largest value a resolved parameter law can take (inf for a normal law)."""
+    """The largest value a resolved parameter law can take (inf for a normal or lognormal law)."""
     if dist["dist"] == "fixed":
         return dist["value"]
+    if dist["dist"] == "choice":
+        return max(dist["values"])
+    if dist["dist"] == "lognormal" and dist["sigma"] == 0:
+        return dist["median"]
     return dist.get("hi", math.inf)
 
 
@@ -292,10 +300,7 @@ def random_params(spec: dict) -> list[str]:
     out = []
     for name in names:
         dist = spec["params"].get(name)
-        if dist is None or dist["dist"] in ("fixed", "same_as"):
-            continue
-        if (dist["dist"] in ("normal", "truncnorm") and dist["std"] == 0) or (
-                dist["dist"] == "uniform" and dist["hi"] == dist["lo"]):
+        if dist is None or dist["dist"] == "same_as" or is_constant(dist):
             continue
         out.append(name)
     return out
@@ -326,15 +331,91 @@ def engine_columns(spec) -> tuple[str, ...]:
     return ENGINE_COLUMNS + extra
 
 
-def frozen(dist: dict):
-    """The resolved distribution ``dist`` as a frozen ``scipy.stats`` law, or None if constant."""
+def is_constant(dist: dict) -> bool:
+    """Whether a resolved law (not ``same_as``) takes one value only: ``fixed``, a zero spread
+    (normal, truncnorm: std = 0; lognormal: sigma = 0), an empty interval (uniform, beta,
+    triangular: lo = hi) or one distinct value (choice). :func:`frozen` is None for these."""
     kind = dist["dist"]
     if kind == "fixed":
+        return True
+    if kind in ("normal", "truncnorm"):
+        return dist["std"] == 0
+    if kind == "lognormal":
+        return dist["sigma"] == 0
+    if kind in ("uniform", "beta", "triangular"):
+        return dist["hi"] == dist["lo"]
+    if kind == "choice":
+        return len(set(dist["values"])) == 1
+    return False
+
+
+class ChoiceLaw:
+    """The discrete law of ``{dist = "choice", values = [...], weights = [...]}`` with the
+    methods of a frozen ``scipy.stats`` law that the sampler and the quantile map call: ``ppf``,
+    ``isf``, ``rvs``, ``cdf``, ``sf``.
+
+    The values are sorted (ties keep their order) so that the quantile is monotone; the weights
+    (equal when absent) are normalized. ``ppf(p)`` is the smallest value whose CDF is >= p
+    (``values[searchsorted(cumsum(w), p)]``), ``isf(q)`` the smallest whose survival is <= q
+    (computed from the upper tail's own sums), and ``rvs`` is ``ppf`` of ``random_state.uniform``:
+    the numbers of ``scipy.stats.rv_discrete(values=(sorted values, weights)).rvs``
+    (tests/test_laws.py)."""
+
+    def __init__(self, values, weights=None):
+        import numpy as np
+
+        v = np.asarray(values, dtype=float)
+        w = np.ones(v.shape) if weights is None else np.asarray(weights, dtype=float)
+        order = np.argsort(v, kind="stable")
+        self.values, self.weights = v[order], w[order] / w.sum()
+        self._cdf = np.cumsum(self.weights)
+        # sf[k] = P(X > values[k]), summed from the top (no 1 - cdf rounding in the upper tail)
+        self._sf = np.append(np.cumsum(self.weights[::-1])[::-1][1:], 0.0)
+
+    def ppf(self, p):
+        import numpy as np
+
+        k = np.searchsorted(self._cdf, np.asarray(p, dtype=float), side="left")
+        return self.values[np.minimum(k, len(self.values) - 1)]
+
+    def isf(self, q):
+        import numpy as np
+
+        # the first k with sf[k] <= q (sf is non-increasing)
+        k = np.searchsorted(-self._sf, -np.asarray(q, dtype=float), side="left")
+        return self.values[np.minimum(k, len(self.values) - 1)]
+
+    def cdf(self, x):
+        import numpy as np
+
+        k = np.searchsorted(self.values, np.asarray(x, dtype=float), side="right")
+        return np.where(k > 0, self._cdf[np.maximum(k - 1, 0)], 0.0)
+
+    def sf(self, x):
+        return 1.0 - self.cdf(x)
+
+    def rvs(self, size=None, random_state=None):
+        import numpy as np
+
+        rng = np.random.default_rng() if random_state is None else random_state
+        u = rng.uniform(size=size)
+        return float(self.ppf(u)) if size is None else self.ppf(u)
+
+
+def frozen(dist: dict):
+    """The resolved distribution ``dist`` as a frozen ``scipy.stats`` law (a :class:`ChoiceLaw`
+    for ``choice``), or None if constant (:func:`is_constant`).
+
+    - ``lognormal`` (median, sigma): ``lognorm(s=sigma, scale=median)``, ``ln x ~ N(ln median,
+      sigma)`` (OpenTURNS' ``LogNormal(muLog = ln median, sigmaLog = sigma)``);
+    - ``beta`` (a, b, lo, hi): ``beta(a, b, loc=lo, scale=hi - lo)``;
+    - ``triangular`` (lo, mode, hi): ``triang(c=(mode - lo) / (hi - lo), loc=lo, scale=hi - lo)``.
+    """
+    kind = dist["dist"]
+    if is_constant(dist):
         return None
-    if kind in ("normal", "truncnorm") and dist["std"] == 0:
-        return None
-    if kind == "uniform" and dist["hi"] == dist["lo"]:
-        return None
+    if kind == "choice":
+        return ChoiceLaw(dist["values"], dist.get("weights"))
     from scipy import stats  # imported when used: ~0.5-1 s, and the common laws draw without it
 
     if kind == "normal":
@@ -343,11 +424,15 @@ def frozen(dist: dict):
         m, s = dist["mean"], dist["std"]
         return stats.truncnorm((dist["lo"] - m) / s, (dist["hi"] - m) / s, loc=m, scale=s)
     if kind == "uniform":
-        if dist["hi"] == dist["lo"]:
-            return None
         return stats.uniform(loc=dist["lo"], scale=dist["hi"] - dist["lo"])
+    if kind == "lognormal":
+        return stats.lognorm(dist["sigma"], scale=dist["median"])
+    if kind == "beta":
+        return stats.beta(dist["a"], dist["b"], loc=dist["lo"], scale=dist["hi"] - dist["lo"])
+    if kind == "triangular":
+        lo, hi = dist["lo"], dist["hi"]
+        return stats.triang((dist["mode"] - lo) / (hi - lo), loc=lo, scale=hi - lo)
     raise ValueError(kind)
-
 
 
 def n_chunks(spec) -> int:

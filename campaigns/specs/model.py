@@ -179,8 +179,10 @@ def _set(node: Node, **values) -> None:
 
 class Law(Node):
     """A resolved parameter law: ``fixed`` (value), ``normal`` (mean, std), ``truncnorm``
-    (mean, std, lo, hi), ``uniform`` (lo, hi), or ``same_as`` another parameter's draw; a
-    random law may carry ``group`` (cases G j .. G j + G - 1 share draw j)."""
+    (mean, std, lo, hi), ``uniform`` (lo, hi), ``lognormal`` (median, sigma), ``beta`` (a, b,
+    lo, hi), ``triangular`` (lo, mode, hi), ``choice`` (values, weights), or ``same_as`` another
+    parameter's draw; a random law may carry ``group`` (cases G j .. G j + G - 1 share draw j).
+    :func:`campaigns.specs.frozen` is each law's ``scipy.stats`` distribution."""
 
     dist: str
 
@@ -196,6 +198,7 @@ def _number(lo, hi, lo_open: bool):
 
 _GROUP = Annotated[int, Field(ge=1, description="cases G j .. G j + G - 1 share draw j")]
 _STD = Annotated[float, Field(ge=0)]
+_POS = Annotated[float, Field(gt=0)]
 #: the law models of each parameter, by name (module globals, so that specs pickle)
 LAWS: dict[str, dict[str, type[Law]]] = {}
 
@@ -210,6 +213,12 @@ def _law_checks(name: str):
         if d["dist"] == "truncnorm" and not d["lo"] <= d["mean"] <= d["hi"]:
             # scipy's truncnorm is fine with the mean outside, but it is almost always a typo
             raise BadInput(f"{field}.mean", d["mean"], f"[{d['lo']:g}, {d['hi']:g}] (lo..hi)")
+        if d["dist"] == "triangular" and not d["lo"] <= d["mode"] <= d["hi"]:
+            raise BadInput(f"{field}.mode", d["mode"], f"[{d['lo']:g}, {d['hi']:g}] (lo..hi)")
+        if d["dist"] == "choice" and d["weights"] is not None and \
+                len(d["weights"]) != len(d["values"]):
+            raise BadInput(f"{field}.weights", plain(d["weights"]),
+                           f"{len(d['values'])} weights > 0 (one per value)")
         return self
 
     return model_validator(mode="after")(check)
@@ -223,15 +232,28 @@ def _law_models(name: str, lo, hi, lo_open: bool) -> dict[str, type[Law]]:
         "truncnorm": {"mean": (num, ...), "std": (_STD, ...), "lo": (num, ...),
                       "hi": (num, ...), "group": (_GROUP | None, None)},
         "uniform": {"lo": (num, ...), "hi": (num, ...), "group": (_GROUP | None, None)},
+        "lognormal": {"median": (num, ...), "sigma": (_STD, ...),
+                      "group": (_GROUP | None, None)},
+        "beta": {"a": (_POS, ...), "b": (_POS, ...), "lo": (num, ...), "hi": (num, ...),
+                 "group": (_GROUP | None, None)},
+        "triangular": {"lo": (num, ...), "mode": (num, ...), "hi": (num, ...),
+                       "group": (_GROUP | None, None)},
+        "choice": {"values": (Annotated[list[num], Field(min_length=1)], ...),
+                   "weights": (Annotated[list[_POS], Field(min_length=1)] | None, None),
+                   "group": (_GROUP | None, None)},
     }
     if name in SAME_AS:
         spec["same_as"] = {"param": (Literal[SAME_AS[name]], ...)}
     out = {}
     for dist, fields in spec.items():
         cls_name = f"Law_{name}_{dist}"
-        cls = create_model(cls_name, __base__=Law, __module__=__name__,
-                           __validators__={"check": _law_checks(name)},
-                           dist=(Literal[dist], ...), **fields)
+        with warnings.catch_warnings():
+            # choice's field "values" shadows Mapping.values (on a choice law, law.values is
+            # the list: read laws by key, law["values"], as every caller does)
+            warnings.filterwarnings("ignore", r'Field name "values" .* shadows', UserWarning)
+            cls = create_model(cls_name, __base__=Law, __module__=__name__,
+                               __validators__={"check": _law_checks(name)},
+                               dist=(Literal[dist], ...), **fields)
         globals()[cls_name] = cls
         out[dist] = cls
     return out
@@ -1219,6 +1241,11 @@ def _allowed(err: dict, loc: tuple) -> str:
              else {})
     unit = extra.get("unit", "")
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        if path[:1] == ("params",) and len(path) >= 2 and path[-1] == "sigma":
+            return "[0, inf)"
+        if path[:1] == ("params",) and len(path) >= 3 and (path[-1] in ("a", "b")
+                                                           or "weights" in path):
+            return "(0, inf)"
         if path[:1] == ("params",) and len(path) >= 2 and path[-1] != "std" and \
                 path[-1] != "group":
             name = path[1]

@@ -61,7 +61,7 @@ from ..model.controllers import CASE_TUNABLE, controller_file_text
 from ..results.analysis import summarize
 from ..results.figures import tune_figure
 from ..specs import engine_columns
-from ..specs.fields import random_params, spec_hash
+from ..specs.fields import frozen, random_params, spec_hash
 
 #: objective terms and their default weights (module docstring)
 TERMS = ("iae", "band", "limit", "tail")
@@ -441,6 +441,12 @@ class Problem:
         if p.where == "option":
             return float(getattr(PRESETS[self.controller], p.name))
         law = self.spec["params"][p.name]
+        if law["dist"] in ("lognormal", "triangular", "choice"):  # the median
+            f = frozen(law)
+            if f is not None:
+                return float(f.ppf(0.5))
+            return float(law["values"][0] if law["dist"] == "choice" else
+                         law.get("median", law.get("lo")))
         return float(law.get("value", law.get("mean", (law.get("lo", 0) + law.get("hi", 0)) / 2)))
 
     def values(self, z) -> dict:
@@ -724,7 +730,7 @@ def _check_holdout_draws(spec: dict) -> None:
     why = ("its design gives every random parameter" if spec.get("design")
            else "every law is fixed")
     raise Inert(field, "<no input drawn from the seed>",
-                "a random law that the seed draws (normal, truncnorm or uniform, not a design "
+                "a random law that the seed draws (normal, truncnorm, uniform, ...: not a design "
                 'column) or commands.rule = "reachable-uniform": sfrj tune\'s held-out draws are '
                 f"the spec's with another seed (--holdout-seed), and here {why}, so they would "
                 "be the training draws (only the excitation noise differs)")
