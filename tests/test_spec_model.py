@@ -103,7 +103,7 @@ def test_the_models_are_the_schema():
     ({"steps": 0}, "steps", "an integer >= 1"),
     ({"params": {"alpha": {"dist": "normal", "mean": 4e-7}}}, "params.alpha.std",
      "a number (required by dist='normal')"),
-    ({"params": {"alpha": {"dist": "lognormal"}}}, "params.alpha.dist", "one of normal"),
+    ({"params": {"alpha": {"dist": "weibull"}}}, "params.alpha.dist", "one of normal"),
     ({"params": {"eta_c": 1.5}}, "params.eta_c", "(0, 1]"),
     ({"params": {"alpha": {"dist": "uniform", "lo": 4e-7, "hi": 1e-7}}}, "params.alpha.lo",
      "<= params.alpha.hi"),
