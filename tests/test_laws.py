@@ -184,6 +184,7 @@ def test_choice_quantile_matches_scipy_rv_discrete():
     np.testing.assert_array_equal(law.isf(1.0 - u), law.ppf(u))
     assert law.isf(1e-300) == 3.0 and law.ppf(0.0) == 1.0 and law.ppf(1.0) == 3.0
     np.testing.assert_array_equal(law.cdf([0.5, 1.0, 2.5, 3.0]), [0.0, 0.5, 0.75, 1.0])
+    assert law.mean() == pytest.approx(ref.mean()) and law.std() == pytest.approx(ref.std())
 
 
 def test_lognormal_draws_beyond_a_finite_range_are_refused():

@@ -394,6 +394,12 @@ class ChoiceLaw:
     def sf(self, x):
         return 1.0 - self.cdf(x)
 
+    def mean(self) -> float:
+        return float(self.weights @ self.values)
+
+    def std(self) -> float:
+        return float(math.sqrt(self.weights @ (self.values - self.mean()) ** 2))
+
     def rvs(self, size=None, random_state=None):
         import numpy as np
 
