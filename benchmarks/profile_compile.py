@@ -274,8 +274,12 @@ def _kernel(args) -> None:
 
     eq = equilibrium_model("table")
     out = {}
-    for label, over in (("lean", {}), ("effects", {"effects": {"actuator": True}}),
-                        ("effects+sensors", {"effects": {"sensors": True}})):
+    # an actuator with a lag and sensors with noise (the ideal ones are refused as inert:
+    # docs/contracts.md §4.3); the programs are the same for any magnitudes (data)
+    for label, over in (("lean", {}),
+                        ("effects", {"effects": {"actuator": True}, "params.tau_a_s": 0.1}),
+                        ("effects+sensors", {"effects": {"sensors": True},
+                                             "params.noise_thrust": 0.01})):
         spec = S.load("mc-alpha-eta", {"cases": args.cases, "steps": args.steps, **over})
         rows = sample_cases(spec, np.arange(args.cases))[list(engine_columns(spec))]
         cfg, ci = engine.program(spec, args.controller, rows.reset_index(drop=True))

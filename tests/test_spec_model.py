@@ -49,7 +49,8 @@ def test_the_mapping_view_is_the_plain_dict():
 def test_recorded_only_where_given():
     """Keys added after the format was first used appear only where given, so older specs
     keep their hash; floats stay floats where an integer was written."""
-    s = S.resolve({"name": "x", "params": {"alpha": 4e-7}, "effects": {"actuator": True},
+    s = S.resolve({"name": "x", "params": {"alpha": 4e-7, "tau_a_s": 0.1},
+                   "effects": {"actuator": True},
                    "commands": {"values_N": [100]}})
     d = s.as_dict()
     for key in ("controller_options", "sweep", "stopping", "sampling", "design", "table",
@@ -65,7 +66,8 @@ def test_recorded_only_where_given():
 
 def test_derived_values_in_one_place():
     s = S.resolve({"name": "x", "cases": 10, "chunk": 4, "effects": {"actuator": True},
-                   "params": {"alpha": {"dist": "normal", "mean": 4.44e-7, "std": 4e-8}},
+                   "params": {"alpha": {"dist": "normal", "mean": 4.44e-7, "std": 4e-8},
+                              "tau_a_s": 0.1},
                    "commands": {"rule": "reachable-fraction", "fractions": [0.5]}})
     assert s.n_chunks == 3 and list(s.chunk_case_ids(2)) == [8, 9]
     assert s.n_chunks == S.n_chunks(s.as_dict())                  # a stored spec's dict too
