@@ -34,8 +34,12 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--set", "steps=40", "--set", "convergence.window=10", "--no-progress"]
 
 #: ``python -c``: campaign run whose chunk 0, once written, is followed by a long pause (the
-#: window in which the test signals it); then the CLI as ``python -m campaigns.cli``
-_PAUSED_CLI = ("import runpy, time\n"
+#: window in which the test signals it); then the CLI as ``python -m campaigns.cli``. SIGINT is
+#: given Python's default handler first, as a terminal's Ctrl-C finds it: a process started in
+#: the background by a non-interactive shell (CI's runner, nohup ... &) inherits SIGINT ignored,
+#: and Python then installs no KeyboardInterrupt handler
+_PAUSED_CLI = ("import runpy, signal, time\n"
+               "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
                "from campaigns.results.store import Store\n"
                "write = Store.write_chunk\n"
                "def paused(self, index, *a, **k):\n"
