@@ -341,14 +341,6 @@ def _show(args) -> int:
     return 0
 
 
-def _bytes(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB"):
-        if abs(n) < 1000 or unit == "GB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000
-    return f"{n:.1f} TB"
-
-
 def _validate(args) -> int:
     """``campaign validate SPEC``: resolve, then the checks ``campaign run`` makes before any
     simulation (memory, disk, the draws' range, the table file); simulates nothing."""
@@ -386,8 +378,8 @@ def _validate(args) -> int:
         return 0
     print(f"ok: {s['campaign']}, {counted(s['cases'], 'case')} x {counted(s['steps'], 'step')}"
           f", {counted(s['n_chunks'], 'chunk')} of {spec['chunk']}, about "
-          f"{_bytes(need_mem)} of memory ({_bytes(s['memory_available_bytes'])} available), "
-          f"about {_bytes(need_disk)} into {out} ({_bytes(s['free_bytes'])} free"
+          f"{memory.format_bytes(need_mem)} of memory ({memory.format_bytes(s['memory_available_bytes'])} available), "
+          f"about {memory.format_bytes(need_disk)} into {out} ({memory.format_bytes(s['free_bytes'])} free"
           + (", continued: it exists)" if not fresh else ")"))
     return 0
 

@@ -36,6 +36,7 @@ from .memory import (
     bytes_per_case,
     chunk_for,
     default_chunk_size,
+    format_bytes,
     free_bytes,
     output_bytes,
 )
@@ -66,6 +67,7 @@ __all__ = [
     "default_chunk_size",
     "did_you_mean",
     "errors",
+    "format_bytes",
     "free_bytes",
     "in_range",
     "interval",

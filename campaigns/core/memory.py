@@ -115,3 +115,12 @@ def free_bytes(path) -> int:
     while not p.exists() and p != p.parent:
         p = p.parent
     return shutil.disk_usage(p).free
+
+
+def format_bytes(n: float) -> str:
+    """A byte count as people read it (decimal units): ``"721.8 MB"``, ``"3.8 GB"``."""
+    for unit in ("B", "kB", "MB", "GB"):
+        if abs(n) < 1000 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} TB"

@@ -284,13 +284,13 @@ def check_disk(spec: dict, out, n_cases: int, *, progress: bool = False) -> None
     free = memory.free_bytes(out)
     if progress:
         sys.stderr.write(f"sfrj: {spec['name']}: {counted(n_cases, 'case')} in chunks of {spec['chunk']}, "
-                         f"about {_size(need)} of Parquet into {out} ({_size(free)} free)\n")
+                         f"about {memory.format_bytes(need)} of Parquet into {out} ({memory.format_bytes(free)} free)\n")
     if need <= free:
         return
-    where = f"would write about {_size(need)} to {out}, where {_size(free)} are free"
+    where = f"would write about {memory.format_bytes(need)} to {out}, where {memory.format_bytes(free)} are free"
     lean = memory.output_bytes(n_cases, spec["steps"], "none")
     if spec["histories"] == "all" and lean <= free:
-        raise BadInput("histories", "all", f"'none' (--histories none: about {_size(lean)}), "
+        raise BadInput("histories", "all", f"'none' (--histories none: about {memory.format_bytes(lean)}), "
                        f"or an --out with more room: {counted(n_cases, 'case')} with histories {where}")
     most = max(free // max(memory.output_bytes(1, spec["steps"], spec["histories"]), 1), 0)
     raise BadInput("cases", spec["cases"], f"at most about {most} more cases here, or an "
@@ -317,7 +317,7 @@ def check_memory(spec: dict, *, workers: int = 1, available: int | None = None) 
     if need <= avail:
         return
     where = (f"{workers} worker(s) x a chunk of {chunk} cases x {steps} steps need about "
-             f"{_size(need)} of memory, {_size(avail)} are available")
+             f"{memory.format_bytes(need)} of memory, {memory.format_bytes(avail)} are available")
     room = avail / workers - memory.BASE_BYTES
     most = int(room // per_case) if room > 0 else 0
     if most >= 1:
@@ -328,14 +328,6 @@ def check_memory(spec: dict, *, workers: int = 1, available: int | None = None) 
     most_steps = int(room // memory.bytes_per_case(1, "none")) if room > 0 else 0
     raise BadInput("steps", steps, f"at most about {most_steps} steps per case here "
                    f"(histories none, one case per chunk): {where}")
-
-
-def _size(n: float) -> str:
-    for unit in ("B", "kB", "MB", "GB"):
-        if abs(n) < 1000 or unit == "GB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000
-    return f"{n:.1f} TB"
 
 
 def run_spec(spec: dict, out, *, backend: str = "local", jobs: int | None = None,
