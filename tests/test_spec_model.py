@@ -111,6 +111,7 @@ def test_the_models_are_the_schema():
      "<= params.alpha.hi"),
     ({"commands": {"rule": "fixed", "values_N": [100.0, -1.0]}}, "commands.values_N[1]",
      "a number > 0 [N]"),
+    ({"sweep": {"lam": [0.99, "x"]}}, "sweep.lam[1]", "a number"),   # a table's key kept
     ({"commands": {"rule": "nope"}}, "commands.rule", "one of fixed, reachable-uniform"),
     ({"commands": {"rule": "fixed", "n_commands": 3}}, "commands.n_commands",
      "one of the keys rule, segment_steps, values_N"),
@@ -135,6 +136,14 @@ def test_errors_name_the_field_and_what_it_allows(raw, field, allowed):
         S.resolve({"name": "x", **copy.deepcopy(raw)})
     assert e.value.field == field, e.value
     assert allowed in e.value.allowed, e.value
+
+
+def test_a_number_field_given_an_integer_reads_as_a_number():
+    """The range text follows the field's type, not the value's: a fraction given as 2."""
+    with pytest.raises(BadInput) as e:
+        S.resolve({"name": "x", "commands": {"rule": "reachable-fraction",
+                                             "fractions": [0.5, 2]}})
+    assert (e.value.field, e.value.allowed) == ("commands.fractions[1]", "[0, 1]")
 
 
 def test_inert_and_cross_field_rules_are_validators():

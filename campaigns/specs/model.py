@@ -331,10 +331,6 @@ _SEGMENTS = list[Annotated[int, Field(ge=1)]] | None
 class Commands(Node):
     """A command profile: ``rule`` and its keys, ``segment_steps`` filled in."""
 
-    @property
-    def n_segments(self) -> int:
-        return len(self.segment_steps)
-
 
 class CommandsFixed(Commands):
     rule: Literal["fixed"] = "fixed"
@@ -764,10 +760,6 @@ class ResolvedSpec(Node):
         return active_effect_params(self)
 
     @property
-    def effect_needs(self) -> set[str]:
-        return effect_needs(self.effects)
-
-    @property
     def random_params(self) -> list[str]:
         """The parameters drawn at random, in sampling order."""
         return random_params(self)
@@ -1165,21 +1157,20 @@ def _walk(loc: tuple):
         part = loc[i]
         if isinstance(part, int):
             path.append(part)
-            args = typing.get_args(ann)
-            ann = args[0] if args else None
-            while typing.get_origin(ann) is list or typing.get_origin(ann) is Annotated:
-                if typing.get_origin(ann) is Annotated:
-                    break
-                ann = typing.get_args(ann)[0]
+            ann = _item_type(ann)
             fi = None if fi is None else _ItemOf(fi)
             i += 1
             continue
         fields = getattr(model, "model_fields", {})
         if part not in fields:
-            if model is None and typing.get_origin(ann) in (Union, types.UnionType):
-                i += 1  # a plain union's member name ('str', 'constrained-int'): not a key
-                continue
-            path.append(part)
+            table_of = _unwrap(ann)
+            if model is None and typing.get_origin(table_of) is dict:
+                path.append(part)  # a key of a table field (sweep.lam): then its value's type
+                ann = typing.get_args(table_of)[1] if typing.get_args(table_of) else None
+            elif model is None and typing.get_origin(ann) in (Union, types.UnionType):
+                pass  # a plain union's member name ('str', 'constrained-int'): not a key
+            else:
+                path.append(part)
             i += 1
             continue
         path.append(part)
@@ -1199,6 +1190,31 @@ def _walk(loc: tuple):
         model = subs[0] if subs else None
         i += 1
     return tuple(path), fi, ann, table
+
+
+def _unwrap(ann):
+    """An annotation without ``| None`` and ``Annotated[...]`` (``Annotated[int, ...] | None``
+    -> ``int``; ``list[X] | None`` -> ``list[X]``)."""
+    import typing
+
+    while True:
+        if typing.get_origin(ann) in (Union, types.UnionType):
+            rest = [a for a in typing.get_args(ann) if a is not type(None)]
+            if len(rest) != 1:
+                return ann
+            ann = rest[0]
+        elif typing.get_origin(ann) is Annotated:
+            ann = typing.get_args(ann)[0]
+        else:
+            return ann
+
+
+def _item_type(ann):
+    """The item type of a list annotation (``list[X]``, or ``list[X] | None``), else None."""
+    import typing
+
+    args = typing.get_args(_unwrap(ann))
+    return args[0] if args else None
 
 
 class _ItemOf:
@@ -1271,7 +1287,7 @@ def _allowed(err: dict, loc: tuple) -> str:
         if path[-1] == "std":
             return "[0, inf)"
         b = _bounds(fi, ann) or {k: ctx[k] for k in ("gt", "ge", "lt", "le") if k in ctx}
-        integer = "int" in str(ann) or isinstance(err.get("input"), int)
+        integer = _unwrap(ann) is int
         return _range_text(b, integer, unit)
     if kind == "law_dist":
         return "one of " + ", ".join(DISTS)
@@ -1291,10 +1307,10 @@ def _allowed(err: dict, loc: tuple) -> str:
             return f"a number (required by dist={law.get('dist', 'fixed')!r})"
         return "a value (required)"
     if kind in ("too_short", "too_long"):
-        lo, hi = (fi.metadata if fi is not None else []), None
-        n_min = next((getattr(x, "min_length", None) for x in lo if
+        meta = fi.metadata if fi is not None else []
+        n_min = next((getattr(x, "min_length", None) for x in meta if
                       getattr(x, "min_length", None) is not None), ctx.get("min_length"))
-        n_max = next((getattr(x, "max_length", None) for x in lo if
+        n_max = next((getattr(x, "max_length", None) for x in meta if
                       getattr(x, "max_length", None) is not None), ctx.get("max_length"))
         if n_min is not None and n_min == n_max:
             return f"a list of {n_min} entries" + (f" [{unit}]" if unit else "")
