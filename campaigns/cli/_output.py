@@ -11,6 +11,7 @@ import json
 import math
 import sys
 
+from ..core.atomic import json_default
 from ..core.errors import BadInput, in_range, interval
 
 
@@ -26,9 +27,7 @@ def _default(x):
         return x.item()
     if isinstance(x, np.ndarray):
         return x.tolist()
-    if hasattr(x, "as_dict"):  # a resolved spec or one of its tables (campaigns.specs.model)
-        return x.as_dict()
-    raise TypeError(type(x))
+    return json_default(x)  # a resolved spec or one of its tables; else TypeError
 
 
 def number_in(lo: float | None, hi: float | None, integer: bool = False):

@@ -17,6 +17,7 @@ import math
 from sfrj.control import PRESETS
 from sfrj.physics.params import ALPHA_NOMINAL, ALTITUDE_NOMINAL_M, ETA_C_NOMINAL, MACH_0
 
+from ..core.atomic import json_default
 from ..model import plant_inputs
 
 #: per-case scalar parameters: nominal value, lo, hi, whether lo is open, unit. The physical
@@ -274,13 +275,7 @@ def sweep_points(spec: dict) -> list[tuple[str, float]]:
 def canonical_json(spec) -> str:
     """The spec as canonical JSON (sorted keys, no spaces): what :func:`spec_hash` hashes (a
     resolved spec's nodes as their plain dicts)."""
-    return json.dumps(spec, sort_keys=True, separators=(",", ":"), default=_plain_node)
-
-
-def _plain_node(obj):
-    if hasattr(obj, "as_dict"):
-        return obj.as_dict()
-    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+    return json.dumps(spec, sort_keys=True, separators=(",", ":"), default=json_default)
 
 
 def spec_hash(spec: dict) -> str:
