@@ -295,7 +295,7 @@ def run_study(out, *, controllers=DEFAULT_CONTROLLERS, effects=None, draws: int 
         # the effects share their programs (campaigns.execution.engine.program): kept, unless the
         # process's memory maps near Linux's limit (campaigns/model/jaxcache.py, MEMO_MAX)
         jaxcache.release_if_crowded()
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=json_default),
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=1, default=json_number),
                       parents=True)
     lines = [",".join(THRESHOLD_COLUMNS)]
     for e, s in summary["effects"].items():
@@ -394,7 +394,7 @@ def tradeoff_figure(es: dict, effect: str, path: Path) -> Path:
     return atomic_write_figure(fig, path)
 
 
-def json_default(x):
+def json_number(x):
     """``json.dumps``'s default for the study's numbers (NaN as null)."""
     if isinstance(x, float) and math.isnan(x):
         return None

@@ -41,7 +41,7 @@ from ..core.atomic import atomic_write_figure, atomic_write_text
 from ..core.errors import BadInput
 from ..model import jaxcache
 from ..results.figures import pyplot
-from .adaptation import EFFECTS, effect_spec, json_default
+from .adaptation import EFFECTS, effect_spec, json_number
 
 #: effect -> magnitude, controllers compared, the controller whose failure is shown and the one
 #: that holds (both among ``controllers``), and what the figure is meant to show
@@ -194,7 +194,7 @@ def run_mechanisms(out, *, effects=None, draws: int = 8, steps: int = 1000, seed
         # the effects share their programs (campaigns.execution.engine.program): kept, unless the
         # process's memory maps near Linux's limit (campaigns/model/jaxcache.py, MEMO_MAX)
         jaxcache.release_if_crowded()
-    atomic_write_text(out / "mechanisms.json", json.dumps(summary, indent=1, default=json_default),
+    atomic_write_text(out / "mechanisms.json", json.dumps(summary, indent=1, default=json_number),
                       parents=True)
     return summary
 
